@@ -1,0 +1,384 @@
+"""Scenario configuration: YAML -> a frozen, typed, validated :class:`Scenario`.
+
+Everything is checked before anything is built: unknown keys (with the known ones listed),
+wrong types, out-of-range values, cross-field rules (groups vs. user count, buildings vs.
+area), and every plugin's ``params`` against that plugin's own ``Params`` model. Command-line
+overrides (``--set channel.kappa_db=6``) are applied to the raw mapping and go through the
+same validation. Errors are :class:`aeronet.errors.ConfigError` with one line per problem.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from aeronet.errors import ConfigError, RegistryError
+from aeronet.registry import registry
+
+
+class Strict(BaseModel):
+    """Frozen, and an unknown key is an error."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PluginSpec(Strict):
+    """A plugin by registry name with its parameters (validated against the plugin's Params)."""
+
+    name: str
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+def _spec(name: str, **params: Any) -> Any:
+    return Field(default_factory=lambda: PluginSpec(name=name, params=dict(params)))
+
+
+class WorldConfig(Strict):
+    area_m: tuple[float, float] = Field((300.0, 300.0), description="x_max, y_max [m]")
+    dt_s: float = Field(1.0, gt=0, description="slot duration delta [s]")
+    horizon_slots: int = Field(120, ge=1, description="episode length N [slots]")
+
+    @field_validator("area_m")
+    @classmethod
+    def _positive_area(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if v[0] <= 0 or v[1] <= 0:
+            raise ValueError(f"both sides must be > 0 m, got {v}")
+        return v
+
+
+class UsersConfig(Strict):
+    num_users: int = Field(22, ge=1, description="K")
+    num_groups: int = Field(3, ge=0, description="G")
+    group_size: int = Field(4, ge=1, description="members per group at the start")
+    mobility: PluginSpec = _spec("hybrid_rpgm")
+    height_m: float = Field(0.0, ge=0, description="antenna height of ground users [m]")
+
+    @model_validator(mode="after")
+    def _groups_fit(self) -> UsersConfig:
+        if self.num_groups * self.group_size > self.num_users:
+            raise ValueError(
+                f"num_groups * group_size = {self.num_groups}*{self.group_size} = "
+                f"{self.num_groups * self.group_size} exceeds num_users = {self.num_users}"
+            )
+        return self
+
+    @property
+    def num_individuals(self) -> int:
+        return self.num_users - self.num_groups * self.group_size
+
+
+class UavConfig(Strict):
+    count: int = Field(1, ge=1, description="U")
+    altitude_m: float = Field(100.0, gt=0, description="fixed flight altitude H [m]")
+    speed_max_mps: float = Field(16.0, ge=0, description="v_max [m/s]")
+    min_separation_m: float = Field(0.0, ge=0, description="minimum horizontal UAV spacing [m]")
+    init: Literal["kmeans", "center", "random"] = "kmeans"
+    association: PluginSpec = _spec("strongest_gain")
+
+
+class ChannelConfig(Strict):
+    los: PluginSpec = _spec("geometric")
+    model: PluginSpec = _spec("rician_rayleigh")
+    beta0_db: float = Field(-50.0, description="channel power gain at 1 m [dB]")
+    alpha_los: float = Field(2.2, gt=0, description="LoS path-loss exponent")
+    alpha_nlos: float = Field(3.5, gt=0, description="NLoS path-loss exponent")
+    kappa_db: float = Field(10.0, description="Rician K-factor of LoS links [dB]")
+    noise_psd_dbm_per_hz: float = Field(-170.0, description="N0 [dBm/Hz]")
+    csi: Literal["instantaneous", "mean"] = "instantaneous"
+
+    @property
+    def noise_psd_w_per_hz(self) -> float:
+        return 10.0 ** ((self.noise_psd_dbm_per_hz - 30.0) / 10.0)
+
+    @property
+    def beta0(self) -> float:
+        return 10.0 ** (self.beta0_db / 10.0)
+
+    @property
+    def kappa(self) -> float:
+        return 10.0 ** (self.kappa_db / 10.0)
+
+
+class AllocationConfig(Strict):
+    allocator: PluginSpec = _spec("qos_heuristic")
+    bandwidth_max_hz: float = Field(20e6, gt=0, description="B_max [Hz]")
+    power_max_w: float = Field(2.0, gt=0, description="P_max [W]")
+    rate_min_bps: float = Field(1e6, ge=0, description="R_min [bit/s]")
+    fronthaul_bps: float = Field(500e6, gt=0, description="HAP fronthaul capacity C_f [bit/s]")
+
+
+class TrainConfig(Strict):
+    """PPO (rsl-rl-lib) training budget and hyper-parameters."""
+
+    num_envs: int = Field(256, ge=1)
+    num_steps_per_env: int = Field(24, ge=1)
+    iterations: int = Field(150, ge=1)
+    save_interval: int = Field(25, ge=1)
+    hidden_dims: tuple[int, ...] = (128, 128)
+    activation: Literal["elu", "relu", "tanh", "selu", "lrelu"] = "elu"
+    init_noise_std: float = Field(0.6, gt=0)
+    learning_rate: float = Field(3e-4, gt=0)
+    gamma: float = Field(0.98, gt=0, le=1)
+    lam: float = Field(0.95, gt=0, le=1)
+    num_learning_epochs: int = Field(4, ge=1)
+    num_mini_batches: int = Field(4, ge=1)
+    clip_param: float = Field(0.2, gt=0)
+    entropy_coef: float = Field(0.003, ge=0)
+    value_loss_coef: float = Field(1.0, ge=0)
+    max_grad_norm: float = Field(1.0, gt=0)
+    desired_kl: float | None = Field(0.01, gt=0)
+    schedule: Literal["adaptive", "fixed"] = "adaptive"
+    obs_normalization: bool = True
+    torch_threads: int = Field(2, ge=1)
+    seed: int = 0
+
+
+class EvalConfig(Strict):
+    seed_start: int = Field(10_000, description="held-out seeds start here (training never uses them)")
+    num_seeds: int = Field(100, ge=1)
+    num_envs: int = Field(100, ge=1, description="episodes evaluated in parallel")
+    planners: tuple[PluginSpec, ...] = Field(
+        default_factory=lambda: tuple(
+            PluginSpec(name=n) for n in ("ppo", "kmeans_hover", "centroid", "greedy", "random")
+        )
+    )
+
+
+class StudySpec(Strict):
+    """One study of the run (a figure): its type and parameters (checked by the study)."""
+
+    type: str
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class Scenario(Strict):
+    """A whole validated scenario. Frozen: derive variants with :func:`with_overrides`."""
+
+    name: str = "scenario"
+    description: str = ""
+    seed: int = 0
+    device: str = Field("cpu", description="'cpu', 'cuda', 'cuda:N' or 'auto'")
+    dtype: Literal["float32", "float64"] = "float32"
+    world: WorldConfig = Field(default_factory=WorldConfig)
+    city: PluginSpec = _spec("itu_p1410")
+    users: UsersConfig = Field(default_factory=UsersConfig)
+    uav: UavConfig = Field(default_factory=UavConfig)
+    channel: ChannelConfig = Field(default_factory=ChannelConfig)
+    allocation: AllocationConfig = Field(default_factory=AllocationConfig)
+    reward: PluginSpec = _spec("paper")
+    train: TrainConfig = Field(default_factory=TrainConfig)
+    evaluation: EvalConfig = Field(default_factory=EvalConfig)
+    studies: dict[str, StudySpec] = Field(default_factory=dict)
+
+    @field_validator("device")
+    @classmethod
+    def _device_form(cls, v: str) -> str:
+        if v in ("cpu", "cuda", "auto") or (v.startswith("cuda:") and v[5:].isdigit()):
+            return v
+        raise ValueError(f"device must be 'cpu', 'cuda', 'cuda:N' or 'auto', got {v!r}")
+
+    def plugin_specs(self) -> list[tuple[str, str, PluginSpec]]:
+        """Every plugin named in the scenario: (location, kind, spec)."""
+        specs = [
+            ("city", "city", self.city),
+            ("users.mobility", "mobility", self.users.mobility),
+            ("uav.association", "association", self.uav.association),
+            ("channel.los", "los", self.channel.los),
+            ("channel.model", "channel", self.channel.model),
+            ("allocation.allocator", "allocator", self.allocation.allocator),
+            ("reward", "reward", self.reward),
+        ]
+        specs += [
+            (f"evaluation.planners[{i}]", "planner", p) for i, p in enumerate(self.evaluation.planners)
+        ]
+        return specs
+
+    def params_of(self, spec: PluginSpec, kind: str) -> BaseModel:
+        """The validated ``Params`` instance of ``spec`` (a plugin of ``kind``)."""
+        cls = registry(kind).get(spec.name)
+        return cls.Params.model_validate(spec.params)
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.model_dump(mode="json")
+
+    def config_hash(self, *sections: str) -> str:
+        """A short stable hash of the whole config (or of the named top-level sections)."""
+        data = self.to_dict()
+        if sections:
+            data = {k: data[k] for k in sections}
+        blob = json.dumps(data, sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+
+# ----------------------------------------------------------------------------------------
+# Errors that name the key and the allowed values
+# ----------------------------------------------------------------------------------------
+def _model_at(model: type[BaseModel], loc: tuple[Any, ...]) -> type[BaseModel] | None:
+    """The nested model class found by walking ``loc`` from ``model`` (None if not a model)."""
+    current: Any = model
+    for part in loc:
+        if not (isinstance(current, type) and issubclass(current, BaseModel)):
+            return None
+        if isinstance(part, int):
+            continue
+        field = current.model_fields.get(part)
+        if field is None:
+            return None
+        ann = field.annotation
+        # unwrap Optional / tuple[...] / dict[str, X]
+        args = getattr(ann, "__args__", None)
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            current = ann
+        elif args:
+            inner = [a for a in args if isinstance(a, type) and issubclass(a, BaseModel)]
+            current = inner[0] if inner else ann
+        else:
+            current = ann
+    return current if isinstance(current, type) and issubclass(current, BaseModel) else None
+
+
+def _format_errors(exc: ValidationError, model: type[BaseModel], prefix: str = "") -> list[str]:
+    lines = []
+    for err in exc.errors():
+        loc = tuple(err["loc"])
+        path = ".".join(str(p) if not isinstance(p, int) else f"[{p}]" for p in loc)
+        path = (prefix + "." + path if prefix else path).replace(".[", "[")
+        if err["type"] == "extra_forbidden":
+            parent = _model_at(model, loc[:-1])
+            known = ", ".join(sorted(parent.model_fields)) if parent else "?"
+            lines.append(f"{path}: unknown key {loc[-1]!r}; known keys: {known}")
+        else:
+            got = err.get("input")
+            got_s = "" if isinstance(got, dict) else f" (got {got!r})"
+            lines.append(f"{path}: {err['msg']}{got_s}")
+    return lines
+
+
+def _check_plugins(scenario: Scenario) -> list[str]:
+    lines = []
+    for loc, kind, spec in scenario.plugin_specs():
+        try:
+            cls = registry(kind).get(spec.name)
+        except RegistryError as exc:
+            lines.append(f"{loc}.name: {exc}")
+            continue
+        try:
+            params = cls.Params.model_validate(spec.params)
+        except ValidationError as exc:
+            lines += _format_errors(exc, cls.Params, prefix=f"{loc}.params")
+            continue
+        check = getattr(cls, "check_scenario", None)
+        if check is not None:
+            try:
+                check(params, scenario)
+            except ValueError as exc:
+                lines.append(f"{loc}.params: {exc}")
+    return lines
+
+
+def _check_studies(scenario: Scenario) -> list[str]:
+    if not scenario.studies:
+        return []
+    try:
+        from aeronet.experiments.studies import validate_study
+    except ImportError:  # experiments not installed in a minimal build
+        return []
+    lines = []
+    for name, study in scenario.studies.items():
+        try:
+            validate_study(study, scenario)
+        except ValidationError as exc:
+            lines += _format_errors(exc, BaseModel, prefix=f"studies.{name}.params")
+        except (ValueError, RegistryError) as exc:
+            lines.append(f"studies.{name}: {exc}")
+    return lines
+
+
+def validate_scenario(data: Mapping[str, Any], source: str = "scenario") -> Scenario:
+    """Validate a raw mapping into a :class:`Scenario`, or raise one :class:`ConfigError`."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{source}: the top level must be a mapping, got {type(data).__name__}")
+    try:
+        scenario = Scenario.model_validate(dict(data))
+    except ValidationError as exc:
+        raise ConfigError(f"{source}: " + "\n  ".join(_format_errors(exc, Scenario))) from None
+    lines = _check_plugins(scenario) + _check_studies(scenario)
+    if lines:
+        raise ConfigError(f"{source}: " + "\n  ".join(lines))
+    return scenario
+
+
+# ----------------------------------------------------------------------------------------
+# Overrides and loading
+# ----------------------------------------------------------------------------------------
+def apply_override(data: dict[str, Any], assignment: str) -> None:
+    """Apply ``"a.b.c=value"`` to the raw mapping (value parsed as YAML) in place."""
+    if "=" not in assignment:
+        raise ConfigError(f"override {assignment!r}: expected KEY=VALUE, e.g. uav.altitude_m=150")
+    key, _, raw = assignment.partition("=")
+    key = key.strip()
+    parts = key.split(".")
+    if not key or any(not p for p in parts):
+        raise ConfigError(f"override {assignment!r}: empty key")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"override {assignment!r}: value is not valid YAML ({exc})") from None
+    node: Any = data
+    for i, part in enumerate(parts[:-1]):
+        nxt = node.get(part) if isinstance(node, dict) else None
+        if nxt is None:
+            nxt = {}
+            node[part] = nxt
+        if not isinstance(nxt, dict):
+            raise ConfigError(f"override {assignment!r}: {'.'.join(parts[: i + 1])} is not a section")
+        node = nxt
+    node[parts[-1]] = value
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"scenario file not found: {p}")
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{p}: not valid YAML: {exc}") from None
+    return data if data is not None else {}
+
+
+def load_scenario(
+    source: str | Path | Mapping[str, Any] | Scenario, overrides: Iterable[str] = ()
+) -> Scenario:
+    """Load a scenario from a YAML path, a mapping or a Scenario, then apply ``overrides``."""
+    overrides = list(overrides)
+    if isinstance(source, Scenario):
+        if not overrides:
+            return source
+        data, name = source.to_dict(), source.name
+    elif isinstance(source, Mapping):
+        data, name = copy.deepcopy(dict(source)), "scenario"
+    else:
+        data, name = read_yaml(source), str(source)
+        base_dir = Path(source).parent
+        # Relative file paths inside the scenario (e.g. a GeoJSON city) are relative to it.
+        city = data.get("city")
+        if isinstance(city, dict) and isinstance(city.get("params"), dict):
+            path = city["params"].get("path")
+            if isinstance(path, str) and not Path(path).is_absolute():
+                city["params"]["path"] = str((base_dir / path).resolve())
+    for assignment in overrides:
+        apply_override(data, assignment)
+    return validate_scenario(data, source=name)
+
+
+def with_overrides(scenario: Scenario, overrides: Iterable[str]) -> Scenario:
+    """A new validated scenario: ``scenario`` with ``"key=value"`` overrides applied."""
+    return load_scenario(scenario, overrides)

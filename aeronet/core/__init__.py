@@ -1,0 +1,1 @@
+"""The batched tensor core: state, counter-based RNG, simulator."""

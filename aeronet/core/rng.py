@@ -1,0 +1,132 @@
+"""A counter-based random number generator, batched over environments.
+
+Every value is a pure function of (environment key, slot counter, stream name, element index),
+hashed with SplitMix64. Consequences the simulator relies on:
+
+- environment i's draws do not depend on how many other environments share the batch, nor on
+  which code paths the others took (no shared stream is consumed);
+- a masked reset re-keys only the masked environments;
+- the same seed gives the same values bit for bit on CPU (and the same integers on any device).
+
+Streams are named (``"mobility.rp_step"``) so that plugins never collide; the name is hashed
+once to a 63-bit integer. A stream may be drawn several times in one slot only with distinct
+``index`` arguments (e.g. the retry number).
+"""
+
+from __future__ import annotations
+
+import zlib
+from functools import lru_cache
+
+import torch
+
+_MASK64 = (1 << 64) - 1
+
+
+def _s64(value: int) -> int:
+    """An unsigned 64-bit constant as the signed int64 torch stores."""
+    value &= _MASK64
+    return value - (1 << 64) if value >= (1 << 63) else value
+
+
+_GOLDEN = _s64(0x9E3779B97F4A7C15)
+_M1 = _s64(0xBF58476D1CE4E5B9)
+_M2 = _s64(0x94D049BB133111EB)
+
+
+def _shr(x: torch.Tensor, s: int) -> torch.Tensor:
+    """Logical right shift of int64 (torch's >> is arithmetic)."""
+    return (x >> s) & ((1 << (64 - s)) - 1)
+
+
+def splitmix64(x: torch.Tensor) -> torch.Tensor:
+    """SplitMix64 finaliser on an int64 tensor (wrapping arithmetic)."""
+    z = x + _GOLDEN
+    z = (z ^ _shr(z, 30)) * _M1
+    z = (z ^ _shr(z, 27)) * _M2
+    return z ^ _shr(z, 31)
+
+
+def mix_int(*values: int) -> int:
+    """Hash Python integers to one int64 with the same SplitMix64 (host side)."""
+    acc = 0
+    for v in values:
+        acc = int(splitmix64(torch.tensor([_s64(acc ^ _s64(v))], dtype=torch.int64))[0])
+    return acc
+
+
+@lru_cache(maxsize=4096)
+def stream_id(name: str) -> int:
+    """A stable 63-bit id for a stream name (crc32 of two halves, not Python's salted hash)."""
+    raw = name.encode()
+    return ((zlib.crc32(raw) << 31) ^ zlib.crc32(raw[::-1] + b"#")) & ((1 << 62) - 1)
+
+
+class BatchedRNG:
+    """Per-environment keys and slot counters; draws are stateless hashes of them.
+
+    Attributes:
+        key: ``(E,)`` int64, one key per environment (set by :meth:`reseed`).
+        counter: ``(E,)`` int64, slots since that environment's last reseed.
+    """
+
+    def __init__(self, num_envs: int, device: torch.device | str = "cpu") -> None:
+        self.device = torch.device(device)
+        self.key = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
+        self.counter = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
+
+    @property
+    def num_envs(self) -> int:
+        return self.key.shape[0]
+
+    def reseed(self, episode_seed: torch.Tensor, mask: torch.Tensor | None = None) -> None:
+        """Re-key the environments in ``mask`` (all if None) from ``episode_seed`` ``(E,)`` int64."""
+        new_key = splitmix64(episode_seed.to(self.device, torch.int64) ^ _s64(0xA5A5F00D))
+        if mask is None:
+            self.key.copy_(new_key)
+            self.counter.zero_()
+        else:
+            self.key.copy_(torch.where(mask, new_key, self.key))
+            self.counter.copy_(torch.where(mask, torch.zeros_like(self.counter), self.counter))
+
+    def advance(self) -> None:
+        """Move every environment to its next slot."""
+        self.counter.add_(1)
+
+    def bits(self, stream: str, shape: tuple[int, ...], index: int = 0) -> torch.Tensor:
+        """Raw int64 hashes ``(E, *shape)`` for ``stream`` at the current slot."""
+        sid = stream_id(stream) ^ (index * 0x1000193)
+        base = splitmix64(self.key ^ splitmix64(self.counter * 0x100000001B3 + sid))  # (E,)
+        n = 1
+        for s in shape:
+            n *= s
+        elem = torch.arange(n, dtype=torch.int64, device=self.device) * _GOLDEN
+        out = splitmix64(base[:, None] + elem[None, :])
+        return out.reshape((self.num_envs, *shape))
+
+    def uniform(
+        self,
+        stream: str,
+        shape: tuple[int, ...],
+        dtype: torch.dtype = torch.float32,
+        index: int = 0,
+    ) -> torch.Tensor:
+        """Uniform draws in the open interval (0, 1), shape ``(E, *shape)``."""
+        h = self.bits(stream, shape, index)
+        if dtype == torch.float64:
+            mant = _shr(h, 11).to(torch.float64)
+            return (mant + 0.5) * (2.0**-53)
+        mant = _shr(h, 40).to(torch.float32)
+        return ((mant + 0.5) * (2.0**-24)).to(dtype)
+
+    def normal(
+        self,
+        stream: str,
+        shape: tuple[int, ...],
+        dtype: torch.dtype = torch.float32,
+        index: int = 0,
+    ) -> torch.Tensor:
+        """Standard normal draws ``(E, *shape)`` (Box-Muller on two uniform streams)."""
+        u1 = self.uniform(stream + "#bm1", shape, dtype, index)
+        u2 = self.uniform(stream + "#bm2", shape, dtype, index)
+        return torch.sqrt(-2.0 * torch.log(u1)) * torch.cos(2.0 * torch.pi * u2)
