@@ -1,0 +1,394 @@
+"""The batched simulator: E worlds stepped together with broadcast torch operations.
+
+One slot (``dt_s``) of every environment, in order:
+
+1. the UAV displacement is mapped onto the ``v_max * dt`` disc, then moved by the shared
+   motion rule (boundary reflection, rejection of moves into buildings at least as tall as H,
+   retries with a new direction and a shorter step) and the UAV separation rule;
+2. the users move (the mobility plugin: groups, individuals, join/leave);
+3. the radio: LoS (LoS plugin), path loss and fading (channel plugin), user association,
+   then problem P2 (allocator plugin) for each UAV's cell;
+4. the reward (reward plugin) and the episode flags.
+
+The PettingZoo env (E = 1) and the rsl-rl adapter (E x U policy rows) are thin views of this
+class. All randomness comes from one counter-based :class:`BatchedRNG`, so environment i's
+trajectory is a pure function of its episode seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from aeronet.city.geometry import CityGeometry
+from aeronet.config import PluginSpec, Scenario, load_scenario
+from aeronet.core.kmeans import kmeans
+from aeronet.core.rng import BatchedRNG, _s64, splitmix64
+from aeronet.core.state import SlotRecord
+from aeronet.errors import DeviceError
+from aeronet.interfaces import (
+    Allocation,
+    BuildContext,
+    Budget,
+    MobilityState,
+    SlotOutcome,
+    UserLayout,
+    WorldSpec,
+)
+from aeronet.mobility.motion import move
+from aeronet.registry import registry
+
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+def resolve_device(name: str) -> torch.device:
+    """``'cpu' | 'cuda' | 'cuda:N' | 'auto'`` -> a device that exists here, or DeviceError."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise DeviceError(
+                f"device {name!r} requested but CUDA is not available on this machine "
+                f"(torch {torch.__version__}); use device: cpu or device: auto"
+            )
+        index = int(name.split(":")[1]) if ":" in name else 0
+        if index >= torch.cuda.device_count():
+            raise DeviceError(
+                f"device {name!r} requested but only {torch.cuda.device_count()} GPU(s) exist"
+            )
+    return torch.device(name)
+
+
+def build_plugin(kind: str, spec: PluginSpec, ctx: BuildContext) -> Any:
+    """Instantiate the plugin ``spec`` of ``kind`` with validated params."""
+    cls = registry(kind).get(spec.name)
+    return cls(cls.Params.model_validate(spec.params), ctx)
+
+
+def build_city(scenario: Scenario, device: torch.device, dtype: torch.dtype) -> CityGeometry:
+    world = world_spec(scenario, device, dtype)
+    source = build_plugin("city", scenario.city, BuildContext(world=world, scenario=scenario))
+    return CityGeometry.from_buildings(source.buildings(world.area_m), device=device, dtype=dtype)
+
+
+def world_spec(scenario: Scenario, device: torch.device, dtype: torch.dtype) -> WorldSpec:
+    u = scenario.users
+    return WorldSpec(
+        area_m=tuple(scenario.world.area_m),
+        dt_s=scenario.world.dt_s,
+        horizon_slots=scenario.world.horizon_slots,
+        altitude_m=scenario.uav.altitude_m,
+        num_uavs=scenario.uav.count,
+        layout=UserLayout(u.num_groups, u.group_size, u.num_individuals),
+        device=device,
+        dtype=dtype,
+    )
+
+
+def clip_to_disc(displacement_m: torch.Tensor, radius_m: float) -> torch.Tensor:
+    """Scale each ``(..., 2)`` vector down to length ``<= radius_m`` (direction kept)."""
+    norm = displacement_m.norm(dim=-1, keepdim=True)
+    scale = torch.where(norm > radius_m, radius_m / norm.clamp(min=1e-12), torch.ones_like(norm))
+    return displacement_m * scale
+
+
+@dataclass
+class Radio:
+    """The radio outcome of a set of UAV positions. Shapes ``(E, U, K)`` unless stated."""
+
+    los: torch.Tensor
+    pathloss_gain: torch.Tensor
+    fading_power: torch.Tensor
+    serving_uav: torch.Tensor  # (E, K)
+    served: torch.Tensor  # bool
+    allocation: Allocation  # fields (E, U, K); feasible (E, U)
+
+
+@dataclass
+class StepResult:
+    """``reward (E,U)``, ``terminated (E,)`` and ``truncated (E,)`` of one slot."""
+
+    reward: torch.Tensor
+    terminated: torch.Tensor
+    truncated: torch.Tensor
+
+
+class Simulator:
+    """E batched worlds of one scenario.
+
+    Attributes:
+        uav_xy_m: ``(E, U, 2)`` UAV positions (altitude ``scenario.uav.altitude_m``).
+        mob: the users' :class:`MobilityState` (``user_xy_m (E,K,2)``, ``user_group (E,K)``, ...).
+        slot: ``(E,)`` int64 slots elapsed in the current episode.
+        episode_seed: ``(E,)`` int64 seed of each environment's current episode.
+        record: :class:`SlotRecord` of the last slot.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        num_envs: int = 1,
+        device: str | torch.device | None = None,
+        seed: int | None = None,
+    ) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.scenario = scenario
+        self.num_envs = num_envs
+        self.device = resolve_device(str(device) if device is not None else scenario.device)
+        self.dtype = _DTYPES[scenario.dtype]
+        self.seed = scenario.seed if seed is None else seed
+        self.world = world_spec(scenario, self.device, self.dtype)
+        self.city = build_city(scenario, self.device, self.dtype)
+        ctx = BuildContext(world=self.world, city=self.city, scenario=scenario)
+        self.ctx = ctx
+        self.mobility = build_plugin("mobility", scenario.users.mobility, ctx)
+        self.los_model = build_plugin("los", scenario.channel.los, ctx)
+        self.channel = build_plugin("channel", scenario.channel.model, ctx)
+        self.association = build_plugin("association", scenario.uav.association, ctx)
+        self.allocator = build_plugin("allocator", scenario.allocation.allocator, ctx)
+        self.reward_model = build_plugin("reward", scenario.reward, ctx)
+        a = scenario.allocation
+        self.budget = Budget(a.bandwidth_max_hz, a.power_max_w, a.rate_min_bps, a.fronthaul_bps)
+        self.noise_psd_w_per_hz = scenario.channel.noise_psd_w_per_hz
+        self.rng = BatchedRNG(num_envs, self.device)
+        self.env_ids = torch.arange(num_envs, dtype=torch.int64, device=self.device)
+        self.episode_count = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
+        self.episode_seed = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
+        self.slot = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
+        self.uav_xy_m = torch.zeros((num_envs, self.num_uavs, 2), dtype=self.dtype, device=self.device)
+        self.record = SlotRecord.zeros(num_envs, self.num_uavs, self.num_users, self.device, self.dtype)
+        self.mob: MobilityState = self.mobility.reset(num_envs, self.rng)
+        self.mob = MobilityState(
+            self.mob.user_xy_m.clone(),
+            self.mob.user_group.clone(),
+            self.mob.rp_xy_m.clone(),
+            {k: v.clone() for k, v in self.mob.extra.items()},
+        )
+        self.reset()
+
+    @classmethod
+    def from_scenario(
+        cls,
+        scenario: Scenario | str | Path | dict,
+        num_envs: int = 1,
+        overrides: tuple[str, ...] | list[str] = (),
+        **kwargs: Any,
+    ) -> Simulator:
+        return cls(load_scenario(scenario, overrides), num_envs=num_envs, **kwargs)
+
+    # -- sizes -----------------------------------------------------------------------------
+    @property
+    def num_uavs(self) -> int:
+        return self.scenario.uav.count
+
+    @property
+    def num_users(self) -> int:
+        return self.scenario.users.num_users
+
+    @property
+    def horizon(self) -> int:
+        return self.scenario.world.horizon_slots
+
+    @property
+    def step_max_m(self) -> float:
+        return self.scenario.uav.speed_max_mps * self.scenario.world.dt_s
+
+    @property
+    def area_m(self) -> tuple[float, float]:
+        return self.world.area_m
+
+    # -- episode control -------------------------------------------------------------------
+    def derive_seeds(self) -> torch.Tensor:
+        """Training episode seeds ``(E,)``: a hash of (simulator seed, env id, episode count)."""
+        base = splitmix64(self.env_ids ^ _s64(self.seed * 0x9E3779B1 + 0x5EED))
+        return splitmix64(base + self.episode_count * 0x632BE59BD9B4E019)
+
+    def reset(self, mask: torch.Tensor | None = None, seeds: torch.Tensor | None = None) -> None:
+        """Start new episodes in the environments of ``mask (E,)`` (all if None).
+
+        ``seeds (E,)`` int64 fixes the episode seeds (evaluation); by default they are derived
+        from the simulator seed, the environment id and its episode count (training).
+        """
+        if mask is None:
+            mask = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+        if seeds is None:
+            seeds = self.derive_seeds()
+        seeds = torch.as_tensor(seeds, dtype=torch.int64, device=self.device)
+        self.episode_seed.copy_(torch.where(mask, seeds, self.episode_seed))
+        self.episode_count.add_(mask.to(torch.int64))
+        self.rng.reseed(seeds, mask)
+        fresh = self.mobility.reset(self.num_envs, self.rng)
+        self._assign_mobility(fresh, mask)
+        start = self._initial_uav_xy(self.mob.user_xy_m)
+        self.uav_xy_m.copy_(torch.where(mask[:, None, None], start, self.uav_xy_m))
+        self.slot.copy_(torch.where(mask, torch.zeros_like(self.slot), self.slot))
+        self.record.assign(
+            SlotRecord.zeros(self.num_envs, self.num_uavs, self.num_users, self.device, self.dtype),
+            mask,
+        )
+        self.rng.counter.add_(mask.to(torch.int64))  # slot 1 draws from counter 1
+
+    def _assign_mobility(self, new: MobilityState, mask: torch.Tensor) -> None:
+        merged = self.mob.where(mask, new)
+        self.mob.user_xy_m.copy_(merged.user_xy_m)
+        self.mob.user_group.copy_(merged.user_group)
+        self.mob.rp_xy_m.copy_(merged.rp_xy_m)
+        for k, v in merged.extra.items():
+            self.mob.extra[k].copy_(v)
+
+    def _initial_uav_xy(self, user_xy_m: torch.Tensor) -> torch.Tensor:
+        init = self.scenario.uav.init
+        if init == "kmeans":
+            return kmeans(user_xy_m, self.num_uavs)
+        if init == "center":
+            c = torch.tensor(self.area_m, dtype=self.dtype, device=self.device) / 2
+            return c.expand(self.num_envs, self.num_uavs, 2).clone()
+        u = self.rng.uniform("uav.init", (self.num_uavs, 2), self.dtype)
+        return u * torch.tensor(self.area_m, dtype=self.dtype, device=self.device)
+
+    # -- one slot --------------------------------------------------------------------------
+    def step(self, displacement_m: torch.Tensor) -> StepResult:
+        """Advance every environment one slot. ``displacement_m (E,U,2)`` metres (clipped)."""
+        wanted = clip_to_disc(displacement_m.to(self.device, self.dtype), self.step_max_m)
+        old = self.uav_xy_m.clone()
+        new, _ = move(
+            old,
+            wanted,
+            self.area_m,
+            self.city,
+            self.rng,
+            stream="uav.move",
+            min_height_m=self.scenario.uav.altitude_m,
+        )
+        new = self._enforce_separation(old, new)
+        self.uav_xy_m.copy_(new)
+        self._assign_mobility(self.mobility.step(self.mob, self.rng), torch.ones_like(self.slot, dtype=torch.bool))
+        radio = self.radio(self.uav_xy_m, self.mob.user_xy_m, self.rng)
+        outcome = self.outcome(radio, new - old)
+        reward = self.reward_model(outcome)
+        self._record(radio, reward, new - old)
+        self.slot.add_(1)
+        terminated = self.reward_model.terminates(outcome)
+        truncated = (self.slot >= self.horizon) & ~terminated
+        self.rng.advance()
+        return StepResult(reward=reward, terminated=terminated, truncated=truncated)
+
+    def _enforce_separation(self, old: torch.Tensor, new: torch.Tensor) -> torch.Tensor:
+        """Revert moves that bring two UAVs closer than ``min_separation_m`` (and closer than
+        they were): a fixed number (U) of passes, each reverting every UAV of a violating pair."""
+        sep = self.scenario.uav.min_separation_m
+        if self.num_uavs == 1 or sep <= 0:
+            return new
+        eye = torch.eye(self.num_uavs, dtype=torch.bool, device=self.device)
+        d_old = torch.cdist(old, old)
+        for _ in range(self.num_uavs):
+            d_new = torch.cdist(new, new)
+            bad = (d_new < sep) & (d_new < d_old - 1e-9) & ~eye
+            revert = bad.any(-1, keepdim=True)  # (E,U,1)
+            new = torch.where(revert, old, new)
+        return new
+
+    def radio(
+        self,
+        uav_xy_m: torch.Tensor,
+        user_xy_m: torch.Tensor,
+        rng: BatchedRNG,
+        mean_fading: bool = False,
+    ) -> Radio:
+        """LoS, gains, association and allocation for UAVs ``(E,U,2)`` and users ``(E,K,2)``.
+
+        With ``csi: mean`` (or ``mean_fading=True``, the planners' look-ahead) the allocator and
+        the rates use ``E|g|^2 = 1``; otherwise the instantaneous ``|g_k|^2``.
+        """
+        e, u, k = uav_xy_m.shape[0], uav_xy_m.shape[1], user_xy_m.shape[1]
+        uav_xyz = torch.cat([uav_xy_m, torch.full_like(uav_xy_m[..., :1], self.scenario.uav.altitude_m)], -1)
+        user_xyz = torch.cat(
+            [user_xy_m, torch.full_like(user_xy_m[..., :1], self.scenario.users.height_m)], -1
+        )
+        los = self.los_model.los(uav_xyz, user_xyz, rng)
+        sample = self.channel.sample(uav_xyz, user_xyz, los, rng)
+        serving = self.association.associate(sample.pathloss_gain, uav_xy_m, user_xy_m)
+        served = torch.nn.functional.one_hot(serving, u).permute(0, 2, 1).bool()  # (E,U,K)
+        fading = sample.fading_power
+        if mean_fading or self.scenario.channel.csi == "mean":
+            fading = torch.ones_like(fading)
+        gain = sample.pathloss_gain * fading / self.noise_psd_w_per_hz
+        alloc = self.allocator.allocate(gain.reshape(e * u, k), served.reshape(e * u, k), self.budget)
+        shaped = Allocation(
+            bandwidth_hz=alloc.bandwidth_hz.reshape(e, u, k).to(self.dtype),
+            power_w=alloc.power_w.reshape(e, u, k).to(self.dtype),
+            slack_bps=alloc.slack_bps.reshape(e, u, k).to(self.dtype),
+            rate_bps=alloc.rate_bps.reshape(e, u, k).to(self.dtype),
+            feasible=alloc.feasible.reshape(e, u),
+        )
+        return Radio(los, sample.pathloss_gain, sample.fading_power, serving, served, shaped)
+
+    def outcome(self, radio: Radio, displacement_m: torch.Tensor) -> SlotOutcome:
+        a = radio.allocation
+        return SlotOutcome(
+            rate_bps=a.rate_bps,
+            slack_bps=a.slack_bps,
+            served=radio.served,
+            feasible=a.feasible,
+            displacement_m=displacement_m,
+            budget=self.budget,
+        )
+
+    def _record(self, radio: Radio, reward: torch.Tensor, displacement_m: torch.Tensor) -> None:
+        a, served = radio.allocation, radio.served.to(self.dtype)
+
+        def per_user(x: torch.Tensor) -> torch.Tensor:
+            return (x * served).sum(1)
+
+        r = self.record
+        r.los.copy_(radio.los)
+        r.pathloss_gain.copy_(radio.pathloss_gain)
+        r.fading_power.copy_(radio.fading_power)
+        r.serving_uav.copy_(radio.serving_uav)
+        r.bandwidth_hz.copy_(per_user(a.bandwidth_hz))
+        r.power_w.copy_(per_user(a.power_w))
+        r.slack_bps.copy_(per_user(a.slack_bps))
+        r.rate_bps.copy_(per_user(a.rate_bps))
+        r.feasible.copy_(a.feasible)
+        r.reward.copy_(reward)
+        r.displacement_m.copy_(displacement_m)
+
+    # -- views -----------------------------------------------------------------------------
+    def observations(self) -> torch.Tensor:
+        """Eq. (13), normalised by the area: ``(E, U, 2U + 2K)`` per UAV.
+
+        Row u holds UAV u's position, then the other UAVs' (in index order), then every
+        user's, each coordinate divided by the area side so it lies in [0, 1].
+        """
+        scale = torch.tensor(self.area_m, dtype=self.dtype, device=self.device)
+        uav = self.uav_xy_m / scale  # (E,U,2)
+        users = (self.mob.user_xy_m / scale).reshape(self.num_envs, 1, -1)
+        u = self.num_uavs
+        if u == 1:
+            return torch.cat([uav, users], -1)
+        # Others of UAV i in index order: row i of the (U, U-1) table below.
+        idx = torch.tensor([[j for j in range(u) if j != i] for i in range(u)], device=self.device)
+        others = uav[:, idx].reshape(self.num_envs, u, -1)
+        return torch.cat([uav, others, users.expand(-1, u, -1)], -1)
+
+    @property
+    def obs_dim(self) -> int:
+        return 2 * self.num_uavs + 2 * self.num_users
+
+    def metrics(self) -> dict[str, torch.Tensor]:
+        """Per-environment metrics of the last slot, ``(E,)`` each."""
+        rate = self.record.rate_bps
+        total = rate.sum(-1)
+        jain = total**2 / (self.num_users * (rate**2).sum(-1)).clamp(min=1e-30)
+        qos = (rate >= self.budget.rate_min_bps * (1 - 1e-4)).to(self.dtype).mean(-1)
+        return {
+            "sum_rate_bps": total,
+            "jain": jain,
+            "qos_satisfaction": qos,
+            "infeasible": (~self.record.feasible.all(-1)).to(self.dtype),
+            "reward": self.record.reward.mean(-1),
+        }

@@ -1,0 +1,1 @@
+"""Views of the batched simulator: PettingZoo ParallelEnv, rsl-rl VecEnv, and the reward."""

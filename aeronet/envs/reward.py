@@ -1,0 +1,68 @@
+"""The paper's per-slot reward, eq. (14), as a plugin.
+
+    r[n] = sum_k log(eps + R_k) - lambda sum_k [R_min - R_k]^+
+           - eta [sum_k R_k - C_f]^+ - mu ||a||^2
+
+with rates in Mbps and the displacement in metres. The paper writes the QoS penalty as
+``[R_min + s_k - R_k]^+``; ``penalty_form: literal`` keeps that form. In a multi-UAV scenario
+each UAV's reward sums over the users it serves.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from pydantic import Field
+
+from aeronet.interfaces import BuildContext, PluginParams, SlotOutcome
+
+
+class PaperReward:
+    """Eq. (14): proportional-fair log term minus QoS, fronthaul and action penalties."""
+
+    class Params(PluginParams):
+        epsilon_mbps: float = Field(0.01, gt=0, description="eps inside the log [Mbps]")
+        qos_weight: float = Field(1.0, ge=0, description="lambda, per Mbps of QoS shortfall")
+        fronthaul_weight: float = Field(1.0, ge=0, description="eta, per Mbps above C_f")
+        action_weight: float = Field(1e-3, ge=0, description="mu, per m^2 of displacement")
+        penalty_form: Literal["shortfall", "literal"] = Field(
+            "shortfall", description="[R_min - R]^+ (default) or the paper's [R_min + s - R]^+"
+        )
+        scale: float = Field(
+            1.0, gt=0, description="multiplies the whole reward (PPO is happier near unit scale)"
+        )
+        terminate_on_infeasible: bool = Field(
+            False, description="end the episode on an infeasible slot (the paper's rule)"
+        )
+        infeasible_penalty: float = Field(
+            100.0, ge=0, description="finite stand-in for the paper's -inf, before scaling"
+        )
+
+    def __init__(self, params: Params | None = None, ctx: BuildContext | None = None) -> None:
+        self.params = params or self.Params()
+
+    def __call__(self, outcome: SlotOutcome) -> torch.Tensor:
+        """``(E, U)`` reward of each UAV; finite for any finite input."""
+        p = self.params
+        served = outcome.served.to(outcome.rate_bps.dtype)  # (E,U,K)
+        rate = outcome.rate_bps * 1e-6 * served
+        r_min = outcome.budget.rate_min_bps * 1e-6
+        target = torch.full_like(rate, r_min)
+        if p.penalty_form == "literal":
+            target = target + outcome.slack_bps * 1e-6
+        log_term = (torch.log(p.epsilon_mbps + rate) * served).sum(-1)
+        shortfall = ((target - rate).clamp(min=0) * served).sum(-1)
+        excess = (rate.sum(-1) - outcome.budget.fronthaul_bps * 1e-6).clamp(min=0)
+        action = (outcome.displacement_m**2).sum(-1)
+        reward = log_term - p.qos_weight * shortfall - p.fronthaul_weight * excess
+        reward = reward - p.action_weight * action
+        if p.terminate_on_infeasible:
+            reward = reward - p.infeasible_penalty * (~outcome.feasible).to(reward.dtype)
+        return p.scale * reward
+
+    def terminates(self, outcome: SlotOutcome) -> torch.Tensor:
+        """``(E,)`` bool: the episode ends on this slot (only with terminate_on_infeasible)."""
+        if not self.params.terminate_on_infeasible:
+            return torch.zeros(outcome.feasible.shape[0], dtype=torch.bool, device=outcome.feasible.device)
+        return ~outcome.feasible.all(-1)

@@ -1,0 +1,105 @@
+"""rsl-rl ``VecEnv`` adapter: E simulated worlds x U UAVs flattened to E*U policy rows.
+
+Row ``e * U + u`` is UAV u of environment e (parameter sharing across UAVs). Every row's
+observation is its UAV's view (eq. 13), its reward that UAV's reward; the done flags repeat
+the environment's. Finished environments are reset inside :meth:`step`, as rsl-rl expects,
+and ``extras["time_outs"]`` marks horizon ends so PPO bootstraps them.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import torch
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from aeronet.core.simulator import Simulator
+from aeronet.envs.actions import action_to_displacement
+
+
+class EpisodeTracker:
+    """Running per-environment episode sums; finished episodes go into a bounded history."""
+
+    KEYS = ("reward", "sum_rate_bps", "jain", "qos_satisfaction", "infeasible")
+
+    def __init__(self, num_envs: int, device: torch.device, history: int = 200) -> None:
+        self.sums = {k: torch.zeros(num_envs, dtype=torch.float64, device=device) for k in self.KEYS}
+        self.length = torch.zeros(num_envs, dtype=torch.float64, device=device)
+        self.finished: deque[dict[str, float]] = deque(maxlen=history)
+
+    def add(self, values: dict[str, torch.Tensor], done: torch.Tensor) -> dict[str, float]:
+        """Accumulate one slot ``(E,)`` per key; return the means of episodes ending now."""
+        for k in self.KEYS:
+            self.sums[k].add_(values[k].to(torch.float64))
+        self.length.add_(1.0)
+        out: dict[str, float] = {}
+        if bool(done.any()):
+            n = self.length[done]
+            ended = {
+                "return": self.sums["reward"][done],
+                **{f"mean_{k}": self.sums[k][done] / n for k in self.KEYS},
+                "length": n,
+            }
+            for i in range(int(done.sum())):
+                self.finished.append({k: float(v[i]) for k, v in ended.items()})
+            out = {k: float(v.mean()) for k, v in ended.items()}
+            for k in self.KEYS:
+                self.sums[k].masked_fill_(done, 0.0)
+            self.length.masked_fill_(done, 0.0)
+        return out
+
+    def recent_mean(self, key: str = "return") -> float:
+        if not self.finished:
+            return float("nan")
+        return sum(ep[key] for ep in self.finished) / len(self.finished)
+
+
+class AeroNetVecEnv(VecEnv):
+    """An rsl-rl ``VecEnv`` over one :class:`Simulator`."""
+
+    def __init__(self, sim: Simulator, cfg: dict[str, Any] | None = None) -> None:
+        self.sim = sim
+        self.num_uavs = sim.num_uavs
+        self.num_envs = sim.num_envs * sim.num_uavs
+        self.num_actions = 2
+        self.max_episode_length = sim.horizon
+        self.device = sim.device
+        self.cfg = cfg or {"scenario": sim.scenario.name}
+        self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        self.tracker = EpisodeTracker(sim.num_envs, self.device)
+        self._obs = torch.zeros((self.num_envs, sim.obs_dim), dtype=torch.float32, device=self.device)
+        self._refresh()
+
+    def _refresh(self) -> None:
+        self._obs.copy_(self.sim.observations().reshape(self.num_envs, -1).to(torch.float32))
+        self.episode_length_buf.copy_(self.sim.slot.repeat_interleave(self.num_uavs))
+
+    def get_observations(self) -> TensorDict:
+        obs = self._obs.clone()
+        return TensorDict({"policy": obs, "critic": obs}, batch_size=[self.num_envs], device=self.device)
+
+    def reset(self) -> TensorDict:
+        self.sim.reset()
+        self._refresh()
+        return self.get_observations()
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """``actions (E*U, 2)`` raw policy outputs -> obs, rewards ``(E*U,)``, dones, extras."""
+        e, u = self.sim.num_envs, self.num_uavs
+        disp = action_to_displacement(actions.reshape(e, u, 2), self.sim.step_max_m)
+        res = self.sim.step(disp)
+        metrics = self.sim.metrics()
+        done = res.terminated | res.truncated
+        finished = self.tracker.add(metrics, done)
+        rewards = res.reward.reshape(-1).to(torch.float32)
+        time_outs = res.truncated.repeat_interleave(u)
+        dones = done.repeat_interleave(u)
+        if bool(done.any()):
+            self.sim.reset(done)
+        self._refresh()
+        extras: dict[str, Any] = {"time_outs": time_outs}
+        if finished:
+            extras["log"] = {f"/episode/{k}": v for k, v in finished.items()}
+        return self.get_observations(), rewards, dones, extras

@@ -1,0 +1,1 @@
+"""The paper's studies, evaluation, traces, figures and the run report."""

@@ -1,0 +1,206 @@
+"""PPO training with rsl-rl-lib: the one module that talks to rsl-rl.
+
+The rsl-rl configuration dict is built from the typed :class:`aeronet.config.TrainConfig`
+afresh for every runner (rsl-rl mutates the dict it is given). Training is driven one
+iteration at a time so that AeroNet owns the progress line, the training curve, atomic
+checkpoints (``checkpoint.pt``, resumable) and the TorchScript export (``policy.pt``).
+
+Multi-GPU: under ``torchrun --nproc_per_node N``, rsl-rl's own distributed mode is used (it
+reads ``WORLD_SIZE``/``RANK``/``LOCAL_RANK``); each rank simulates its own environments on
+``cuda:LOCAL_RANK`` and only rank 0 writes files.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from aeronet.config import Scenario, TrainConfig
+from aeronet.core.simulator import Simulator, resolve_device
+from aeronet.envs.vec import AeroNetVecEnv
+
+CHECKPOINT = "checkpoint.pt"
+POLICY = "policy.pt"
+CURVE = "training_curve.csv"
+
+
+def rsl_rl_config(train: TrainConfig) -> dict[str, Any]:
+    """A fresh rsl-rl ``OnPolicyRunner`` configuration for ``train``."""
+    model = {
+        "class_name": "MLPModel",
+        "hidden_dims": list(train.hidden_dims),
+        "activation": train.activation,
+        "obs_normalization": train.obs_normalization,
+    }
+    return {
+        "num_steps_per_env": train.num_steps_per_env,
+        "save_interval": train.save_interval,
+        "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+        "actor": {
+            **model,
+            "distribution_cfg": {
+                "class_name": "GaussianDistribution",
+                "init_std": train.init_noise_std,
+            },
+        },
+        "critic": dict(model),
+        "algorithm": {
+            "class_name": "PPO",
+            "num_learning_epochs": train.num_learning_epochs,
+            "num_mini_batches": train.num_mini_batches,
+            "clip_param": train.clip_param,
+            "gamma": train.gamma,
+            "lam": train.lam,
+            "value_loss_coef": train.value_loss_coef,
+            "entropy_coef": train.entropy_coef,
+            "learning_rate": train.learning_rate,
+            "max_grad_norm": train.max_grad_norm,
+            "schedule": train.schedule,
+            "desired_kl": train.desired_kl if train.desired_kl is not None else 0.01,
+        },
+    }
+
+
+@dataclass
+class TrainResult:
+    """Where training left its files, and how it went."""
+
+    out_dir: Path
+    checkpoint: Path
+    policy: Path
+    iterations: int
+    wall_s: float
+    curve: list[dict[str, float]] = field(default_factory=list)
+
+
+def _distributed() -> tuple[int, int, int]:
+    return (
+        int(os.getenv("WORLD_SIZE", "1")),
+        int(os.getenv("RANK", "0")),
+        int(os.getenv("LOCAL_RANK", "0")),
+    )
+
+
+def make_runner(sim: Simulator, train: TrainConfig, device: str | None = None) -> Any:
+    """An rsl-rl ``OnPolicyRunner`` over ``sim`` (silent: AeroNet writes its own logs)."""
+    from rsl_rl.runners import OnPolicyRunner
+
+    env = AeroNetVecEnv(sim, cfg={"scenario": sim.scenario.to_dict()})
+    torch.manual_seed(train.seed)
+    import contextlib
+    import io
+
+    # rsl-rl prints the model architectures on construction; keep the console for progress.
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner = OnPolicyRunner(env, rsl_rl_config(train), log_dir=None, device=device or str(sim.device))
+    return runner
+
+
+def _atomic_save(obj: Any, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def train_policy(
+    scenario: Scenario,
+    out_dir: str | Path,
+    iterations: int | None = None,
+    num_envs: int | None = None,
+    progress: Callable[[dict[str, float]], None] | None = None,
+    resume: bool = True,
+) -> TrainResult:
+    """Train PPO on ``scenario`` and write ``checkpoint.pt``, ``policy.pt``, the curve.
+
+    Resumes from ``out_dir/checkpoint.pt`` when it exists (and ``resume``), so an interrupted
+    run continues from its last checkpoint. ``progress`` receives one dict per iteration
+    (iteration, total, mean_return, mean_sum_rate_mbps, eta_s, ...).
+    """
+    train = scenario.train
+    total = iterations if iterations is not None else train.iterations
+    world, rank, local_rank = _distributed()
+    device = resolve_device(scenario.device)
+    if world > 1:
+        device = torch.device(f"cuda:{local_rank}")
+    torch.set_num_threads(train.torch_threads)
+    out = Path(out_dir)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    sim = Simulator(scenario, num_envs=num_envs or train.num_envs, device=device, seed=train.seed + 7919 * rank)
+    runner = make_runner(sim, train, device=str(device))
+    env: AeroNetVecEnv = runner.env
+    ckpt_path, curve_rows = out / CHECKPOINT, []
+    start = 0
+    if resume and ckpt_path.is_file():
+        infos = runner.load(str(ckpt_path), map_location=str(device)) or {}
+        start = int(infos.get("iteration", 0))
+        curve_rows = list(infos.get("curve", []))
+        runner.current_learning_iteration = start
+    t0 = time.time()
+    import contextlib
+    import io
+
+    for it in range(start, total):
+        t_it = time.time()
+        with contextlib.redirect_stdout(io.StringIO()):
+            runner.learn(1)
+        runner.current_learning_iteration = it + 1
+        row = {
+            "iteration": it + 1,
+            "mean_return": env.tracker.recent_mean("return"),
+            "mean_sum_rate_mbps": env.tracker.recent_mean("mean_sum_rate_bps") / 1e6,
+            "mean_jain": env.tracker.recent_mean("mean_jain"),
+            "infeasible_share": env.tracker.recent_mean("mean_infeasible"),
+            "action_std": float(runner.alg.get_policy().output_std.mean()),
+            "iteration_s": time.time() - t_it,
+        }
+        curve_rows.append(row)
+        done = it + 1 - start
+        row["eta_s"] = (time.time() - t0) / done * (total - it - 1)
+        if rank == 0 and ((it + 1) % train.save_interval == 0 or it + 1 == total):
+            _save(runner, ckpt_path, it + 1, curve_rows, scenario)
+        if progress is not None and rank == 0:
+            progress({**row, "total": total})
+    if rank == 0:
+        if start >= total and not ckpt_path.is_file():
+            _save(runner, ckpt_path, total, curve_rows, scenario)
+        export_policy(runner, out / POLICY)
+        write_curve(curve_rows, out / CURVE)
+    return TrainResult(out, ckpt_path, out / POLICY, total, time.time() - t0, curve_rows)
+
+
+def _save(runner: Any, path: Path, iteration: int, curve: list[dict], scenario: Scenario) -> None:
+    saved = runner.alg.save()
+    saved["iter"] = iteration
+    saved["infos"] = {"iteration": iteration, "curve": curve, "config_hash": scenario.config_hash()}
+    _atomic_save(saved, path)
+
+
+def export_policy(runner: Any, path: Path) -> None:
+    """TorchScript export of the deterministic actor (observation normaliser included)."""
+    model = runner.alg.get_policy().as_jit()
+    model.to("cpu")
+    scripted = torch.jit.script(model)
+    tmp = path.with_suffix(".tmp")
+    scripted.save(str(tmp))
+    os.replace(tmp, path)
+
+
+def write_curve(rows: list[dict[str, float]], path: Path) -> None:
+    if not rows:
+        return
+    keys = list(rows[0])
+    lines = [",".join(keys)] + [",".join(json.dumps(r.get(k)) for k in keys) for r in rows]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def load_policy(path: str | Path, device: str | torch.device = "cpu") -> torch.jit.ScriptModule:
+    """The exported TorchScript policy: ``obs (B, D) float32 -> raw action (B, 2)``."""
+    return torch.jit.load(str(path), map_location=str(device))
