@@ -25,6 +25,7 @@ import torch
 
 from aeronet.city.geometry import CityGeometry
 from aeronet.config import PluginSpec, Scenario, load_scenario
+from aeronet.core.kinematics import clip_to_disc
 from aeronet.core.kmeans import kmeans
 from aeronet.core.rng import BatchedRNG, _s64, splitmix64
 from aeronet.core.state import SlotRecord
@@ -86,13 +87,6 @@ def world_spec(scenario: Scenario, device: torch.device, dtype: torch.dtype) -> 
         device=device,
         dtype=dtype,
     )
-
-
-def clip_to_disc(displacement_m: torch.Tensor, radius_m: float) -> torch.Tensor:
-    """Scale each ``(..., 2)`` vector down to length ``<= radius_m`` (direction kept)."""
-    norm = displacement_m.norm(dim=-1, keepdim=True)
-    scale = torch.where(norm > radius_m, radius_m / norm.clamp(min=1e-12), torch.ones_like(norm))
-    return displacement_m * scale
 
 
 @dataclass

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from aeronet.core.simulator import clip_to_disc
+from aeronet.core.kinematics import clip_to_disc
 
 
 def action_to_displacement(action: torch.Tensor, step_max_m: float) -> torch.Tensor:

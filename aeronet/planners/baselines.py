@@ -8,7 +8,7 @@ import torch
 from pydantic import Field
 
 from aeronet.core.kmeans import kmeans
-from aeronet.core.simulator import clip_to_disc
+from aeronet.core.kinematics import clip_to_disc
 from aeronet.interfaces import BuildContext, PluginParams
 from aeronet.planners.base import PlannerRNG
 

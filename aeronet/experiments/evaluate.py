@@ -1,0 +1,175 @@
+"""Run any planner on fixed seeds and collect per-slot metrics and traces.
+
+Every planner of a comparison sees the same episode seeds, hence the same city, the same user
+trajectories (users do not react to the UAV) and the same fading streams. Episodes are batched:
+``num_envs`` seeds run side by side in one simulator.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from aeronet.config import PluginSpec, Scenario
+from aeronet.core.simulator import Simulator
+from aeronet.planners.base import make_planner
+
+#: Per-slot arrays of a trace (the README documents them), with their per-slot shapes.
+TRACE_FIELDS = (
+    "uav_xy",  # (U,2) m
+    "user_xy",  # (K,2) m
+    "group",  # (K,) int, -1 = individual
+    "rp_xy",  # (G,2) m
+    "serving_uav",  # (K,) int
+    "los",  # (K,) bool, link to the serving UAV
+    "pathloss_gain",  # (K,) beta_k to the serving UAV
+    "fading_power",  # (K,) |g_k|^2 to the serving UAV
+    "bandwidth_hz",  # (K,)
+    "power_w",  # (K,)
+    "slack_bps",  # (K,)
+    "rate_bps",  # (K,)
+    "feasible",  # () bool, every UAV's allocation met QoS (with slack)
+    "reward",  # (U,)
+    "alive",  # () bool, the episode had not terminated before this slot
+)
+
+
+@dataclass
+class Rollout:
+    """Per-slot arrays ``(S, N, ...)`` for S seeds and N slots, plus the scenario scalars."""
+
+    planner: str
+    seeds: list[int]
+    arrays: dict[str, np.ndarray]
+    scalars: dict[str, Any]
+
+    def trace(self, i: int) -> dict[str, np.ndarray]:
+        """Seed i's trace: every field ``(N, ...)`` plus the scalars."""
+        out = {k: v[i] for k, v in self.arrays.items()}
+        out.update({k: np.asarray(v) for k, v in self.scalars.items()})
+        return out
+
+
+def scenario_scalars(scenario: Scenario) -> dict[str, Any]:
+    a = scenario.allocation
+    return {
+        "dt_s": scenario.world.dt_s,
+        "altitude_m": scenario.uav.altitude_m,
+        "v_max_mps": scenario.uav.speed_max_mps,
+        "area_m": np.asarray(scenario.world.area_m, dtype=np.float64),
+        "bandwidth_max_hz": a.bandwidth_max_hz,
+        "power_max_w": a.power_max_w,
+        "rate_min_bps": a.rate_min_bps,
+        "fronthaul_bps": a.fronthaul_bps,
+        "noise_psd_w_per_hz": scenario.channel.noise_psd_w_per_hz,
+    }
+
+
+def _serving(x: torch.Tensor, serving: torch.Tensor) -> torch.Tensor:
+    """Pick ``x (E,U,K)`` at the serving UAV of each user -> ``(E,K)``."""
+    return torch.gather(x, 1, serving[:, None, :]).squeeze(1)
+
+
+def _snapshot(sim: Simulator, alive: torch.Tensor) -> dict[str, torch.Tensor]:
+    r = sim.record
+    return {
+        "uav_xy": sim.uav_xy_m.clone(),
+        "user_xy": sim.mob.user_xy_m.clone(),
+        "group": sim.mob.user_group.clone(),
+        "rp_xy": sim.mob.rp_xy_m.clone(),
+        "serving_uav": r.serving_uav.clone(),
+        "los": _serving(r.los, r.serving_uav),
+        "pathloss_gain": _serving(r.pathloss_gain, r.serving_uav),
+        "fading_power": _serving(r.fading_power, r.serving_uav),
+        "bandwidth_hz": r.bandwidth_hz.clone(),
+        "power_w": r.power_w.clone(),
+        "slack_bps": r.slack_bps.clone(),
+        "rate_bps": r.rate_bps.clone(),
+        "feasible": r.feasible.all(-1),
+        "reward": r.reward.clone(),
+        "alive": alive.clone(),
+    }
+
+
+def rollout(
+    scenario: Scenario,
+    planner: PluginSpec | str,
+    seeds: Sequence[int],
+    num_envs: int | None = None,
+    planner_params: dict[str, Any] | None = None,
+    device: str | None = None,
+    on_slot: Callable[[int], None] | None = None,
+) -> Rollout:
+    """Fly ``planner`` on every seed for the scenario's horizon; returns the per-slot arrays.
+
+    ``planner_params`` override the planner's params (e.g. ``policy_path`` for ``ppo``).
+    ``on_slot(n)`` is called after every batched slot (progress bars).
+    """
+    spec = PluginSpec(name=planner) if isinstance(planner, str) else planner
+    seeds = [int(s) for s in seeds]
+    batch = min(num_envs or len(seeds), len(seeds))
+    horizon = scenario.world.horizon_slots
+    chunks: list[dict[str, np.ndarray]] = []
+    sim: Simulator | None = None
+    for start in range(0, len(seeds), batch):
+        chunk = seeds[start : start + batch]
+        if sim is None or sim.num_envs != len(chunk):
+            sim = Simulator(scenario, num_envs=len(chunk), device=device)
+        sim.reset(seeds=torch.tensor(chunk, dtype=torch.int64, device=sim.device))
+        agent = make_planner(spec, sim, **(planner_params or {}))
+        agent.reset(torch.ones(len(chunk), dtype=torch.bool, device=sim.device))
+        alive = torch.ones(len(chunk), dtype=torch.bool, device=sim.device)
+        slots = []
+        with torch.no_grad():
+            for n in range(horizon):
+                res = sim.step(agent.act())
+                slots.append(_snapshot(sim, alive))
+                alive = alive & ~res.terminated
+                if on_slot is not None:
+                    on_slot(n)
+        chunks.append(
+            {k: torch.stack([s[k] for s in slots], 1).cpu().numpy() for k in TRACE_FIELDS}
+        )
+    arrays = {k: np.concatenate([c[k] for c in chunks], 0) for k in TRACE_FIELDS}
+    return Rollout(spec.name, seeds, arrays, scenario_scalars(scenario))
+
+
+def summarize(ro: Rollout) -> dict[str, float]:
+    """Means over seeds and live slots: reward, sum rate, Jain, QoS satisfaction, infeasible."""
+    alive = ro.arrays["alive"].astype(bool)  # (S,N)
+    rate = ro.arrays["rate_bps"].astype(np.float64)  # (S,N,K)
+    k = rate.shape[-1]
+    total = rate.sum(-1)
+    jain = total**2 / np.maximum(k * (rate**2).sum(-1), 1e-30)
+    qos = (rate >= ro.scalars["rate_min_bps"] * (1 - 1e-4)).mean(-1)
+    reward = ro.arrays["reward"].astype(np.float64).sum(-1)
+
+    def mean(x: np.ndarray) -> float:
+        return float(x[alive].mean()) if alive.any() else float("nan")
+
+    return {
+        "mean_reward": mean(reward),
+        "mean_return": float((reward * alive).sum(-1).mean()),
+        "mean_sum_rate_mbps": mean(total) / 1e6,
+        "jain": mean(jain),
+        "qos_satisfaction": mean(qos),
+        "infeasible_share": mean(1.0 - ro.arrays["feasible"].astype(np.float64)),
+        "episodes": float(len(ro.seeds)),
+    }
+
+
+def save_traces(ro: Rollout, out_dir: str | Path) -> list[Path]:
+    """One ``<planner>_seed<k>.npz`` per episode (schema: README, 'Traces')."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i, seed in enumerate(ro.seeds):
+        p = out / f"{ro.planner}_seed{seed}.npz"
+        np.savez_compressed(p, **ro.trace(i))
+        paths.append(p)
+    return paths

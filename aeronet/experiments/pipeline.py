@@ -1,0 +1,265 @@
+"""The main job: validate, train (or reuse), evaluate every planner, run the studies, report.
+
+A run folder is self-contained::
+
+    run.json            status ("running" until the very end, then "complete"), timings
+    run.log             everything printed, with timestamps
+    config.yaml         the resolved, validated scenario
+    city.geojson        the buildings (local metres, ``height_m`` property)
+    policy/             checkpoint.pt, policy.pt (TorchScript), training_curve.csv
+    planners.csv        the planner comparison on held-out seeds
+    traces/             <planner>_seed<k>.npz per evaluated episode
+    figures/            PNG + PDF of every figure (and the Fig. 3 GIF)
+    studies/            per-study CSVs
+    report.md           each figure beside the paper's claim, the planner table
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+
+from aeronet.config import PluginSpec, Scenario, with_overrides
+from aeronet.core.simulator import build_city, resolve_device
+from aeronet.errors import ConfigError
+from aeronet.experiments.evaluate import rollout, save_traces, summarize
+from aeronet.experiments.policy_cache import PolicyCache, training_key
+
+#: What ``--quick`` changes: the whole pipeline on a tiny budget (tests use it).
+QUICK_OVERRIDES = (
+    "world.horizon_slots=20",
+    "train.iterations=2",
+    "train.num_envs=8",
+    "train.num_steps_per_env=8",
+    "train.save_interval=1",
+    "evaluation.num_seeds=2",
+    "evaluation.num_envs=2",
+)
+
+
+class RunLog:
+    """Writes each line to the console (stderr) and to ``run.log``."""
+
+    def __init__(self, path: Path | None, echo: bool = True) -> None:
+        self.path, self.echo, self.t0 = path, echo, time.time()
+
+    def __call__(self, msg: str) -> None:
+        line = f"[{time.time() - self.t0:7.1f}s] {msg}"
+        if self.echo:
+            print(line, file=sys.stderr, flush=True)
+        if self.path is not None:
+            with self.path.open("a") as f:
+                f.write(line + "\n")
+
+
+def progress_bar(iterable: Iterable | None = None, desc: str = "", total: int | None = None) -> Any:
+    """A tqdm bar on stderr (ETA included); plain iteration if tqdm is unavailable."""
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm is a dependency
+        return iterable
+    return tqdm(iterable, desc=desc, total=total, file=sys.stderr, leave=False, dynamic_ncols=True)
+
+
+@dataclass
+class RunOptions:
+    out_dir: Path
+    quick: bool = False
+    studies: list[str] | None = None  # None: all declared; []: none
+    evaluate: bool = True
+    device: str | None = None
+    cache_dir: Path | None = None
+    echo: bool = True
+
+
+@dataclass
+class RunSummary:
+    out_dir: Path
+    planners: dict[str, dict[str, float]] = field(default_factory=dict)
+    studies: list[Any] = field(default_factory=list)
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+def prepare_run_dir(out_dir: Path, scenario: Scenario) -> bool:
+    """Create or reuse ``out_dir``; True if resuming an interrupted run of the same config.
+
+    A complete run, a folder of another config, or a non-empty folder that is not a run are
+    never overwritten.
+    """
+    meta = out_dir / "run.json"
+    if out_dir.exists() and any(out_dir.iterdir()):
+        if not meta.is_file():
+            raise ConfigError(f"--out {out_dir}: exists, is not empty and is not an AeroNet run")
+        info = json.loads(meta.read_text())
+        if info.get("status") == "complete":
+            raise ConfigError(f"--out {out_dir}: holds a complete run; choose another --out")
+        if info.get("config_hash") != scenario.config_hash():
+            raise ConfigError(
+                f"--out {out_dir}: holds an interrupted run of a different config; "
+                "choose another --out"
+            )
+        return True
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        probe = out_dir / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError(f"--out {out_dir}: not writable ({exc.strerror or exc})") from None
+    return False
+
+
+def _write_meta(out_dir: Path, scenario: Scenario, status: str, extra: dict | None = None) -> None:
+    info = {"status": status, "scenario": scenario.name, "config_hash": scenario.config_hash()}
+    info.update(extra or {})
+    tmp = out_dir / "run.json.tmp"
+    tmp.write_text(json.dumps(info, indent=2))
+    tmp.replace(out_dir / "run.json")
+
+
+def _planner_needs_policy(spec: PluginSpec) -> bool:
+    return spec.name == "ppo" and "policy_path" not in spec.params
+
+
+def run(scenario: Scenario, opts: RunOptions) -> RunSummary:
+    """Execute the whole pipeline into ``opts.out_dir``. Raises AeroNetError on bad input."""
+    if opts.quick:
+        scenario = with_overrides(scenario, QUICK_OVERRIDES)
+    if opts.device is not None:
+        scenario = with_overrides(scenario, [f"device={opts.device}"])
+    resolve_device(scenario.device)  # fail before anything is written
+    if opts.studies:
+        unknown = [s for s in opts.studies if s not in scenario.studies]
+        if unknown:
+            known = ", ".join(scenario.studies) or "(none declared)"
+            raise ConfigError(f"--study {', '.join(unknown)}: not in the scenario; declared: {known}")
+    out = opts.out_dir
+    resuming = prepare_run_dir(out, scenario)
+    log = RunLog(out / "run.log", echo=opts.echo)
+    log(("resuming" if resuming else "starting") + f" run of {scenario.name!r} in {out}")
+    _write_meta(out, scenario, "running")
+    summary = RunSummary(out)
+    t0 = time.time()
+
+    (out / "config.yaml").write_text(yaml.safe_dump(scenario.to_dict(), sort_keys=False))
+    city = build_city(scenario, torch.device("cpu"), torch.float64)
+    (out / "city.geojson").write_text(json.dumps(city.to_geojson()))
+    log(f"city: {city.num_buildings} buildings ({city.num_pieces} convex pieces)")
+
+    bar_state: dict[str, Any] = {}
+
+    def train_progress(label: str, row: dict) -> None:
+        bar = bar_state.get(label)
+        if bar is None:
+            bar = progress_bar(total=row["total"], desc=f"train {label}")
+            bar.update(row["iteration"] - 1)
+            bar_state[label] = bar
+        bar.update(1)
+        bar.set_postfix(ret=f"{row['mean_return']:.1f}", rate=f"{row['mean_sum_rate_mbps']:.0f}Mb")
+        if row["iteration"] % max(1, row["total"] // 10) == 0 or row["iteration"] == row["total"]:
+            log(
+                f"train {label}: it {row['iteration']}/{row['total']} "
+                f"return {row['mean_return']:.2f} sum-rate {row['mean_sum_rate_mbps']:.1f} Mbps "
+                f"ETA {row['eta_s']:.0f}s"
+            )
+        if row["iteration"] == row["total"]:
+            bar.close()
+            bar_state.pop(label, None)
+
+    cache = PolicyCache(opts.cache_dir, progress=train_progress, log=log)
+    policy_path: Path | None = None
+
+    def main_policy() -> Path:
+        nonlocal policy_path
+        if policy_path is None:
+            t = time.time()
+            policy_path = cache.policy_for(scenario)
+            folder = policy_path.parent
+            dst = out / "policy"
+            dst.mkdir(exist_ok=True)
+            for name in ("checkpoint.pt", "policy.pt", "training_curve.csv", "complete.json"):
+                if (folder / name).is_file():
+                    shutil.copy2(folder / name, dst / name)
+            summary.timings_s["train"] = time.time() - t
+        return policy_path
+
+    # -- stage 1: the PPO planner ---------------------------------------------------------
+    wants_ppo = opts.evaluate and any(_planner_needs_policy(p) for p in scenario.evaluation.planners)
+    if wants_ppo:
+        log(f"stage 1: PPO policy (key {training_key(scenario)})")
+        main_policy()
+
+    # -- stage 2: planner comparison on held-out seeds ------------------------------------
+    if opts.evaluate:
+        t = time.time()
+        ev = scenario.evaluation
+        seeds = list(range(ev.seed_start, ev.seed_start + ev.num_seeds))
+        log(f"stage 2: evaluating {len(ev.planners)} planners on {len(seeds)} held-out seeds")
+        for spec in ev.planners:
+            params = {"policy_path": str(main_policy())} if _planner_needs_policy(spec) else {}
+            n_slots = scenario.world.horizon_slots * -(-len(seeds) // min(ev.num_envs, len(seeds)))
+            bar = progress_bar(total=n_slots, desc=f"eval {spec.name}")
+            ro = rollout(
+                scenario, spec, seeds, num_envs=ev.num_envs, planner_params=params,
+                on_slot=lambda _n, b=bar: b.update(1),
+            )
+            bar.close()
+            save_traces(ro, out / "traces")
+            summary.planners[spec.name] = summarize(ro)
+            s = summary.planners[spec.name]
+            log(
+                f"  {spec.name:>14}: reward {s['mean_reward']:.3f}  sum-rate "
+                f"{s['mean_sum_rate_mbps']:.1f} Mbps  Jain {s['jain']:.3f}  QoS "
+                f"{s['qos_satisfaction']:.3f}  infeasible {s['infeasible_share']:.3f}"
+            )
+        _write_planner_table(summary.planners, out / "planners.csv")
+        summary.timings_s["evaluate"] = time.time() - t
+
+    # -- stage 3: studies ----------------------------------------------------------------
+    names = list(scenario.studies) if opts.studies is None else list(opts.studies)
+    if names:
+        from aeronet.experiments.studies import StudyContext, run_study
+
+        ctx = StudyContext(
+            scenario=scenario,
+            out_dir=out,
+            quick=opts.quick,
+            policy_for=lambda sc, it=None: main_policy()
+            if training_key(sc, it) == training_key(scenario)
+            else cache.policy_for(sc, it),
+            log=log,
+            progress=progress_bar,
+            device=opts.device,
+        )
+        for name in names:
+            t = time.time()
+            log(f"stage 3: study {name} ({scenario.studies[name].type})")
+            summary.studies.append(run_study(name, scenario.studies[name], ctx))
+            summary.timings_s[f"study_{name}"] = time.time() - t
+
+    summary.timings_s["total"] = time.time() - t0
+    from aeronet.experiments.report import write_report
+
+    write_report(scenario, summary, out, city)
+    _write_meta(out, scenario, "complete", {"timings_s": summary.timings_s})
+    log(f"done in {summary.timings_s['total']:.0f}s: {out / 'report.md'}")
+    return summary
+
+
+def _write_planner_table(rows: dict[str, dict[str, float]], path: Path) -> None:
+    keys = ["mean_reward", "mean_return", "mean_sum_rate_mbps", "jain", "qos_satisfaction",
+            "infeasible_share", "episodes"]
+    lines = ["planner," + ",".join(keys)]
+    for name, r in rows.items():
+        lines.append(name + "," + ",".join(f"{r[k]:.6g}" for k in keys))
+    path.write_text("\n".join(lines) + "\n")
+

@@ -1,0 +1,81 @@
+"""Trained policies cached by configuration: one folder per hash of everything training sees.
+
+The key covers every section that changes the world or the learner (not the name, the
+description, the evaluation or the studies), so a policy is reused only for an identical
+training problem. Training writes into the cache folder itself, so an interrupted run resumes
+from that folder's last checkpoint when started again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+from aeronet.config import Scenario
+from aeronet.train import CHECKPOINT, POLICY, train_policy
+
+#: Sections of the scenario that do not change what is learned.
+_NOT_TRAINING = ("name", "description", "evaluation", "studies")
+
+
+def default_cache_dir() -> Path:
+    env = os.environ.get("AERONET_CACHE")
+    if env:
+        return Path(env)
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "aeronet"
+
+
+def training_key(scenario: Scenario, iterations: int | None = None) -> str:
+    data = {k: v for k, v in scenario.to_dict().items() if k not in _NOT_TRAINING}
+    if iterations is not None:
+        data["train"]["iterations"] = iterations
+    data["train"].pop("save_interval", None)  # checkpoint cadence does not change the policy
+    blob = json.dumps(data, sort_keys=True).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+class PolicyCache:
+    """Train-or-reuse policies for scenario variants."""
+
+    def __init__(
+        self,
+        root: Path | None = None,
+        progress: Callable[[str, dict], None] | None = None,
+        log: Callable[[str], None] | None = None,
+    ) -> None:
+        self.root = Path(root) if root is not None else default_cache_dir()
+        self.progress = progress
+        self.log = log or (lambda _msg: None)
+
+    def folder(self, scenario: Scenario, iterations: int | None = None) -> Path:
+        return self.root / "policies" / training_key(scenario, iterations)
+
+    def is_trained(self, scenario: Scenario, iterations: int | None = None) -> bool:
+        return (self.folder(scenario, iterations) / "complete.json").is_file()
+
+    def policy_for(self, scenario: Scenario, iterations: int | None = None) -> Path:
+        """``policy.pt`` for exactly this training problem (trained now if not cached)."""
+        folder = self.folder(scenario, iterations)
+        done = folder / "complete.json"
+        if done.is_file() and (folder / POLICY).is_file():
+            self.log(f"policy cache hit: {folder}")
+            return folder / POLICY
+        folder.mkdir(parents=True, exist_ok=True)
+        resumed = (folder / CHECKPOINT).is_file()
+        self.log(f"training PPO into {folder}" + (" (resuming from checkpoint)" if resumed else ""))
+        label = scenario.name
+
+        def on_iteration(row: dict) -> None:
+            if self.progress is not None:
+                self.progress(label, row)
+
+        result = train_policy(scenario, folder, iterations=iterations, progress=on_iteration)
+        done.write_text(
+            json.dumps(
+                {"iterations": result.iterations, "wall_s": result.wall_s, "key": folder.name}
+            )
+        )
+        return folder / POLICY

@@ -1,0 +1,57 @@
+"""The counter-based RNG: batch independence, determinism, sane statistics."""
+
+from __future__ import annotations
+
+import torch
+
+from aeronet.core.rng import BatchedRNG, stream_id
+
+
+def make(seeds: list[int]) -> BatchedRNG:
+    r = BatchedRNG(len(seeds))
+    r.reseed(torch.tensor(seeds))
+    return r
+
+
+def test_env_draws_do_not_depend_on_the_batch():
+    small, big = make([5, 9]), make([1, 5, 2, 9, 3])
+    for _ in range(3):
+        a = small.uniform("x", (7,))
+        b = big.uniform("x", (7,))
+        assert torch.equal(a[0], b[1]) and torch.equal(a[1], b[3])
+        small.advance()
+        big.advance()
+
+
+def test_same_seed_same_bits_and_streams_differ():
+    a, b = make([3]), make([3])
+    assert torch.equal(a.bits("s", (100,)), b.bits("s", (100,)))
+    assert not torch.equal(a.bits("s", (100,)), a.bits("t", (100,)))
+    assert not torch.equal(a.bits("s", (100,), index=0), a.bits("s", (100,), index=1))
+    before = a.bits("s", (10,))
+    a.advance()
+    assert not torch.equal(before, a.bits("s", (10,)))
+
+
+def test_masked_reseed_touches_only_masked_envs():
+    r = make([1, 2, 3])
+    r.advance()
+    key, counter = r.key.clone(), r.counter.clone()
+    r.reseed(torch.tensor([7, 8, 9]), torch.tensor([False, True, False]))
+    assert r.key[0] == key[0] and r.key[2] == key[2] and r.key[1] != key[1]
+    assert r.counter.tolist() == [counter[0].item(), 0, counter[2].item()]
+
+
+def test_uniform_and_normal_moments():
+    r = make([11])
+    u = r.uniform("u", (200_000,), torch.float64)
+    assert 0 < u.min() and u.max() < 1
+    assert abs(u.mean().item() - 0.5) < 0.005 and abs(u.var().item() - 1 / 12) < 0.002
+    n = r.normal("n", (200_000,), torch.float64)
+    assert abs(n.mean().item()) < 0.01 and abs(n.std().item() - 1) < 0.01
+    assert abs(r.uniform("u", (10,), torch.float32).mean().item() - 0.5) < 0.5
+
+
+def test_stream_ids_are_stable():
+    assert stream_id("mobility.rp_step") == stream_id("mobility.rp_step")
+    assert stream_id("a") != stream_id("b")
