@@ -1,0 +1,240 @@
+"""One executor seam for study cells: serial, a local process pool, or Ray.
+
+A :class:`Cell` is a pure, picklable task (a resolved scenario, a planner, seeds) whose result
+depends only on its fields: every cell runs with one torch thread, on its own simulator, seeded
+by its seeds, so the numbers are bit-for-bit the same whichever executor ran it. Results are
+appended to a JSON-lines :class:`ResultStore` as they arrive, so a failed or interrupted sweep
+keeps the finished cells and a rerun computes only the missing ones.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import traceback
+from collections.abc import Callable, Iterable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from aeronet.errors import AeroNetError
+
+
+class CellError(AeroNetError):
+    """A cell failed; the message carries its id, its key and the worker's traceback."""
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One unit of a sweep.
+
+    Attributes:
+        study: the study it belongs to.
+        key: what identifies the cell in the study's table (JSON-able, e.g. altitude and speed).
+        scenario: the resolved scenario as a dict (``Scenario.to_dict()``).
+        planner: the planner spec as a dict (``{"name": ..., "params": {...}}``).
+        seeds: the episode seeds it runs.
+        planner_params: extra planner params (e.g. a ``policy_path``).
+    """
+
+    study: str
+    key: dict[str, Any]
+    scenario: dict[str, Any]
+    planner: dict[str, Any]
+    seeds: tuple[int, ...]
+    planner_params: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def cell_id(self) -> str:
+        blob = json.dumps(asdict(self), sort_keys=True, default=str).encode()
+        return hashlib.sha256(blob).hexdigest()[:20]
+
+
+def run_cell(cell: Cell) -> dict[str, Any]:
+    """Run one cell in this process: ``{"id", "key", "summary", "series"}``.
+
+    ``series`` holds per-slot means over the cell's seeds (sum rate in Mbps, Jain, QoS share,
+    feasible share), for time-series figures.
+    """
+    import numpy as np
+    import torch
+
+    from aeronet.config import PluginSpec, load_scenario
+    from aeronet.experiments.evaluate import rollout, summarize
+
+    torch.set_num_threads(1)  # the same arithmetic whatever the executor
+    scenario = load_scenario(cell.scenario)
+    ro = rollout(
+        scenario,
+        PluginSpec.model_validate(cell.planner),
+        list(cell.seeds),
+        num_envs=len(cell.seeds),
+        planner_params=dict(cell.planner_params),
+        device="cpu",
+    )
+    rate = ro.arrays["rate_bps"].astype(np.float64)
+    total = rate.sum(-1)  # (S,N)
+    jain = total**2 / np.maximum(rate.shape[-1] * (rate**2).sum(-1), 1e-30)
+    qos = (rate >= scenario.allocation.rate_min_bps * (1 - 1e-4)).mean(-1)
+    return {
+        "id": cell.cell_id,
+        "key": cell.key,
+        "summary": summarize(ro),
+        "series": {
+            "sum_rate_mbps": (total.mean(0) / 1e6).tolist(),
+            "jain": jain.mean(0).tolist(),
+            "qos_satisfaction": qos.mean(0).tolist(),
+            "feasible": ro.arrays["feasible"].astype(np.float64).mean(0).tolist(),
+        },
+    }
+
+
+def _safe_run(cell: Cell) -> dict[str, Any]:
+    try:
+        return run_cell(cell)
+    except Exception as exc:  # reported with the cell, never lost
+        return {"id": cell.cell_id, "key": cell.key, "error": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc()}
+
+
+class ResultStore:
+    """Append-only JSON lines of finished cells (``<study>.cells.jsonl``)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+
+    def load(self) -> dict[str, dict[str, Any]]:
+        if not self.path.is_file():
+            return {}
+        out = {}
+        for line in self.path.read_text().splitlines():
+            if line.strip():
+                try:
+                    row = json.loads(line)
+                except json.JSONDecodeError:  # a line cut by an interruption
+                    continue
+                if "error" not in row:
+                    out[row["id"]] = row
+        return out
+
+    def append(self, row: dict[str, Any]) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self.path.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+
+class Executor:
+    """Runs cells; subclasses decide where. ``map`` returns results in the cells' order."""
+
+    name = "serial"
+
+    def submit_all(self, cells: list[Cell], on_result: Callable[[dict], None]) -> None:
+        for cell in cells:
+            on_result(_safe_run(cell))
+
+    def map(
+        self,
+        cells: Iterable[Cell],
+        store: ResultStore | None = None,
+        on_result: Callable[[dict[str, Any]], None] | None = None,
+    ) -> list[dict[str, Any]]:
+        """Run the cells not already in ``store``; raise :class:`CellError` after all finished
+        cells are saved if any failed."""
+        cells = list(cells)
+        done = store.load() if store is not None else {}
+        todo = [c for c in cells if c.cell_id not in done]
+        failures: list[dict[str, Any]] = []
+
+        def handle(row: dict[str, Any]) -> None:
+            if "error" in row:
+                failures.append(row)
+            else:
+                done[row["id"]] = row
+                if store is not None:
+                    store.append(row)
+            if on_result is not None:
+                on_result(row)
+
+        if todo:
+            self.submit_all(todo, handle)
+        if failures:
+            first = failures[0]
+            raise CellError(
+                f"{len(failures)} of {len(todo)} cells failed; first: key {first['key']} "
+                f"(id {first['id']}): {first['error']}\n{first.get('traceback', '')}"
+            )
+        return [done[c.cell_id] for c in cells]
+
+    def close(self) -> None:
+        pass
+
+
+class LocalExecutor(Executor):
+    """A process pool sized to the machine: one torch thread per worker, one worker per core."""
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None) -> None:
+        self.workers = workers or max(1, os.cpu_count() or 1)
+
+    def submit_all(self, cells: list[Cell], on_result: Callable[[dict], None]) -> None:
+        if self.workers == 1 or len(cells) == 1:
+            return super().submit_all(cells, on_result)
+        # spawn: torch's thread pools do not survive fork reliably.
+        with ProcessPoolExecutor(self.workers, mp_context=get_context("spawn")) as pool:
+            pending = {pool.submit(_safe_run, c) for c in cells}
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    on_result(fut.result())
+
+
+class RayExecutor(Executor):
+    """Cells as Ray tasks (``pip install "aeronet[ray]"``); a local Ray when no address."""
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, num_cpus: int | None = None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise AeroNetError(
+                "executor 'ray' needs Ray: pip install \"aeronet[ray]\""
+            ) from None
+        self.ray = ray
+        self._owns = not ray.is_initialized()
+        if self._owns:
+            kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+            if address:
+                kwargs["address"] = address
+            else:
+                kwargs["num_cpus"] = num_cpus or os.cpu_count()
+            ray.init(**kwargs)
+        self._remote = ray.remote(num_cpus=1)(_safe_run)
+
+    def submit_all(self, cells: list[Cell], on_result: Callable[[dict], None]) -> None:
+        pending = [self._remote.remote(c) for c in cells]
+        while pending:
+            finished, pending = self.ray.wait(pending, num_returns=1)
+            for ref in finished:
+                on_result(self.ray.get(ref))
+
+    def close(self) -> None:
+        if self._owns and self.ray.is_initialized():
+            self.ray.shutdown()
+
+
+def make_executor(name: str = "local", address: str | None = None, workers: int | None = None) -> Executor:
+    """``serial``, ``local`` (process pool) or ``ray``."""
+    if name == "serial":
+        return Executor()
+    if name == "local":
+        return LocalExecutor(workers)
+    if name == "ray":
+        return RayExecutor(address, workers)
+    raise AeroNetError(f"unknown executor {name!r}; known: serial, local, ray")
