@@ -1,13 +1,24 @@
 """The city as tensors: buildings decomposed into convex pieces, and batched segment queries.
 
-Every simple polygon (concave ones too) is split into convex pieces (a convex footprint is one
-piece; a concave one is triangulated by shapely's constrained Delaunay triangulation). A point
-or a segment meets the footprint iff it meets one of its pieces, so the exact tests reduce to
-Cyrus-Beck clipping against convex pieces: for piece edges with outward normals ``n_j`` and
-offsets ``c_j = n_j . v_j``, the segment ``A + t D`` (``t`` in [0, 1]) is inside the piece for
-``t`` in ``[t_lo, t_hi]``, the intersection of the half-line conditions
-``n_j . A - c_j + t n_j . D <= 0``. Pieces are padded to a common vertex count by repeating a
-vertex; a padded edge has ``n = 0`` and constrains nothing.
+Every simple polygon (concave ones too) is split into convex pieces whose union is the polygon
+exactly: a convex footprint is one piece; a rectilinear one is cut into axis-aligned rectangles
+(vertical strips at its vertices, merged where they line up); any other is triangulated
+(shapely's constrained Delaunay) and the triangles merged greedily while the union stays convex
+(Hertel-Mehlhorn). A point or segment meets the footprint iff it meets one of its pieces.
+
+Queries run in two stages, both exact up to float rounding (~1e-5 m):
+
+1. **Slab stage**, on every piece's bounding box: for ``A + t D`` the box is crossed for
+   ``t`` in ``[max(tx_in, ty_in), min(tx_out, ty_out)]`` with ``tx = (x_box - A_x) / D_x``; for
+   the LoS link the interval is also cut at ``t_top = (h - z_A) / (z_B - z_A)`` (above the roof
+   the link cannot be blocked) and to ``[0, 1]``. About 15 vectorised ops over a ``(P, n)``
+   block per chunk of ``n`` links; links sit on the fast (inner) axis. For pieces that are
+   axis-aligned rectangles (every grid city) this is the exact answer.
+2. **Cyrus-Beck stage**, only for the (link, piece) pairs of non-rectangular pieces that passed
+   stage 1, compacted with ``nonzero``: the general half-plane clipping.
+
+Zero direction components are replaced by a tiny positive value, so no NaN/inf arises; the
+outcome is then that of a direction perturbed by 1e-20 m, which only matters for grazing cases.
 
 Shape letters: ``E`` environments, ``M`` query segments or points per environment, ``P``
 convex pieces, ``V`` vertices per piece. City tensors are shared by all environments.
@@ -15,38 +26,181 @@ convex pieces, ``V`` vertices per piece. City tensors are shared by all environm
 
 from __future__ import annotations
 
+import itertools
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
 import torch
-from shapely.geometry import Polygon
+from shapely.geometry import Polygon, box
 from shapely.geometry.polygon import orient
 
 from aeronet.interfaces import Building
 
-#: Above this many (E*M*P*V) elements a query is evaluated in environment chunks to bound memory.
-_CHUNK_ELEMENTS = 1 << 24
+#: (piece x link) elements per slab-stage chunk: 5 float buffers of this size stay in cache.
+_SLAB_ELEMENTS = 1 << 18
+#: Replaces an exactly zero direction component (a perturbation far below any length here).
+_TINY = 1e-20
 
 
-def convex_pieces(footprint: Polygon, tol: float = 1e-9) -> list[np.ndarray]:
+# ----------------------------------------------------------------------------------------
+# Convex decomposition (host side, once per city)
+# ----------------------------------------------------------------------------------------
+def _ccw(poly: Polygon) -> np.ndarray:
+    return np.asarray(orient(poly, sign=1.0).exterior.coords, dtype=np.float64)[:-1]
+
+
+def _is_convex(poly: Polygon, tol: float) -> bool:
+    return poly.convex_hull.area - poly.area <= tol * max(poly.area, 1.0)
+
+
+def _rectangles(poly: Polygon) -> list[np.ndarray] | None:
+    """Axis-aligned rectangles tiling a rectilinear polygon (None if it is not rectilinear)."""
+    xy = np.asarray(poly.exterior.coords)
+    edge = np.diff(xy, axis=0)
+    if not np.all((edge[:, 0] == 0) | (edge[:, 1] == 0)):
+        return None
+    _, y0, _, y1 = poly.bounds
+    xs = np.unique(xy[:, 0])
+    open_: dict[tuple[float, float], list[float]] = {}  # (ymin, ymax) -> [xmin, xmax]
+    done: list[list[float]] = []
+    for xa, xb in itertools.pairwise(xs):
+        strip = poly.intersection(box(xa, y0 - 1.0, xb, y1 + 1.0))
+        parts = getattr(strip, "geoms", [strip])
+        spans = set()
+        for g in parts:
+            if not isinstance(g, Polygon) or g.area <= 0:
+                continue
+            gx0, gy0, gx1, gy1 = g.bounds
+            if abs(g.area - (gx1 - gx0) * (gy1 - gy0)) > 1e-9 * max(g.area, 1.0):
+                return None  # not a rectangle: fall back to triangles
+            spans.add((gy0, gy1))
+        for key in list(open_):
+            if key not in spans:  # the rectangle ends at xa
+                x_start, x_end = open_.pop(key)
+                done.append([x_start, key[0], x_end, key[1]])
+        for key in spans:
+            if key in open_:
+                open_[key][1] = xb
+            else:
+                open_[key] = [xa, xb]
+    done += [[v[0], k[0], v[1], k[1]] for k, v in open_.items()]
+    return [_ccw(box(*r)) for r in done]
+
+
+def _merged_triangles(poly: Polygon, tol: float) -> list[np.ndarray]:
+    """Constrained Delaunay triangles merged greedily while the union stays convex."""
+    pieces = [t for t in shapely.constrained_delaunay_triangles(poly).geoms if t.area > tol]
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(pieces)):
+            for j in range(i + 1, len(pieces)):
+                shared = pieces[i].intersection(pieces[j])
+                if shared.length <= 0:
+                    continue  # they meet at a point or not at all
+                union = pieces[i].union(pieces[j])
+                if isinstance(union, Polygon) and _is_convex(union, tol):
+                    pieces[i] = union.convex_hull
+                    del pieces[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return [_ccw(p) for p in pieces]
+
+
+def convex_pieces(footprint: Polygon, tol: float = 1e-10) -> list[np.ndarray]:
     """Convex pieces of a simple polygon, each a ``(V, 2)`` counter-clockwise vertex array."""
     if not footprint.is_valid or footprint.is_empty:
         raise ValueError(f"building footprint is not a valid simple polygon: {footprint.wkt[:80]}")
     poly = orient(shapely.Polygon(footprint.exterior), sign=1.0)
-    if poly.convex_hull.area - poly.area <= tol * max(poly.area, 1.0):
-        hull = orient(poly.convex_hull, sign=1.0)
-        return [np.asarray(hull.exterior.coords, dtype=np.float64)[:-1]]
-    triangles = shapely.constrained_delaunay_triangles(poly)
-    pieces = []
-    for tri in triangles.geoms:
-        tri = orient(tri, sign=1.0)
-        if tri.area > tol:
-            pieces.append(np.asarray(tri.exterior.coords, dtype=np.float64)[:-1])
-    return pieces
+    if _is_convex(poly, tol):
+        return [_ccw(shapely.Polygon(poly.convex_hull.exterior))]
+    rects = _rectangles(poly)
+    return rects if rects is not None else _merged_triangles(poly, tol)
 
 
+# ----------------------------------------------------------------------------------------
+# Query-ready piece sets
+# ----------------------------------------------------------------------------------------
+@dataclass
+class _PieceSet:
+    """Pieces of one query kind, rectangles first, as column tensors for broadcasting.
+
+    ``x_lo, x_hi, y_lo, y_hi, h``: ``(P, 1)`` bounding boxes and heights; rows ``[0, num_rect)``
+    are axis-aligned rectangles (exact in the slab stage), the others general convex pieces
+    with ``normal (P - num_rect, V, 2)`` / ``offset (P - num_rect, V)`` whose padded edges
+    repeat a real edge (so they constrain nothing new and need no special case).
+    """
+
+    x_lo: torch.Tensor
+    x_hi: torch.Tensor
+    y_lo: torch.Tensor
+    y_hi: torch.Tensor
+    h: torch.Tensor
+    num_rect: int
+    normal: torch.Tensor
+    offset: torch.Tensor
+
+    @property
+    def size(self) -> int:
+        return self.x_lo.shape[0]
+
+
+def _piece_set(city: CityGeometry, keep: torch.Tensor) -> _PieceSet | None:
+    """The pieces of ``city`` selected by ``keep (P,)`` bool, or None if there are none."""
+    idx = keep.nonzero().squeeze(1)
+    if idx.numel() == 0:
+        return None
+    verts = city.vertices_m.detach().double().cpu()[idx.cpu()]  # (P, V, 2)
+    nxt = verts.roll(-1, dims=1)
+    area = 0.5 * (verts[..., 0] * nxt[..., 1] - nxt[..., 0] * verts[..., 1]).sum(-1)
+    lo, hi = verts.amin(1), verts.amax(1)
+    box_area = (hi - lo).prod(-1)
+    is_rect = (box_area - area).abs() <= 1e-9 * box_area.clamp(min=1.0)
+    order = torch.cat([idx[is_rect.to(idx.device)], idx[~is_rect.to(idx.device)]])
+    num_rect = int(is_rect.sum())
+    bb = city.bbox_m[order]
+    col = [bb[:, i : i + 1].contiguous() for i in range(4)]
+    gen = order[num_rect:]
+    normal, offset = city.normal[gen].clone(), city.offset_m[gen].clone()
+    if gen.numel():
+        # Padded edges (zero normal) copy edge 0: a duplicate half-plane changes nothing.
+        pad = (normal == 0).all(-1)  # (Pg, V)
+        normal = torch.where(pad[..., None], normal[:, :1].expand_as(normal), normal)
+        offset = torch.where(pad, offset[:, :1].expand_as(offset), offset)
+    h = city.height_m[order][:, None].contiguous()
+    return _PieceSet(col[0], col[2], col[1], col[3], h, num_rect, normal, offset)
+
+
+def _safe_inverse(d: torch.Tensor) -> torch.Tensor:
+    """``1 / d`` with ``|d| < _TINY`` (zero included) treated as ``+-_TINY``: finite, no NaN."""
+    return torch.reciprocal(d).clamp_(-1.0 / _TINY, 1.0 / _TINY)
+
+
+def _cyrus_beck(
+    a: torch.Tensor, d: torch.Tensor, top: torch.Tensor, normal: torch.Tensor, offset: torch.Tensor
+) -> torch.Tensor:
+    """Pairs: segment ``a + t d`` ``(Q, 2)`` meets convex piece ``(Q, V, 2)`` for some ``t`` in
+    ``[0, min(1, top)]`` -> ``(Q,)`` bool. Parallel edges: ``t = -na / tiny`` is ``-huge`` (the
+    segment is outside, empty) or ``+huge`` (inside, no bound): no special case needed."""
+    na = a[:, None, 0] * normal[..., 0] + a[:, None, 1] * normal[..., 1] - offset
+    nd = d[:, None, 0] * normal[..., 0] + d[:, None, 1] * normal[..., 1]
+    nd = torch.where(nd.abs() < _TINY, torch.full_like(nd, _TINY), nd)
+    t = -na / nd
+    enter = nd < 0
+    lo = torch.where(enter, t, torch.full_like(t, -math.inf)).amax(-1).clamp_(min=0.0)
+    hi = torch.where(enter, torch.full_like(t, math.inf), t).amin(-1)
+    hi = torch.minimum(hi, top).clamp_(max=1.0)
+    return lo <= hi
+
+
+# ----------------------------------------------------------------------------------------
+# The city
+# ----------------------------------------------------------------------------------------
 @dataclass
 class CityGeometry:
     """Buildings as padded convex pieces on a device.
@@ -55,7 +209,7 @@ class CityGeometry:
         buildings: the source buildings (shapely footprints, metres; host side).
         vertices_m: ``(P, V, 2)`` counter-clockwise vertices of each convex piece.
         normal: ``(P, V, 2)`` outward edge normals (unit length; zero on padded edges).
-        offset_m: ``(P, V)`` ``n_j . v_j`` of each edge.
+        offset_m: ``(P, V)`` ``n_j . v_j`` of each edge (zero on padded edges).
         height_m: ``(P,)`` roof height of the building the piece belongs to.
         building_index: ``(P,)`` int64 index into ``buildings``.
         bbox_m: ``(P, 4)`` piece bounding boxes ``(xmin, ymin, xmax, ymax)``.
@@ -68,6 +222,7 @@ class CityGeometry:
     height_m: torch.Tensor
     building_index: torch.Tensor
     bbox_m: torch.Tensor
+    _sets: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @classmethod
     def from_buildings(
@@ -106,9 +261,9 @@ class CityGeometry:
 
         return cls(
             buildings=list(buildings),
-            vertices_m=t(verts),
-            normal=t(normal),
-            offset_m=t(offset),
+            vertices_m=t(verts.reshape(len(pieces), num_v, 2)),
+            normal=t(normal.reshape(len(pieces), num_v, 2)),
+            offset_m=t(offset.reshape(len(pieces), num_v)),
             height_m=t(np.asarray(heights, dtype=np.float64)),
             building_index=t(np.asarray(owner, dtype=np.int64), torch.int64),
             bbox_m=t(bbox),
@@ -127,21 +282,136 @@ class CityGeometry:
     def device(self) -> torch.device:
         return self.vertices_m.device
 
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.vertices_m.dtype
+
     def to(self, device: torch.device | str, dtype: torch.dtype | None = None) -> CityGeometry:
         dtype = dtype or self.vertices_m.dtype
         return CityGeometry.from_buildings(self.buildings, device=device, dtype=dtype)
 
+    def _pieces(self, min_height_m: float) -> _PieceSet | None:
+        """The query-ready pieces at least ``min_height_m`` tall (cached per height)."""
+        key = float(min_height_m)
+        if key not in self._sets:
+            keep = self.height_m >= key if self.num_pieces else self.height_m.bool()
+            self._sets[key] = _piece_set(self, keep) if self.num_pieces else None
+        return self._sets[key]
+
     # -- queries -------------------------------------------------------------------------
     def contains(self, xy_m: torch.Tensor) -> torch.Tensor:
         """``xy_m (E, M, 2)`` -> ``(E, M)`` bool: the point is in (or on) some footprint."""
-        if self.num_pieces == 0:
-            return torch.zeros(xy_m.shape[:-1], dtype=torch.bool, device=xy_m.device)
-        # (E, M, P, V): signed distance to each edge line, <= 0 inside.
-        f = torch.einsum("emd,pvd->empv", xy_m, self.normal) - self.offset_m
-        return (f <= 0).all(-1).any(-1)
+        flat = xy_m.reshape(-1, 2).to(self.dtype)
+        out = torch.zeros(flat.shape[0], dtype=torch.bool, device=xy_m.device)
+        ps = self._pieces(-math.inf)
+        if ps is None or flat.shape[0] == 0:
+            return out.reshape(xy_m.shape[:-1])
+        x, y = flat[:, 0].contiguous(), flat[:, 1].contiguous()
+        chunk = max(64, _SLAB_ELEMENTS // ps.size)
+        pairs = []
+        for s in range(0, flat.shape[0], chunk):
+            xs, ys = x[s : s + chunk], y[s : s + chunk]
+            m = torch.sub(xs, ps.x_lo)  # (P, n) signed distances inside the box, min over 4
+            torch.minimum(m, torch.sub(ps.x_hi, xs), out=m)
+            torch.minimum(m, torch.sub(ys, ps.y_lo), out=m)
+            torch.minimum(m, torch.sub(ps.y_hi, ys), out=m)
+            if ps.num_rect:
+                out[s : s + chunk] = m[: ps.num_rect].amax(0) >= 0
+            if ps.num_rect < ps.size:
+                piece, link = (m[ps.num_rect :] >= 0).nonzero(as_tuple=True)
+                pairs.append((piece, link + s))
+        if pairs:
+            piece, link = (torch.cat(t) for t in zip(*pairs))
+            p = flat[link]
+            f = (p[:, None, :] * ps.normal[piece]).sum(-1) - ps.offset[piece]  # (Q, V)
+            out[link[(f <= 0).all(-1)]] = True
+        return out.reshape(xy_m.shape[:-1])
+
+    def _blocked(
+        self, ps: _PieceSet | None, a: torch.Tensor, b: torch.Tensor, with_top: bool
+    ) -> torch.Tensor:
+        """Core query: ``a, b (N, 2 or 3)`` -> ``(N,)`` bool, segment ``a -> b`` meets a piece
+        of ``ps`` (with ``with_top``: below the piece's roof, ``a`` the lower end)."""
+        n_links = a.shape[0]
+        out = torch.zeros(n_links, dtype=torch.bool, device=a.device)
+        if ps is None or n_links == 0:
+            return out
+        d = b - a
+        # Component-major copies: strided columns would make every 1-D op below slow.
+        a_t, inv = a.T.contiguous(), _safe_inverse(d.T.contiguous())
+        c = torch.mul(a_t, inv).neg_()  # t = (x_box - a_x) / d_x = x_box * inv + c
+        per_link = [c[0], inv[0], c[1], inv[1]]
+        if with_top:
+            per_link += [c[2], inv[2]]
+        chunk = max(64, _SLAB_ELEMENTS // ps.size)
+        width = min(chunk, n_links)
+        bufs = [torch.empty(ps.size, width, dtype=a.dtype, device=a.device) for _ in range(5)]
+        pairs = []
+        for k, (cx_, ix_, cy_, iy_, *z) in enumerate(zip(*(v.split(chunk) for v in per_link))):
+            s = k * chunk
+            n = ix_.shape[0]
+            b0, b1, b2, b3, b4 = bufs if n == width else (buf[:, :n] for buf in bufs)
+            torch.addcmul(cx_, ps.x_lo, ix_, out=b0)  # x-slab bounds (P, n)
+            torch.addcmul(cx_, ps.x_hi, ix_, out=b1)
+            torch.minimum(b0, b1, out=b2)  # tx_in
+            torch.maximum(b0, b1, out=b0)  # tx_out
+            torch.addcmul(cy_, ps.y_lo, iy_, out=b1)
+            torch.addcmul(cy_, ps.y_hi, iy_, out=b3)
+            torch.minimum(b1, b3, out=b4)  # ty_in
+            torch.maximum(b1, b3, out=b1)  # ty_out
+            torch.maximum(b2, b4, out=b2).clamp_(min=0.0)  # lo = max(tx_in, ty_in, 0)
+            torch.minimum(b0, b1, out=b0)
+            if z:
+                torch.addcmul(z[0], ps.h, z[1], out=b3)  # t at the roof height
+                torch.minimum(b0, b3, out=b0)
+            b0.clamp_(max=1.0).sub_(b2)  # hi - lo >= 0 iff the box is met (below its roof)
+            if ps.num_rect:
+                torch.ge(b0[: ps.num_rect].amax(0), 0, out=out[s : s + n])
+            if ps.num_rect < ps.size:
+                piece, link = (b0[ps.num_rect :] >= 0).nonzero(as_tuple=True)
+                pairs.append((piece, link + s))
+        if pairs:
+            piece, link = (torch.cat(t) for t in zip(*pairs))
+            if with_top:
+                top = (ps.h[ps.num_rect :, 0][piece] - a[link, 2]) * inv[2][link]
+            else:
+                top = torch.full(link.shape, math.inf, dtype=a.dtype, device=a.device)
+            hit = _cyrus_beck(a[link, :2], d[link, :2], top, ps.normal[piece], ps.offset[piece])
+            out[link[hit]] = True
+        return out
+
+    def segment_blocked(
+        self, a_m: torch.Tensor, b_m: torch.Tensor, min_height_m: float = float("-inf")
+    ) -> torch.Tensor:
+        """``(E, M)`` bool: segment a->b crosses a footprint of a building taller than (or as tall
+        as) ``min_height_m``. Ground users use the default (every building blocks); a UAV at
+        altitude H passes ``H`` (only buildings with ``h >= H`` block it).
+        """
+        a = a_m.reshape(-1, 2).to(self.dtype)
+        b = b_m.reshape(-1, 2).to(self.dtype)
+        return self._blocked(self._pieces(min_height_m), a, b, False).reshape(a_m.shape[:-1])
+
+    def link_blocked(self, user_xyz_m: torch.Tensor, uav_xyz_m: torch.Tensor) -> torch.Tensor:
+        """Exact geometric NLoS of Section II-C, ``(E, M)`` bool (True = blocked).
+
+        Args:
+            user_xyz_m, uav_xyz_m: ``(E, M, 3)`` end points of M links per environment.
+
+        The link ``w + t (q - w)`` from the lower end ``w`` has height ``z(t)`` increasing in
+        ``t``; inside piece p it spans ``[t_lo, t_hi]``, so its lowest point over the piece is at
+        ``t_lo`` (the paper's ``t_out`` counted from the UAV) and the piece blocks iff
+        ``z(t_lo) <= h_p`` (the paper's ``z_min <= h_i``), i.e. iff ``t_lo <= t_top``.
+        """
+        w = user_xyz_m.reshape(-1, 3).to(self.dtype)
+        q = uav_xyz_m.reshape(-1, 3).to(self.dtype)
+        swap = q[:, 2] < w[:, 2]
+        if bool(swap.any()):  # parametrise from the lower end (rare: UAVs fly above users)
+            w, q = torch.where(swap[:, None], q, w), torch.where(swap[:, None], w, q)
+        out = self._blocked(self._pieces(-math.inf), w, q, True)
+        return out.reshape(user_xyz_m.shape[:-1])
 
     def clip(self, a_m: torch.Tensor, b_m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Parameter interval of each segment inside each piece.
+        """Parameter interval of each segment inside each piece (every pair, for analysis).
 
         Args:
             a_m, b_m: ``(E, M, 2)`` segment end points; the segment is ``a + t (b - a)``.
@@ -163,51 +433,6 @@ class CityGeometry:
         lower = torch.where(outside, torch.full_like(lower, 2.0), lower)
         return lower, upper
 
-    def _chunks(self, num_envs: int, per_env: int) -> int:
-        per = max(1, per_env * max(self.num_pieces, 1) * self.vertices_m.shape[1])
-        return max(1, _CHUNK_ELEMENTS // per)
-
-    def segment_blocked(
-        self, a_m: torch.Tensor, b_m: torch.Tensor, min_height_m: float = float("-inf")
-    ) -> torch.Tensor:
-        """``(E, M)`` bool: segment a->b crosses a footprint of a building taller than (or as tall
-        as) ``min_height_m``. Ground users use the default (every building blocks); a UAV at
-        altitude H passes ``H`` (only buildings with ``h >= H`` block it).
-        """
-        out_shape = a_m.shape[:-1]
-        if self.num_pieces == 0:
-            return torch.zeros(out_shape, dtype=torch.bool, device=a_m.device)
-        relevant = self.height_m >= min_height_m  # (P,)
-        step = self._chunks(a_m.shape[0], a_m.shape[1])
-        parts = []
-        for s in range(0, a_m.shape[0], step):
-            lo, hi = self.clip(a_m[s : s + step], b_m[s : s + step])
-            parts.append(((lo <= hi) & relevant).any(-1))
-        return torch.cat(parts, 0)
-
-    def link_blocked(
-        self, user_xyz_m: torch.Tensor, uav_xyz_m: torch.Tensor
-    ) -> torch.Tensor:
-        """Exact geometric NLoS of Section II-C, ``(E, M)`` bool (True = blocked).
-
-        Args:
-            user_xyz_m, uav_xyz_m: ``(E, M, 3)`` end points of M links per environment.
-
-        The link ``user + t (uav - user)`` has height ``z(t) = z_u + t (z_q - z_u)``, increasing
-        in ``t``; inside piece p it spans ``[t_lo, t_hi]``, so its lowest point over the piece is
-        at ``t_lo`` and the piece blocks iff ``z(t_lo) <= h_p`` (the paper's ``z_min <= h_i``).
-        """
-        if self.num_pieces == 0:
-            return torch.zeros(user_xyz_m.shape[:-1], dtype=torch.bool, device=user_xyz_m.device)
-        step = self._chunks(user_xyz_m.shape[0], user_xyz_m.shape[1])
-        parts = []
-        for s in range(0, user_xyz_m.shape[0], step):
-            w, q = user_xyz_m[s : s + step], uav_xyz_m[s : s + step]
-            lo, hi = self.clip(w[..., :2], q[..., :2])
-            z_lo = w[..., 2:3] + lo * (q[..., 2:3] - w[..., 2:3])  # (E,M,P)
-            parts.append(((lo <= hi) & (z_lo <= self.height_m)).any(-1))
-        return torch.cat(parts, 0)
-
     # -- export --------------------------------------------------------------------------
     def to_geojson(self) -> dict:
         """A GeoJSON FeatureCollection in local metres with a ``height_m`` property."""
@@ -222,6 +447,7 @@ class CityGeometry:
             )
         return {
             "type": "FeatureCollection",
+            "crs": "local-metres",
             "crs_note": "local metres, origin at the scenario area's lower-left corner",
             "features": features,
         }
