@@ -1,0 +1,100 @@
+"""Path loss and small-scale fading of the paper (Section II-B, eq. (5); SPEC section 3).
+
+- Large scale: ``beta_k = beta_0 / d_k^alpha`` with the 3-D distance ``d_k = ||q - w_k||``
+  (the user's height is taken from ``user_xyz_m``; for ground users this is the paper's
+  ``sqrt(||q - w_k||^2 + H^2)``), ``alpha = alpha_los`` or ``alpha_nlos``. ``d`` is clamped to
+  ``min_distance_m`` (1 m, the reference distance of ``beta_0``) so the gain stays finite when a
+  UAV is right at a user's antenna; at H = 100 m the clamp never binds.
+- Small scale: LoS ``g ~ CN(sqrt(kappa/(kappa+1)) e^{j phi}, 1/(kappa+1))`` (Rician, K-factor
+  ``kappa``), NLoS ``g ~ CN(0, 1)`` (Rayleigh); ``E|g|^2 = 1`` for both, redrawn every slot.
+
+Only ``|g|^2`` is returned, and ``|mu e^{j phi} + n|^2`` has the same law for every phase ``phi``
+(``n`` is circularly symmetric), so the LoS phase is not drawn: ``phi = 0``. Two uniforms per
+link and slot make one complex Gaussian by Box-Muller, ``x + j y`` with ``x, y ~ N(0, 1)``:
+``e = -ln u1 ~ Exp(1)``, ``x = sqrt(2e) cos(2 pi u2)``, ``x^2 + y^2 = 2e``. Then
+
+    NLoS: ``|g|^2 = (x^2 + y^2) / 2 = e``                                   (Exp(1))
+    LoS:  ``|g|^2 = (mu + s x)^2 + (s y)^2 = mu^2 + 2 mu s x + 2 s^2 e``,
+          ``mu^2 = kappa / (kappa + 1)``, ``s^2 = 1 / (2 (kappa + 1))``       (noncentral chi^2)
+
+so the LoS and NLoS draws of a link are coupled (same ``u1, u2``), which changes nothing: a
+link is either one or the other in a slot.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from pydantic import Field
+
+from aeronet.core.rng import BatchedRNG
+from aeronet.interfaces import BuildContext, ChannelSample, PluginParams
+
+#: Scenario defaults (``aeronet.config.ChannelConfig``), used when ``ctx.scenario`` is None.
+_DEFAULTS = {"beta0_db": -50.0, "alpha_los": 2.2, "alpha_nlos": 3.5, "kappa_db": 10.0}
+
+
+class RicianRayleighChannel:
+    """``beta_0 / d^alpha`` path loss, Rician (LoS) / Rayleigh (NLoS) block fading per slot.
+
+    Constants come from ``ctx.scenario.channel`` (``beta0_db``, ``alpha_los``, ``alpha_nlos``,
+    ``kappa_db``), or the scenario defaults if the context has no scenario.
+    """
+
+    class Params(PluginParams):
+        min_distance_m: float = Field(
+            1.0, gt=0, description="3-D distance clamp [m] (the reference distance of beta_0)"
+        )
+
+    stream_radius = "channel.fading.radius"
+    stream_phase = "channel.fading.phase"
+
+    def __init__(self, params: Params, ctx: BuildContext | None = None) -> None:
+        self.params = params
+        channel = getattr(getattr(ctx, "scenario", None), "channel", None)
+        consts = {k: float(getattr(channel, k, v)) for k, v in _DEFAULTS.items()}
+        self.beta0_db = consts["beta0_db"]
+        self.alpha_los = consts["alpha_los"]
+        self.alpha_nlos = consts["alpha_nlos"]
+        self.kappa = 10.0 ** (consts["kappa_db"] / 10.0)
+        self._ln_beta0 = self.beta0_db / 10.0 * math.log(10.0)
+
+    def pathloss_gain(self, distance_m: torch.Tensor, los: torch.Tensor) -> torch.Tensor:
+        """``beta_0 / max(d, d_min)^alpha``: ``distance_m`` and ``los`` of any common shape."""
+        d = distance_m.clamp(min=self.params.min_distance_m)
+        alpha = torch.where(
+            los, torch.full_like(d, self.alpha_los), torch.full_like(d, self.alpha_nlos)
+        )
+        return torch.exp(self._ln_beta0 - alpha * torch.log(d))
+
+    def fading_power(self, los: torch.Tensor, rng: BatchedRNG, dtype: torch.dtype) -> torch.Tensor:
+        """``|g|^2 (E, U, K)`` for the LoS mask ``los (E, U, K)``; ``E|g|^2 = 1``."""
+        shape = tuple(los.shape[1:])
+        e = -torch.log(rng.uniform(self.stream_radius, shape, dtype))  # Exp(1) = (x^2 + y^2)/2
+        x = torch.sqrt(2.0 * e) * torch.cos(
+            (2.0 * math.pi) * rng.uniform(self.stream_phase, shape, dtype)
+        )
+        mu = math.sqrt(self.kappa / (self.kappa + 1.0))
+        s2 = 0.5 / (self.kappa + 1.0)
+        rician = (mu * mu) + (2.0 * mu * math.sqrt(s2)) * x + (2.0 * s2) * e
+        return torch.where(los, rician, e)
+
+    def sample(
+        self,
+        uav_xyz_m: torch.Tensor,
+        user_xyz_m: torch.Tensor,
+        los: torch.Tensor,
+        rng: BatchedRNG,
+    ) -> ChannelSample:
+        """Gains of every link for ``uav_xyz_m (E,U,3)``, ``user_xyz_m (E,K,3)`` [m], ``los (E,U,K)``.
+
+        Returns ``pathloss_gain`` ``beta (E,U,K)`` and ``fading_power`` ``|g|^2 (E,U,K)``
+        (dimensionless linear power ratios).
+        """
+        diff = uav_xyz_m[:, :, None, :] - user_xyz_m[:, None, :, :]
+        distance = torch.sqrt((diff * diff).sum(-1))
+        return ChannelSample(
+            pathloss_gain=self.pathloss_gain(distance, los),
+            fading_power=self.fading_power(los, rng, uav_xyz_m.dtype),
+        )

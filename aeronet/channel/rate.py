@@ -1,0 +1,54 @@
+"""Shannon rate of eq. (6) and the allocator's per-user gain ``a_k`` (SPEC sections 3, 4).
+
+``R_k = b_k log2(1 + a_k p_k / b_k)`` with ``a_k = beta_k |g_k|^2 / N0`` [Hz/W]: the rate is
+jointly concave and homogeneous of degree 1 in ``(b_k, p_k)``. At ``b_k = 0`` the rate is 0
+(its limit), computed without a 0/0.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import torch
+
+_LN2 = math.log(2.0)
+
+
+def rate_bps(
+    bandwidth_hz: torch.Tensor, power_w: torch.Tensor, gain_hz_per_w: torch.Tensor
+) -> torch.Tensor:
+    """``b log2(1 + a p / b)`` [bit/s] elementwise (broadcasting); 0 where ``b <= 0``, no NaN.
+
+    Args:
+        bandwidth_hz: ``b >= 0`` [Hz].
+        power_w: ``p >= 0`` [W].
+        gain_hz_per_w: ``a = beta |g|^2 / N0`` [Hz/W].
+    """
+    b = torch.as_tensor(bandwidth_hz)
+    on = b > 0
+    safe_b = torch.where(on, b, torch.ones_like(b))  # keeps the gradient finite at b = 0 too
+    r = safe_b * torch.log1p(gain_hz_per_w * power_w / safe_b) / _LN2
+    return torch.where(on, r, torch.zeros_like(r))
+
+
+def gain_hz_per_w(
+    pathloss_gain: torch.Tensor,
+    fading_power: torch.Tensor,
+    noise_psd_w_per_hz: float,
+    csi: Literal["instantaneous", "mean"] = "instantaneous",
+) -> torch.Tensor:
+    """``a_k = beta_k |g_k|^2 / N0`` [Hz/W]; with ``csi="mean"`` ``|g|^2`` is its mean, 1.
+
+    Args:
+        pathloss_gain: ``beta_k``, any shape.
+        fading_power: ``|g_k|^2``, same shape (ignored for ``csi="mean"``).
+        noise_psd_w_per_hz: ``N0`` [W/Hz] (-170 dBm/Hz = 1e-20 W/Hz).
+    """
+    if noise_psd_w_per_hz <= 0:
+        raise ValueError(f"noise_psd_w_per_hz must be > 0, got {noise_psd_w_per_hz}")
+    if csi == "mean":
+        return pathloss_gain / noise_psd_w_per_hz
+    if csi != "instantaneous":
+        raise ValueError(f"csi must be 'instantaneous' or 'mean', got {csi!r}")
+    return pathloss_gain * fading_power / noise_psd_w_per_hz
