@@ -1,0 +1,370 @@
+"""Fig. 3: one episode's user and UAV trajectories over the city, plus an animated GIF.
+
+Users are drawn coloured by their *current* group (a user that joins or leaves changes colour
+along its path; individuals grey); joins (circles) and leaves (crosses) are detected from changes
+of ``user_group`` between slots, so any mobility plugin works. Group reference points are dashed,
+the UAV red with start/end markers, buildings shaded by height.
+
+Claim "the UAV tracks the user clusters": on ``num_seeds`` held-out seeds (the figure shows the
+first) the mean horizontal distance from the UAV to the users' centroid and to the nearest
+group RP, for the planner and for the static ``kmeans_hover`` baseline on the same seeds.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import Field
+
+from aeronet.config import Scenario
+from aeronet.experiments import plotting
+from aeronet.experiments.studies import (
+    Claim,
+    StudyContext,
+    StudyParams,
+    StudyResult,
+    check_planners,
+    quick_reason,
+    run_standalone,
+    verdict_of,
+)
+
+
+class TrajectoryStudy:
+    """Type ``trajectories``."""
+
+    class Params(StudyParams):
+        seed: int | None = Field(None, description="episode seed (default evaluation.seed_start)")
+        planner: str = "ppo"
+        baseline: str = Field("kmeans_hover", description="the planner the tracking is compared to")
+        num_seeds: int = Field(8, ge=1, le=1000, description="seeds of the tracking claim")
+        train_iterations: int | None = Field(None, ge=1, description="None: the main policy")
+        gif: bool = True
+        gif_fps: int = Field(10, ge=1, le=50)
+        gif_max_frames: int = Field(120, ge=2, le=600)
+        tail_slots: int = Field(15, ge=1, le=1000, description="trail length in the GIF [slots]")
+
+    @staticmethod
+    def check(params: Params, scenario: Scenario) -> None:
+        check_planners([params.planner, params.baseline])
+
+    def run(self, ctx: StudyContext, params: Params, name: str = "fig3") -> StudyResult:
+        from aeronet.core.simulator import build_city, resolve_device
+        from aeronet.experiments.evaluate import rollout
+
+        variant = ctx.eval_scenario(ctx.scenario)
+        first = ctx.scenario.evaluation.seed_start if params.seed is None else params.seed
+        seeds = ctx.seeds(params.num_seeds, start=first)
+        runs = {}
+        for planner in ctx.progress(
+            [params.planner, params.baseline], desc=f"{name} planners", total=2
+        ):
+            spec, pparams = ctx.planner(planner, ctx.scenario, params.train_iterations)
+            runs[planner] = rollout(
+                variant, spec, seeds, ctx.num_envs(len(seeds)), pparams, device=ctx.device
+            )
+        ro = runs[params.planner]
+        device = resolve_device(ctx.device or variant.device)
+        buildings = build_city(variant, device, _dtype(variant)).buildings
+        trace = {k: ro.arrays[k][0] for k in ("uav_xy", "user_xy", "group", "rp_xy")}
+        area = tuple(variant.world.area_m)
+        dt = variant.world.dt_s
+        dist = {p: tracking_distances(r.arrays) for p, r in runs.items()}
+        joined, left = membership_events(trace["group"])
+        note = (
+            f"{variant.name}: planner '{params.planner}', seed {seeds[0]}, H = "
+            f"{variant.uav.altitude_m:g} m, v_max = {variant.uav.speed_max_mps:g} m/s; "
+            f"{int(joined.sum())} joins, {int(left.sum())} leaves"
+        )
+        figs = plot_trajectories(
+            trace, buildings, area, dt, ctx.out_dir, name, params.planner, note
+        )
+        if params.gif:
+            gif = ctx.figures / f"{name}.gif"
+            animate(
+                trace,
+                buildings,
+                area,
+                dt,
+                gif,
+                params.gif_fps,
+                params.tail_slots,
+                params.gif_max_frames,
+            )
+            figs.append(gif)
+        rows = trace_rows(trace, dt, seeds[0])
+        rows_d = [
+            {
+                "planner": p,
+                "seed": s,
+                "to_centroid_m": d["centroid"][i],
+                "to_nearest_rp_m": d["rp"][i],
+            }
+            for p, d in dist.items()
+            for i, s in enumerate(seeds)
+        ]
+        csvs = [
+            plotting.write_csv(ctx.tables / f"{name}_trace.csv", rows),
+            plotting.write_csv(ctx.tables / f"{name}_tracking.csv", rows_d),
+        ]
+        summary = {
+            f"{p}_{k}_m": float(np.mean(d[k])) for p, d in dist.items() for k in ("centroid", "rp")
+        }
+        summary.update(joins=float(joined.sum()), leaves=float(left.sum()))
+        claim = tracking_claim(dist, params.planner, params.baseline, ctx)
+        return StudyResult(name, figs, csvs, [claim], summary)
+
+
+def _dtype(scenario: Scenario) -> Any:
+    import torch
+
+    return torch.float64 if scenario.dtype == "float64" else torch.float32
+
+
+# ----------------------------------------------------------------------------------------
+# Measurements (pure numpy, testable on synthetic arrays)
+# ----------------------------------------------------------------------------------------
+def membership_events(group: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``group (N, K)`` -> ``joined, left (N, K)`` bool: user k joined / left a group at slot n.
+
+    A direct switch from one group to another counts as a leave and a join.
+    """
+    g = np.asarray(group)
+    prev, cur = g[:-1], g[1:]
+    changed = prev != cur
+    joined = np.zeros_like(g, dtype=bool)
+    left = np.zeros_like(g, dtype=bool)
+    joined[1:] = changed & (cur >= 0)
+    left[1:] = changed & (prev >= 0)
+    return joined, left
+
+
+def tracking_distances(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Per seed ``(S,)``, the mean over slots of the horizontal distance [m] from the users'
+    centroid to the nearest UAV (``centroid``) and from each UAV to its nearest group RP,
+    averaged over UAVs (``rp``; NaN without groups). Arrays ``(S, N, ...)`` as in a Rollout."""
+    uav = np.asarray(arrays["uav_xy"], float)  # (S,N,U,2)
+    users = np.asarray(arrays["user_xy"], float)  # (S,N,K,2)
+    rp = np.asarray(arrays["rp_xy"], float)  # (S,N,G,2)
+    centroid = users.mean(2)  # (S,N,2)
+    to_c = np.linalg.norm(uav - centroid[:, :, None], axis=-1).min(-1)  # nearest UAV
+    if rp.shape[2] == 0:
+        to_rp = np.full(to_c.shape, np.nan)
+    else:
+        d = np.linalg.norm(uav[:, :, :, None] - rp[:, :, None], axis=-1)  # (S,N,U,G)
+        to_rp = d.min(-1).mean(-1)  # each UAV's nearest RP, averaged over UAVs
+    return {"centroid": to_c.mean(1), "rp": to_rp.mean(1)}
+
+
+def tracking_claim(
+    dist: dict[str, dict[str, np.ndarray]], planner: str, baseline: str, ctx: StudyContext
+) -> Claim:
+    p, b = dist[planner], dist[baseline]
+    pc, bc = float(np.mean(p["centroid"])), float(np.mean(b["centroid"]))
+    pr, br = float(np.nanmean(p["rp"])), float(np.nanmean(b["rp"]))
+    wins = int(np.sum(p["centroid"] < b["centroid"]))
+    closer_c, closer_r = pc < bc, pr < br
+    return Claim(
+        figure="Fig. 3",
+        paper_claim="the UAV tracks the user clusters",
+        measured=(
+            f"mean distance UAV-users' centroid {pc:.1f} m ({planner}) vs {bc:.1f} m ({baseline}), "
+            f"to the nearest group RP {pr:.1f} m vs {br:.1f} m; {planner} closer to the centroid "
+            f"in {wins}/{len(p['centroid'])} seeds"
+        ),
+        verdict=verdict_of(closer_c and closer_r, closer_c or closer_r),
+        reason=quick_reason(
+            ctx,
+            f"tracking = staying closer to the users than the static {baseline} start point; the "
+            "reward favours rate and fairness, not proximity, so the RP distance can differ",
+        ),
+    )
+
+
+def trace_rows(trace: dict[str, np.ndarray], dt_s: float, seed: int) -> list[dict[str, Any]]:
+    """The figure's episode as rows: one per slot and entity (uav / user / rp)."""
+    rows: list[dict[str, Any]] = []
+    for n in range(trace["uav_xy"].shape[0]):
+        t = (n + 1) * dt_s
+        for kind, xy in (
+            ("uav", trace["uav_xy"][n]),
+            ("user", trace["user_xy"][n]),
+            ("rp", trace["rp_xy"][n]),
+        ):
+            for i, (x, y) in enumerate(xy):
+                g = int(trace["group"][n, i]) if kind == "user" else (i if kind == "rp" else -1)
+                rows.append(
+                    {
+                        "seed": seed,
+                        "time_s": t,
+                        "kind": kind,
+                        "index": i,
+                        "x_m": x,
+                        "y_m": y,
+                        "group": g,
+                    }
+                )
+    return rows
+
+
+# ----------------------------------------------------------------------------------------
+# Drawing
+# ----------------------------------------------------------------------------------------
+def _user_segments(
+    user_xy: np.ndarray, group: np.ndarray, start: int = 1
+) -> tuple[np.ndarray, list[str]]:
+    """Segments ``(M, 2, 2)`` of every user between consecutive slots from ``start``, with the
+    colour of the group the user is in at the segment's end."""
+    from aeronet.experiments.render import group_colour
+
+    a, b = user_xy[start - 1 : -1], user_xy[start:]  # (n,K,2)
+    segs = np.stack([a, b], 2).reshape(-1, 2, 2)
+    cols = [group_colour(int(g)) for g in group[start:].reshape(-1)]
+    return segs, cols
+
+
+def plot_trajectories(
+    trace: dict[str, np.ndarray],
+    buildings: list,
+    area_m: tuple[float, float],
+    dt_s: float,
+    out_dir: Path,
+    name: str,
+    planner: str,
+    note: str | None = None,
+) -> list[Path]:
+    """The static Fig. 3 (PNG + PDF)."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.lines import Line2D
+
+    from aeronet.experiments.render import INDIVIDUAL_COLOUR, draw_city, group_colour
+
+    plt = plotting.pyplot()
+    uav, users, group, rp = trace["uav_xy"], trace["user_xy"], trace["group"], trace["rp_xy"]
+    n = uav.shape[0]
+    fig, ax = plt.subplots(figsize=(6.4, 5.6))
+    draw_city(ax, buildings, area_m)
+    if n > 1:
+        segs, cols = _user_segments(users, group)
+        ax.add_collection(LineCollection(segs, colors=cols, linewidths=0.9, alpha=0.85, zorder=2))
+    last = [group_colour(int(g)) for g in group[-1]]
+    ax.scatter(
+        users[-1, :, 0], users[-1, :, 1], c=last, s=14, edgecolors="k", linewidths=0.4, zorder=4
+    )
+    for g in range(rp.shape[1]):
+        ax.plot(rp[:, g, 0], rp[:, g, 1], ls="--", lw=0.8, color=group_colour(g), zorder=3)
+        ax.plot(
+            rp[-1, g, 0], rp[-1, g, 1], marker="*", ms=9, color=group_colour(g), mec="k", zorder=5
+        )
+    joined, left = membership_events(group)
+    nj, kj = np.nonzero(joined)
+    ax.scatter(
+        users[nj, kj, 0],
+        users[nj, kj, 1],
+        s=34,
+        facecolors="none",
+        zorder=5,
+        edgecolors=[group_colour(int(group[a, b])) for a, b in zip(nj, kj)],
+        linewidths=1.2,
+    )
+    nl, kl = np.nonzero(left)
+    ax.scatter(
+        users[nl, kl, 0],
+        users[nl, kl, 1],
+        s=30,
+        marker="x",
+        zorder=5,
+        c=[group_colour(int(group[a - 1, b])) for a, b in zip(nl, kl)],
+        linewidths=1.2,
+    )
+    for u in range(uav.shape[1]):
+        ax.plot(uav[:, u, 0], uav[:, u, 1], color="red", lw=2.0, zorder=6)
+        ax.plot(*uav[0, u], marker="o", ms=8, mfc="white", mec="red", mew=2, zorder=7)
+        ax.plot(*uav[-1, u], marker="^", ms=10, color="red", mec="k", zorder=7)
+    handles = [
+        Line2D([], [], color=group_colour(g), lw=1.5, label=f"group {g + 1}")
+        for g in range(rp.shape[1])
+    ]
+    handles += [
+        Line2D([], [], color=INDIVIDUAL_COLOUR, lw=1.5, label="individual"),
+        Line2D([], [], color="0.3", ls="--", marker="*", lw=0.8, label="group RP (end *)"),
+        Line2D([], [], ls="", marker="o", mfc="none", mec="0.2", label="join"),
+        Line2D([], [], ls="", marker="x", color="0.2", label="leave"),
+        Line2D([], [], color="red", lw=2, marker="o", mfc="white", label="UAV (start o, end ^)"),
+    ]
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.25, 1.0), fontsize=7)
+    ax.grid(False)
+    ax.set_title(f"Trajectories of users and UAV over {n * dt_s:g} s (planner: {planner})")
+    fig.tight_layout()
+    return plotting.savefig(fig, out_dir, name, note=note)
+
+
+def animate(
+    trace: dict[str, np.ndarray],
+    buildings: list,
+    area_m: tuple[float, float],
+    dt_s: float,
+    path: Path,
+    fps: int = 10,
+    tail_slots: int = 15,
+    max_frames: int = 120,
+) -> Path:
+    """An animated GIF of the episode (small: 5 in at 64 dpi, <= ``max_frames`` frames)."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.collections import LineCollection
+
+    from aeronet.experiments.render import draw_city, group_colour
+
+    plt = plotting.pyplot()
+    uav, users, group, rp = trace["uav_xy"], trace["user_xy"], trace["group"], trace["rp_xy"]
+    n = uav.shape[0]
+    frames = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
+    fig, ax = plt.subplots(figsize=(5, 5), dpi=64)
+    draw_city(ax, buildings, area_m, colorbar=False)
+    ax.grid(False)
+    tails = LineCollection([], linewidths=0.9, alpha=0.8, zorder=2)
+    ax.add_collection(tails)
+    pts = ax.scatter(users[0, :, 0], users[0, :, 1], s=16, edgecolors="k", linewidths=0.3, zorder=4)
+    rps = ax.scatter(
+        rp[0, :, 0],
+        rp[0, :, 1],
+        marker="*",
+        s=70,
+        zorder=5,
+        c=[group_colour(g) for g in range(rp.shape[1])],
+        edgecolors="k",
+    )
+    (uav_tail,) = ax.plot([], [], color="red", lw=1.6, zorder=6)
+    drone = ax.scatter(
+        uav[0, :, 0], uav[0, :, 1], marker="^", s=90, c="red", edgecolors="k", zorder=7
+    )
+    title = ax.set_title("")
+
+    def update(i: int) -> tuple:
+        lo = max(0, i - tail_slots)
+        if i > lo:
+            segs, cols = _user_segments(users[lo : i + 1], group[lo : i + 1])
+            tails.set_segments(segs)
+            tails.set_color(cols)
+        pts.set_offsets(users[i])
+        pts.set_facecolor([group_colour(int(g)) for g in group[i]])
+        rps.set_offsets(rp[i] if rp.shape[1] else np.zeros((0, 2)))
+        uav_tail.set_data(uav[lo : i + 1, 0, 0], uav[lo : i + 1, 0, 1])
+        drone.set_offsets(uav[i])
+        title.set_text(f"t = {(i + 1) * dt_s:g} s")
+        return tails, pts, rps, uav_tail, drone, title
+
+    anim = FuncAnimation(fig, update, frames=frames, blit=False)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    anim.save(str(path), writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return path
+
+
+def run_trajectory_study(
+    scenario: Scenario | str | Path, out_dir: str | Path, **kw: Any
+) -> StudyResult:
+    """Run Fig. 3 alone (keyword arguments: the Params plus ``quick``, ``policy_for``, ...)."""
+    return run_standalone("trajectories", scenario, out_dir, **kw)

@@ -1,0 +1,274 @@
+"""Fig. 4: mean throughput over a grid of UAV altitude H x maximum speed v_max.
+
+Each cell ``(H, v_max)`` is the scenario with ``uav.altitude_m=H, uav.speed_max_mps=v_max``.
+The ``ppo`` planner of a cell is **one policy per cell**, trained for that exact config on a small
+budget (``train_iterations``, through the pipeline's ``policy_for``, which caches); baselines
+(default ``greedy``) need no training. Every planner of every cell is evaluated on the same
+held-out seeds; throughput = mean sum rate over slots and seeds [Mbps].
+
+Claims: "non-monotone in H, best near H = 150 m" (the H-curve, averaged over v_max, has an
+interior maximum at the grid value nearest 150 m) and "gains from v_max saturate, best v_max
+20-30 m/s" (the v-curve, averaged over H: last step's relative gain vs the first step's, argmax).
+"""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import Field, NonNegativeFloat, PositiveFloat
+
+from aeronet.config import Scenario
+from aeronet.experiments import plotting
+from aeronet.experiments.studies import (
+    Claim,
+    StudyContext,
+    StudyParams,
+    StudyResult,
+    check_planners,
+    quick_reason,
+    run_standalone,
+    verdict_of,
+)
+
+#: The paper's best altitude and speed range (Section V), compared against, never used to tune.
+PAPER_BEST_H_M = 150.0
+PAPER_BEST_V_MPS = (20.0, 30.0)
+#: "Saturates": the last speed step gains less than this share of the first step's gain.
+SATURATION_RATIO = 0.5
+
+
+class AltitudeSpeedGridStudy:
+    """Type ``altitude_speed_grid``."""
+
+    class Params(StudyParams):
+        altitudes_m: tuple[PositiveFloat, ...] = Field(
+            (50.0, 100.0, 150.0, 200.0, 250.0), min_length=1
+        )
+        speeds_mps: tuple[NonNegativeFloat, ...] = Field(
+            (5.0, 10.0, 20.0, 30.0, 40.0), min_length=1
+        )
+        num_seeds: int = Field(8, ge=1, le=10_000)
+        planners: tuple[str, ...] = Field(("ppo", "greedy"), min_length=1)
+        train_iterations: int = Field(40, ge=1, description="PPO budget per cell [iterations]")
+
+    @staticmethod
+    def check(params: Params, scenario: Scenario) -> None:
+        check_planners(params.planners)
+        for key, vals in (("altitudes_m", params.altitudes_m), ("speeds_mps", params.speeds_mps)):
+            if len(set(vals)) != len(vals) or list(vals) != sorted(vals):
+                raise ValueError(f"{key} must be strictly increasing, got {list(vals)}")
+
+    def run(self, ctx: StudyContext, params: Params, name: str = "fig4") -> StudyResult:
+        from aeronet.experiments.evaluate import rollout, summarize
+
+        hs, vs = ctx.grid(params.altitudes_m), ctx.grid(params.speeds_mps)
+        seeds = ctx.seeds(params.num_seeds)
+        iters = ctx.iterations(params.train_iterations)
+        mean = {p: np.full((len(hs), len(vs)), np.nan) for p in params.planners}
+        std = {p: np.full((len(hs), len(vs)), np.nan) for p in params.planners}
+        rows: list[dict[str, Any]] = []
+        cells = list(itertools.product(range(len(hs)), range(len(vs))))
+        for i, j in ctx.progress(cells, desc=f"{name} cells", total=len(cells)):
+            variant = ctx.variant([f"uav.altitude_m={hs[i]}", f"uav.speed_max_mps={vs[j]}"])
+            evaluated = ctx.eval_scenario(variant)
+            for p in params.planners:
+                spec, pparams = ctx.planner(p, variant, iters)
+                ro = rollout(
+                    evaluated, spec, seeds, ctx.num_envs(len(seeds)), pparams, device=ctx.device
+                )
+                s = summarize(ro)
+                per_seed = per_seed_throughput_mbps(ro.arrays)
+                mean[p][i, j], std[p][i, j] = s["mean_sum_rate_mbps"], float(per_seed.std())
+                rows.append(
+                    {
+                        "altitude_m": hs[i],
+                        "speed_max_mps": vs[j],
+                        "planner": p,
+                        "mean_sum_rate_mbps": s["mean_sum_rate_mbps"],
+                        "std_over_seeds_mbps": std[p][i, j],
+                        "qos_satisfaction": s["qos_satisfaction"],
+                        "jain": s["jain"],
+                        "infeasible_share": s["infeasible_share"],
+                        "mean_reward": s["mean_reward"],
+                        "train_iterations": iters if p == "ppo" else "",
+                        "num_seeds": len(seeds),
+                    }
+                )
+            ctx.log(
+                f"{name}: H={hs[i]:g} m v={vs[j]:g} m/s: "
+                + ", ".join(f"{p} {mean[p][i, j]:.1f} Mbps" for p in params.planners)
+            )
+        csvs = [plotting.write_csv(ctx.tables / f"{name}_grid.csv", rows)]
+        note = (
+            f"{ctx.scenario.name}: {len(seeds)} held-out seeds x "
+            f"{ctx.eval_scenario(ctx.scenario).world.horizon_slots} slots per cell"
+            + (
+                f"; ppo = one policy per cell, {iters} PPO iterations each"
+                if "ppo" in params.planners
+                else ""
+            )
+        )
+        figs = plot_grid(hs, vs, mean, ctx.out_dir, name, note=note)
+        claims = grid_claims(hs, vs, mean, params.planners, ctx)
+        summary: dict[str, float] = {}
+        for p in params.planners:
+            i, j = np.unravel_index(np.nanargmax(mean[p]), mean[p].shape)
+            summary.update(
+                {
+                    f"{p}_best_altitude_m": float(hs[i]),
+                    f"{p}_best_speed_mps": float(vs[j]),
+                    f"{p}_best_mean_sum_rate_mbps": float(mean[p][i, j]),
+                    f"{p}_grid_mean_sum_rate_mbps": float(np.nanmean(mean[p])),
+                }
+            )
+        return StudyResult(name, figs, csvs, claims, summary)
+
+
+def per_seed_throughput_mbps(arrays: dict[str, np.ndarray]) -> np.ndarray:
+    """``(S,)`` mean over live slots of the sum rate of each seed [Mbps]."""
+    total = arrays["rate_bps"].astype(np.float64).sum(-1)  # (S,N)
+    alive = arrays["alive"].astype(bool)
+    return (total * alive).sum(1) / np.maximum(alive.sum(1), 1) / 1e6
+
+
+# ----------------------------------------------------------------------------------------
+# Claims (pure numpy)
+# ----------------------------------------------------------------------------------------
+def altitude_shape(hs: list[float], curve: np.ndarray) -> dict[str, Any]:
+    """Argmax of an H-curve, whether it is interior, whether it is the grid point nearest 150 m."""
+    k = int(np.nanargmax(curve))
+    nearest = int(np.argmin(np.abs(np.asarray(hs, float) - PAPER_BEST_H_M)))
+    return {"best": float(hs[k]), "interior": 0 < k < len(hs) - 1, "at_paper": k == nearest}
+
+
+def speed_shape(vs: list[float], curve: np.ndarray) -> dict[str, Any]:
+    """Relative gain of the first and last v_max steps, saturation, argmax."""
+    k = int(np.nanargmax(curve))
+    if len(vs) < 2:
+        return {"best": float(vs[k]), "first": np.nan, "last": np.nan, "saturates": False}
+    first = (curve[1] - curve[0]) / max(abs(curve[0]), 1e-9)
+    last = (curve[-1] - curve[-2]) / max(abs(curve[-2]), 1e-9)
+    saturates = bool(first > 0 and last < SATURATION_RATIO * first)
+    return {
+        "best": float(vs[k]),
+        "first": float(first),
+        "last": float(last),
+        "saturates": saturates,
+    }
+
+
+def grid_claims(
+    hs: list[float],
+    vs: list[float],
+    mean: dict[str, np.ndarray],
+    planners: tuple[str, ...],
+    ctx: StudyContext,
+) -> list[Claim]:
+    """The verdicts follow the first planner (the paper's scheme); the others are reported."""
+    h_shape = {p: altitude_shape(hs, np.nanmean(mean[p], 1)) for p in planners}
+    v_shape = {p: speed_shape(vs, np.nanmean(mean[p], 0)) for p in planners}
+    main = planners[0]
+    h, v = h_shape[main], v_shape[main]
+    short_h = len(hs) < 3
+    in_range = PAPER_BEST_V_MPS[0] <= v["best"] <= PAPER_BEST_V_MPS[1]
+    return [
+        Claim(
+            figure="Fig. 4",
+            paper_claim=f"throughput is non-monotone in H, best near H = {PAPER_BEST_H_M:g} m",
+            measured="; ".join(
+                f"{p}: best H = {s['best']:g} m ({'interior' if s['interior'] else 'at the grid edge'}), "
+                f"mean over v_max by H [Mbps] = {plotting.fmt_list(np.nanmean(mean[p], 1))}"
+                for p, s in h_shape.items()
+            ),
+            verdict=verdict_of(h["interior"] and h["at_paper"], h["interior"]),
+            reason=quick_reason(
+                ctx,
+                ("fewer than 3 altitudes: no interior maximum possible; " if short_h else "")
+                + f"verdict on {main}; the best H depends on the city's building heights "
+                "(the paper says so too) and the per-cell PPO budget is small",
+            ),
+        ),
+        Claim(
+            figure="Fig. 4",
+            paper_claim="gains from v_max saturate (best v_max 20-30 m/s)",
+            measured="; ".join(
+                f"{p}: gain of the first v_max step {100 * s['first']:+.1f}%, of the last "
+                f"{100 * s['last']:+.1f}%, best v_max = {s['best']:g} m/s"
+                for p, s in v_shape.items()
+            ),
+            verdict=verdict_of(v["saturates"] and in_range, v["saturates"] or in_range),
+            reason=quick_reason(
+                ctx,
+                f"saturates = last step gains < {SATURATION_RATIO:g}x the first step's; "
+                f"verdict on {main}; users walk at <= 2 m/s, so little speed is needed to follow them",
+            ),
+        ),
+    ]
+
+
+# ----------------------------------------------------------------------------------------
+# Figure
+# ----------------------------------------------------------------------------------------
+def plot_grid(
+    hs: list[float],
+    vs: list[float],
+    mean: dict[str, np.ndarray],
+    out_dir: Path,
+    name: str,
+    note: str | None = None,
+) -> list[Path]:
+    """Top: heatmaps (one per planner, shared colour scale); bottom: throughput vs v_max, one
+    line per altitude (the paper's Fig. 4 form)."""
+    plt = plotting.pyplot()
+    planners = list(mean)
+    n = len(planners)
+    fig, axes = plt.subplots(2, n, figsize=(4.6 * n, 7.6), squeeze=False)
+    finite = np.concatenate([m[np.isfinite(m)] for m in mean.values()])
+    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    for c, p in enumerate(planners):
+        ax = axes[0, c]
+        im = ax.imshow(mean[p], origin="lower", aspect="auto", cmap="viridis", vmin=lo, vmax=hi)
+        for (i, j), val in np.ndenumerate(mean[p]):
+            if np.isfinite(val):
+                white = val < lo + 0.6 * (hi - lo)
+                ax.text(
+                    j,
+                    i,
+                    f"{val:.0f}",
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    color="w" if white else "k",
+                )
+        ax.set_xticks(range(len(vs)), [f"{v:g}" for v in vs])
+        ax.set_yticks(range(len(hs)), [f"{h:g}" for h in hs])
+        ax.set_xlabel("$v_{max}$ [m/s]")
+        ax.set_ylabel("altitude H [m]")
+        ax.set_title(f"{p}: mean sum rate [Mbps]")
+        ax.grid(False)
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="Mbps")
+        ax = axes[1, c]
+        for i, h in enumerate(hs):
+            ax.plot(
+                vs,
+                mean[p][i],
+                marker="o",
+                ms=4,
+                color=plotting.sweep_colour(i),
+                label=f"H = {h:g} m",
+            )
+        ax.set_xlabel("$v_{max}$ [m/s]")
+        ax.set_ylabel("average throughput [Mbps]")
+        ax.set_title(f"{p}: throughput vs $v_{{max}}$")
+        ax.legend()
+    fig.suptitle("Average throughput vs UAV altitude and maximum speed")
+    fig.tight_layout()
+    return plotting.savefig(fig, out_dir, name, note=note)
+
+
+def run_grid_study(scenario: Scenario | str | Path, out_dir: str | Path, **kw: Any) -> StudyResult:
+    """Run Fig. 4 alone (keyword arguments: the Params plus ``quick``, ``policy_for``, ...)."""
+    return run_standalone("altitude_speed_grid", scenario, out_dir, **kw)

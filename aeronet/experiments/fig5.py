@@ -1,0 +1,408 @@
+"""Fig. 5: sum rate vs time of the allocators (heuristic, dual ascent, exact) at C_f = 500 and
+200 Mbps, on the same channels.
+
+The paper scenario is flown along one fixed trajectory (``trajectory_planner``, default
+``centroid``) per seed, and every slot's channel gains ``a_k = beta_k |g_k|^2 / N0`` and
+serving sets are recorded (the gains the simulator itself saw). Every allocator then solves
+problem P2 on exactly those gains for every fronthaul capacity, all slots in one batched call,
+in float64 so the gaps are not rounding. Measured per slot: sum rate, whether every active user
+meets ``R_k >= R_min (1 - 1e-4)`` (no slack used), the allocator's feasible flag. Nothing is
+tuned toward the paper's claims. Runnable alone::
+
+    python -m aeronet.experiments.fig5 scenarios/paper.yaml --out runs/fig5
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import Field, PositiveFloat
+
+from aeronet.config import Scenario
+from aeronet.experiments import plotting
+from aeronet.experiments.studies import (
+    Claim,
+    StudyContext,
+    StudyParams,
+    StudyResult,
+    check_planners,
+    quick_reason,
+    run_standalone,
+    verdict_of,
+)
+
+#: Mean relative gap to the optimum below which an allocator is "near-optimal" (partly: 2x).
+NEAR_OPTIMAL_GAP = 0.03
+#: Mean relative gap (or lost QoS share) above which an allocator is "poor".
+POOR_GAP = 0.10
+#: Rate tolerance of the QoS test, as in :meth:`Simulator.metrics`.
+QOS_TOL = 1e-4
+
+
+class AllocationStudy:
+    """Type ``allocation_comparison``: allocators on identical per-slot channels."""
+
+    class Params(StudyParams):
+        fronthaul_bps: tuple[PositiveFloat, ...] = Field((500e6, 200e6), min_length=1, max_length=6)
+        allocators: tuple[str, ...] = Field(("qos_heuristic", "dual_ascent", "exact"), min_length=1)
+        reference: str = Field("exact", description="the optimum gaps are measured to")
+        seed: int | None = Field(None, description="episode seed (default evaluation.seed_start)")
+        num_seeds: int = Field(
+            4, ge=1, le=1000, description="trajectories in the summary; the figure shows the first"
+        )
+        trajectory_planner: str = "centroid"
+        train_iterations: int | None = Field(None, ge=1, description="ppo trajectory budget")
+
+    @staticmethod
+    def check(params: Params, scenario: Scenario) -> None:
+        from aeronet.registry import registry
+
+        check_planners([params.trajectory_planner])
+        known = registry("allocator").names()
+        bad = [a for a in params.allocators if a not in known]
+        if bad:
+            raise ValueError(f"unknown allocator(s) {', '.join(bad)}; known: {', '.join(known)}")
+        if params.reference not in params.allocators:
+            raise ValueError(f"reference {params.reference!r} must be one of allocators")
+
+    def run(self, ctx: StudyContext, params: Params, name: str = "fig5") -> StudyResult:
+        variant = ctx.eval_scenario(ctx.scenario)
+        first = ctx.scenario.evaluation.seed_start if params.seed is None else params.seed
+        seeds = ctx.seeds(params.num_seeds, start=first)
+        spec, pparams = ctx.planner(
+            params.trajectory_planner, ctx.scenario, params.train_iterations
+        )
+        ctx.log(
+            f"{name}: flying {spec.name} on seeds {seeds[0]}..{seeds[-1]} to record the channels"
+        )
+        gain, active, build_ctx = record_channels(variant, spec, pparams, seeds, ctx.device)
+        allocators = build_allocators(variant, params.allocators, build_ctx)
+        res = {}
+        for cf in ctx.progress(
+            params.fronthaul_bps, desc=f"{name} C_f", total=len(params.fronthaul_bps)
+        ):
+            res[cf] = compare_allocators(gain, active, variant, cf, allocators)
+        summary = summarize_comparison(res, params.reference)
+        dt = variant.world.dt_s
+        rows = slot_rows(res, seeds, dt, params.reference)
+        csvs = [
+            plotting.write_csv(ctx.tables / f"{name}_slots.csv", rows),
+            plotting.write_csv(ctx.tables / f"{name}_summary.csv", summary_rows(summary, res)),
+        ]
+        note = (
+            f"{variant.name}: trajectory '{spec.name}', seed {seeds[0]} shown; gaps over "
+            f"{len(seeds)} seed(s) x {gain.shape[1]} slots; allocators on identical channel gains"
+        )
+        figs = plot_allocation(res, params.reference, dt, ctx.out_dir, name, note=note)
+        claims = make_claims(summary, params, ctx)
+        return StudyResult(name, figs, csvs, claims, summary)
+
+
+# ----------------------------------------------------------------------------------------
+# Computation
+# ----------------------------------------------------------------------------------------
+def record_channels(
+    scenario: Scenario,
+    planner: Any,
+    planner_params: dict[str, Any],
+    seeds: list[int],
+    device: str | None = None,
+) -> tuple[Any, Any, Any]:
+    """Fly ``planner`` on ``seeds`` (batched); per slot, the gains the allocator saw.
+
+    Returns ``gain (S, N, U, K)`` float64 [Hz/W] (``beta |g|^2 / N0``, or ``beta / N0`` with
+    ``csi: mean``), ``active (S, N, U, K)`` bool (user served by that UAV) and the simulator's
+    BuildContext (to build allocators exactly as the simulator does).
+    """
+    import torch
+
+    from aeronet.core.simulator import Simulator
+    from aeronet.planners.base import make_planner
+
+    sim = Simulator(scenario, num_envs=len(seeds), device=device)
+    sim.reset(seeds=torch.tensor(seeds, dtype=torch.int64, device=sim.device))
+    agent = make_planner(planner, sim, **planner_params)
+    agent.reset(torch.ones(len(seeds), dtype=torch.bool, device=sim.device))
+    mean_csi = scenario.channel.csi == "mean"
+    gains, actives = [], []
+    with torch.no_grad():
+        for _ in range(sim.horizon):
+            sim.step(agent.act())
+            r = sim.record
+            fading = torch.ones_like(r.fading_power) if mean_csi else r.fading_power
+            gains.append((r.pathloss_gain.double() * fading.double()) / sim.noise_psd_w_per_hz)
+            served = torch.nn.functional.one_hot(r.serving_uav, sim.num_uavs).permute(0, 2, 1)
+            actives.append(served.bool())
+    return torch.stack(gains, 1), torch.stack(actives, 1), sim.ctx
+
+
+def build_allocators(scenario: Scenario, names: tuple[str, ...], build_ctx: Any) -> dict[str, Any]:
+    """Allocators by registry name; the scenario's own allocator keeps its YAML params, the
+    others run with their default Params."""
+    from aeronet.registry import registry
+
+    own = scenario.allocation.allocator
+    out = {}
+    for n in names:
+        cls = registry("allocator").get(n)
+        params = cls.Params.model_validate(own.params if own.name == n else {})
+        out[n] = cls(params, build_ctx)
+    return out
+
+
+def compare_allocators(
+    gain: Any, active: Any, scenario: Scenario, fronthaul_bps: float, allocators: dict[str, Any]
+) -> dict[str, dict[str, np.ndarray]]:
+    """Every allocator on the same ``(S,N,U,K)`` gains with fronthaul ``C_f``.
+
+    Returns per allocator ``sum_rate_bps (S,N)``, ``qos_ok (S,N)`` (every active user at
+    ``R_min`` without slack), ``feasible (S,N)`` (the allocator's flag, all UAVs) and
+    ``ms_per_cell`` (wall time of the batched call per cell, a rough complexity measure).
+    """
+    from aeronet.interfaces import Budget
+
+    a = scenario.allocation
+    budget = Budget(a.bandwidth_max_hz, a.power_max_w, a.rate_min_bps, float(fronthaul_bps))
+    s, n, u, k = gain.shape
+    g2, act2 = gain.reshape(s * n * u, k), active.reshape(s * n * u, k)
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for name, alloc in allocators.items():
+        t0 = time.perf_counter()
+        res = alloc.allocate(g2, act2, budget)
+        ms = (time.perf_counter() - t0) * 1e3 / g2.shape[0]
+        rate = res.rate_bps.double().reshape(s, n, u, k).cpu().numpy()
+        act = active.cpu().numpy()
+        met = (rate >= budget.rate_min_bps * (1 - QOS_TOL)) | ~act
+        out[name] = {
+            "sum_rate_bps": rate.sum((2, 3)),
+            "qos_ok": met.all((2, 3)),
+            "feasible": res.feasible.reshape(s, n, u).cpu().numpy().all(-1),
+            "ms_per_cell": np.asarray(ms),
+        }
+    return out
+
+
+def relative_gap(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """``(ref - x) / ref`` per slot (0 where the reference rate is 0)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(ref > 0, (ref - x) / np.where(ref > 0, ref, 1.0), 0.0)
+
+
+def summarize_comparison(
+    res: dict[float, dict[str, dict[str, np.ndarray]]], reference: str
+) -> dict[str, float]:
+    """Flat summary: per C_f (Mbps) and allocator, mean sum rate, mean relative gap to the
+    reference (all slots, and worst slot), QoS-met share, infeasible share, ms per cell."""
+    out: dict[str, float] = {}
+    for cf, per in res.items():
+        ref = per[reference]["sum_rate_bps"]
+        for name, r in per.items():
+            key = f"cf{cf / 1e6:g}_{name}"
+            gap = relative_gap(r["sum_rate_bps"], ref)
+            out[f"{key}_mean_sum_rate_mbps"] = float(r["sum_rate_bps"].mean() / 1e6)
+            out[f"{key}_gap_to_{reference}"] = float(gap.mean())
+            out[f"{key}_max_gap_to_{reference}"] = float(gap.max())
+            out[f"{key}_qos_met_share"] = float(r["qos_ok"].mean())
+            out[f"{key}_infeasible_share"] = float(1.0 - r["feasible"].mean())
+            out[f"{key}_ms_per_cell"] = float(r["ms_per_cell"])
+    return out
+
+
+def summary_rows(summary: dict[str, float], res: dict[float, Any]) -> list[dict[str, Any]]:
+    rows = []
+    for cf, per in res.items():
+        for name in per:
+            key = f"cf{cf / 1e6:g}_{name}"
+            row: dict[str, Any] = {"fronthaul_mbps": cf / 1e6, "allocator": name}
+            row.update(
+                {k[len(key) + 1 :]: v for k, v in summary.items() if k.startswith(key + "_")}
+            )
+            rows.append(row)
+    return rows
+
+
+def slot_rows(
+    res: dict[float, dict[str, dict[str, np.ndarray]]],
+    seeds: list[int],
+    dt_s: float,
+    reference: str,
+) -> list[dict[str, Any]]:
+    rows = []
+    for cf, per in res.items():
+        ref = per[reference]["sum_rate_bps"]
+        for name, r in per.items():
+            gap = relative_gap(r["sum_rate_bps"], ref)
+            s, n = r["sum_rate_bps"].shape
+            for i in range(s):
+                for t in range(n):
+                    rows.append(
+                        {
+                            "seed": seeds[i],
+                            "slot": t + 1,
+                            "time_s": (t + 1) * dt_s,
+                            "fronthaul_mbps": cf / 1e6,
+                            "allocator": name,
+                            "sum_rate_mbps": r["sum_rate_bps"][i, t] / 1e6,
+                            "qos_met": bool(r["qos_ok"][i, t]),
+                            "feasible": bool(r["feasible"][i, t]),
+                            f"gap_to_{reference}": gap[i, t],
+                        }
+                    )
+    return rows
+
+
+# ----------------------------------------------------------------------------------------
+# Figure and claims
+# ----------------------------------------------------------------------------------------
+def plot_allocation(
+    res: dict[float, dict[str, dict[str, np.ndarray]]],
+    reference: str,
+    dt_s: float,
+    out_dir: Path,
+    name: str,
+    note: str | None = None,
+    seed_index: int = 0,
+) -> list[Path]:
+    """One panel per C_f: sum rate vs time of seed ``seed_index``, one line per allocator;
+    crosses mark slots where the allocator could not meet every user's QoS."""
+    plt = plotting.pyplot()
+    caps = list(res)
+    fig, axes = plt.subplots(1, len(caps), figsize=(5.2 * len(caps), 3.8), squeeze=False)
+    for j, (ax, cf) in enumerate(zip(axes[0], caps)):
+        per = res[cf]
+        ref = per[reference]["sum_rate_bps"]
+        for i, (alloc, r) in enumerate(per.items()):
+            y = r["sum_rate_bps"][seed_index] / 1e6
+            t = dt_s * np.arange(1, y.size + 1)
+            gap = relative_gap(r["sum_rate_bps"], ref).mean()
+            label = alloc if alloc == reference else f"{alloc} (mean gap {100 * gap:.1f}%)"
+            style = {"lw": 2.2, "ls": "--"} if alloc == reference else {"lw": 1.3}
+            ax.plot(t, y, color=plotting.colour(alloc, i), label=label, **style)
+            bad = ~r["qos_ok"][seed_index]
+            if bad.any():
+                ax.plot(t[bad], y[bad], "x", color=plotting.colour(alloc, i), ms=5)
+        top = max(float(np.nanmax(r["sum_rate_bps"][seed_index])) for r in per.values()) / 1e6
+        if cf / 1e6 <= 1.25 * top:  # draw the cap only where it is near the curves
+            ax.axhline(cf / 1e6, color="0.5", lw=0.8, ls=":", label="fronthaul $C_f$")
+        ax.set_title(f"({chr(ord('a') + j)}) $C_f$ = {cf / 1e6:g} Mbps")
+        ax.set_xlabel("time [s]")
+        if j == 0:
+            ax.set_ylabel("system sum rate [Mbps]")
+        ax.legend(loc="best")
+    fig.suptitle("Sum rate of the bandwidth-power allocators (x: QoS of some user not met)")
+    fig.tight_layout()
+    return plotting.savefig(fig, out_dir, name, note=note)
+
+
+def make_claims(
+    summary: dict[str, float], params: AllocationStudy.Params, ctx: StudyContext
+) -> list[Claim]:
+    """The two claims of Fig. 5, from the measured gaps (nothing here is tuned)."""
+    ref, caps = params.reference, params.fronthaul_bps
+    hi, lo = max(caps), min(caps)
+
+    def get(cf: float, alloc: str, what: str) -> float:
+        return summary.get(f"cf{cf / 1e6:g}_{alloc}_{what}", float("nan"))
+
+    claims = []
+    heur = "qos_heuristic"
+    if heur in params.allocators and heur != ref:
+        g = get(hi, heur, f"gap_to_{ref}")
+        qos_h, qos_r = get(hi, heur, "qos_met_share"), get(hi, ref, "qos_met_share")
+        worst = get(hi, heur, f"max_gap_to_{ref}")
+        claims.append(
+            Claim(
+                figure="Fig. 5a",
+                paper_claim=f"the QoS heuristic is near-optimal at C_f = {hi / 1e6:g} Mbps",
+                measured=(
+                    f"mean gap to {ref} {100 * g:.2f}% (worst slot {100 * worst:.1f}%), "
+                    f"QoS met in {100 * qos_h:.0f}% of slots vs {100 * qos_r:.0f}% for {ref}"
+                ),
+                verdict=verdict_of(g <= NEAR_OPTIMAL_GAP, g <= 2 * NEAR_OPTIMAL_GAP),
+                reason=quick_reason(
+                    ctx,
+                    f"near-optimal means a mean gap <= {100 * NEAR_OPTIMAL_GAP:g}% (partly: 2x)",
+                ),
+            )
+        )
+    dual = "dual_ascent"
+    if dual in params.allocators and dual != ref:
+        g_lo, g_hi = get(lo, dual, f"gap_to_{ref}"), get(hi, dual, f"gap_to_{ref}")
+        q_lo, q_ref = get(lo, dual, "qos_met_share"), get(lo, ref, "qos_met_share")
+        g_heur = get(lo, heur, f"gap_to_{ref}") if heur in params.allocators else float("nan")
+        poor = g_lo >= POOR_GAP or (q_ref - q_lo) >= POOR_GAP
+        worse = bool(np.isnan(g_heur) or g_lo > g_heur + 0.01)
+        degrades = g_lo > g_hi + 0.01
+        claims.append(
+            Claim(
+                figure="Fig. 5b",
+                paper_claim=f"dual ascent performs poorly at C_f = {lo / 1e6:g} Mbps",
+                measured=(
+                    f"dual ascent mean gap to {ref} {100 * g_lo:.2f}% at {lo / 1e6:g} Mbps "
+                    f"(vs {100 * g_hi:.2f}% at {hi / 1e6:g} Mbps; heuristic {100 * g_heur:.2f}%), "
+                    f"QoS met in {100 * q_lo:.0f}% of slots vs {100 * q_ref:.0f}% for {ref}"
+                ),
+                verdict=verdict_of(poor and worse, poor or (worse and degrades)),
+                reason=quick_reason(
+                    ctx,
+                    f"poor means a gap or lost QoS share >= {100 * POOR_GAP:g}% and worse than the "
+                    "heuristic; the dual ascent's step size and iteration count are its defaults",
+                ),
+            )
+        )
+    return claims
+
+
+# ----------------------------------------------------------------------------------------
+# Alone
+# ----------------------------------------------------------------------------------------
+def run_allocation_study(
+    scenario: Scenario | str | Path, out_dir: str | Path, **kw: Any
+) -> StudyResult:
+    """Run Fig. 5 alone: keyword arguments are the study's Params plus ``quick``,
+    ``policy_for``, ``device``, ``name`` (see :func:`run_standalone`)."""
+    return run_standalone("allocation_comparison", scenario, out_dir, **kw)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("scenario", help="scenario YAML, e.g. scenarios/paper.yaml")
+    p.add_argument("--out", required=True, help="output folder (figures/, studies/)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--num-seeds", type=int, default=4)
+    p.add_argument("--trajectory-planner", default="centroid")
+    p.add_argument("--policy", default=None, help="policy.pt for --trajectory-planner ppo")
+    p.add_argument("--fronthaul-mbps", type=float, nargs="+", default=[500.0, 200.0])
+    p.add_argument("--allocators", nargs="+", default=["qos_heuristic", "dual_ascent", "exact"])
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--device", default=None)
+    a = p.parse_args(argv)
+    from aeronet.config import load_scenario
+
+    policy_for = (lambda _sc, _it: Path(a.policy)) if a.policy else None
+    res = run_allocation_study(
+        load_scenario(a.scenario, a.set),
+        a.out,
+        name="fig5",
+        quick=a.quick,
+        policy_for=policy_for,
+        device=a.device,
+        seed=a.seed,
+        num_seeds=a.num_seeds,
+        trajectory_planner=a.trajectory_planner,
+        fronthaul_bps=[f * 1e6 for f in a.fronthaul_mbps],
+        allocators=a.allocators,
+    )
+    for c in res.claims:
+        print(f"[{c.verdict}] {c.figure}: {c.paper_claim} -- {c.measured}")
+    print("\n".join(str(f) for f in res.figures + res.csvs))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

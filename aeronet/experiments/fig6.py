@@ -1,0 +1,318 @@
+"""Fig. 6: mean throughput vs time for several UAV altitudes (K = 20), and the machinery shared
+with Fig. 7 (:mod:`.fig7`): a sweep of one scenario key, a throughput time series per value.
+
+For each swept value the scenario variant gets its own ``ppo`` policy (``policy_for(variant,
+train_iterations)``: the observation size depends on K, the best policy on H), then every value
+is evaluated on the same held-out seeds. The curve is the sum rate per slot averaged over seeds
+[Mbps]. "After convergence" is the last ``1 - settle_fraction`` of the episode (default: the
+second half); there we measure each episode's temporal std and coefficient of variation
+(CV = std / mean), averaged over seeds, and the mean throughput.
+
+Claims: "higher H fluctuates less" (Spearman rank correlation of H with the within-episode std)
+and "too high H loses throughput" (the highest H below the best altitude's mean throughput).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import Field, PositiveFloat
+
+from aeronet.config import Scenario
+from aeronet.experiments import plotting
+from aeronet.experiments.studies import (
+    Claim,
+    StudyContext,
+    StudyParams,
+    StudyResult,
+    check_planners,
+    quick_reason,
+    run_standalone,
+    verdict_of,
+)
+
+#: |Spearman rho| from which a trend over the sweep counts as established (partly: right sign).
+TREND_RHO = 0.7
+#: Relative throughput loss of the highest H vs the best H that counts as "loses throughput".
+LOSS_MIN = 0.01
+
+
+@dataclass
+class Sweep:
+    """A swept key's time series: ``series[i]`` is ``(S, N)`` sum rate [Mbps] of value i."""
+
+    key: str
+    values: list[float]
+    series: list[np.ndarray]
+    dt_s: float
+    settle_fraction: float
+    stats: list[dict[str, float]]
+
+
+class TimeseriesParams(StudyParams):
+    """Params common to the time-series sweeps."""
+
+    num_seeds: int = Field(8, ge=1, le=10_000)
+    planner: str = "ppo"
+    train_iterations: int = Field(40, ge=1, description="PPO budget per swept value [iterations]")
+    settle_fraction: float = Field(0.5, ge=0, lt=1, description="share of the episode ignored")
+
+
+# ----------------------------------------------------------------------------------------
+# The shared sweep
+# ----------------------------------------------------------------------------------------
+def series_stats(series: np.ndarray, settle_fraction: float) -> dict[str, float]:
+    """Statistics of ``(S, N)`` per-seed throughput [Mbps] over the settled window."""
+    n = series.shape[1]
+    w = series[:, min(int(np.floor(settle_fraction * n)), n - 1) :]
+    curve = np.nanmean(w, 0)
+    per_mean = np.nanmean(w, 1)
+    per_std = np.nanstd(w, 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cv = np.where(per_mean > 0, per_std / per_mean, np.nan)
+    return {
+        "mean_mbps": float(np.nanmean(curve)),
+        "std_within_mbps": float(np.nanmean(per_std)),
+        "cv_within": float(np.nanmean(cv)),
+        "std_curve_mbps": float(np.nanstd(curve)),
+        "cv_curve": float(np.nanstd(curve) / max(np.nanmean(curve), 1e-12)),
+        "window_slots": float(w.shape[1]),
+    }
+
+
+def run_sweep(
+    ctx: StudyContext,
+    name: str,
+    key: str,
+    values: list[float],
+    fixed: list[str],
+    params: TimeseriesParams,
+) -> Sweep:
+    """Evaluate ``params.planner`` for every ``key=value`` (plus the ``fixed`` overrides)."""
+    from aeronet.experiments.evaluate import rollout
+
+    seeds = ctx.seeds(params.num_seeds)
+    iters = ctx.iterations(params.train_iterations)
+    series, stats = [], []
+    dt = ctx.scenario.world.dt_s
+    for v in ctx.progress(values, desc=f"{name} {key}", total=len(values)):
+        variant = ctx.variant([*fixed, f"{key}={v}"])
+        spec, pparams = ctx.planner(params.planner, variant, iters)
+        ro = rollout(
+            ctx.eval_scenario(variant),
+            spec,
+            seeds,
+            ctx.num_envs(len(seeds)),
+            pparams,
+            device=ctx.device,
+        )
+        total = ro.arrays["rate_bps"].astype(np.float64).sum(-1) / 1e6  # (S,N)
+        total = np.where(ro.arrays["alive"].astype(bool), total, np.nan)
+        series.append(total)
+        stats.append(series_stats(total, params.settle_fraction))
+        ctx.log(
+            f"{name}: {key}={v:g}: mean {stats[-1]['mean_mbps']:.1f} Mbps, "
+            f"std {stats[-1]['std_within_mbps']:.2f} Mbps, CV {stats[-1]['cv_within']:.3f}"
+        )
+    return Sweep(key, list(values), series, dt, params.settle_fraction, stats)
+
+
+def sweep_rows(sweep: Sweep, column: str) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Per-slot rows (seed-averaged curve) and per-value summary rows."""
+    slots = []
+    for v, s in zip(sweep.values, sweep.series):
+        curve = np.nanmean(s, 0)
+        for t, y in enumerate(curve):
+            slots.append(
+                {column: v, "slot": t + 1, "time_s": (t + 1) * sweep.dt_s, "mean_sum_rate_mbps": y}
+            )
+    summary = [
+        {column: v, **st, "num_seeds": sweep.series[0].shape[0]}
+        for v, st in zip(sweep.values, sweep.stats)
+    ]
+    return slots, summary
+
+
+def plot_timeseries(
+    sweep: Sweep,
+    label: str,
+    unit: str,
+    metric: str,
+    metric_label: str,
+    out_dir: Path,
+    name: str,
+    title: str,
+    note: str | None = None,
+) -> list[Path]:
+    """(a) Mean throughput vs time, one line per swept value (settled window shaded);
+    (b) the fluctuation ``metric`` and the settled mean throughput vs the swept value."""
+    plt = plotting.pyplot()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10.5, 3.9), gridspec_kw={"width_ratios": [1.6, 1]})
+    n = sweep.series[0].shape[1]
+    t = sweep.dt_s * np.arange(1, n + 1)
+    for i, (v, s) in enumerate(zip(sweep.values, sweep.series)):
+        a.plot(
+            t,
+            np.nanmean(s, 0),
+            color=plotting.sweep_colour(i),
+            lw=1.3,
+            label=f"{label} = {v:g}{unit}",
+        )
+    a.axvspan(
+        t[min(int(np.floor(sweep.settle_fraction * n)), n - 1)],
+        t[-1],
+        color="0.9",
+        zorder=0,
+        label="after convergence",
+    )
+    a.set_xlabel("time [s]")
+    a.set_ylabel("average throughput [Mbps]")
+    a.set_title(f"(a) {title}")
+    a.legend(fontsize=7)
+    x = np.asarray(sweep.values, float)
+    b.plot(x, [st[metric] for st in sweep.stats], "o-", color="#D55E00", label=metric_label)
+    b.set_xlabel(f"{label} [{unit.strip() or '-'}]")
+    b.set_ylabel(metric_label, color="#D55E00")
+    b2 = b.twinx()
+    b2.plot(
+        x, [st["mean_mbps"] for st in sweep.stats], "s--", color="#0072B2", label="mean throughput"
+    )
+    b2.set_ylabel("mean throughput after convergence [Mbps]", color="#0072B2")
+    b2.grid(False)
+    b.set_title("(b) fluctuation and level after convergence")
+    fig.tight_layout()
+    return plotting.savefig(fig, out_dir, name, note=note)
+
+
+def trend_claim(
+    figure: str,
+    paper_claim: str,
+    sweep: Sweep,
+    metric: str,
+    sign: int,
+    label: str,
+    ctx: StudyContext,
+) -> Claim:
+    """A monotone-trend claim: ``sign * rho(value, metric) >= TREND_RHO`` -> reproduced."""
+    ys = [st[metric] for st in sweep.stats]
+    rho = plotting.spearman(sweep.values, ys)
+    ok = np.isfinite(rho)
+    return Claim(
+        figure=figure,
+        paper_claim=paper_claim,
+        measured=(
+            f"{metric} by {label} ({plotting.fmt_list(sweep.values, 0)}) = {plotting.fmt_list(ys, 3)}; "
+            f"Spearman rho = {rho:+.2f}"
+        ),
+        verdict=verdict_of(bool(ok and sign * rho >= TREND_RHO), bool(ok and sign * rho > 0)),
+        reason=quick_reason(
+            ctx,
+            (
+                f"trend = |rho| >= {TREND_RHO:g} with the right sign (partly: right sign only); "
+                f"window = last {100 * (1 - sweep.settle_fraction):.0f}% of the episode"
+            )
+            + ("" if len(sweep.values) >= 3 else "; fewer than 3 values"),
+        ),
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# Fig. 6
+# ----------------------------------------------------------------------------------------
+class AltitudeTimeseriesStudy:
+    """Type ``altitude_timeseries``."""
+
+    class Params(TimeseriesParams):
+        altitudes_m: tuple[PositiveFloat, ...] = Field(
+            (60.0, 100.0, 150.0, 200.0, 300.0), min_length=1
+        )
+        num_users: int = Field(20, ge=1, description="K (groups as in the scenario)")
+
+    @staticmethod
+    def check(params: Params, scenario: Scenario) -> None:
+        check_planners([params.planner])
+        u = scenario.users
+        if u.num_groups * u.group_size > params.num_users:
+            raise ValueError(
+                f"num_users = {params.num_users} is fewer than the scenario's group members "
+                f"({u.num_groups} x {u.group_size})"
+            )
+
+    def run(self, ctx: StudyContext, params: Params, name: str = "fig6") -> StudyResult:
+        fixed = [f"users.num_users={params.num_users}"]
+        sweep = run_sweep(ctx, name, "uav.altitude_m", ctx.grid(params.altitudes_m), fixed, params)
+        slots, rows = sweep_rows(sweep, "altitude_m")
+        csvs = [
+            plotting.write_csv(ctx.tables / f"{name}_timeseries.csv", slots),
+            plotting.write_csv(ctx.tables / f"{name}_summary.csv", rows),
+        ]
+        note = sweep_note(ctx, params, f"K = {params.num_users}")
+        figs = plot_timeseries(
+            sweep,
+            "H",
+            " m",
+            "std_within_mbps",
+            "within-episode std [Mbps]",
+            ctx.out_dir,
+            name,
+            f"throughput vs time for different altitudes (K = {params.num_users})",
+            note,
+        )
+        claims = [
+            trend_claim(
+                "Fig. 6",
+                "higher H fluctuates less (after convergence)",
+                sweep,
+                "std_within_mbps",
+                -1,
+                "H [m]",
+                ctx,
+            ),
+            height_loss_claim(sweep, ctx),
+        ]
+        return StudyResult(name, figs, csvs, claims, sweep_summary(sweep, "H"))
+
+
+def height_loss_claim(sweep: Sweep, ctx: StudyContext) -> Claim:
+    means = np.asarray([st["mean_mbps"] for st in sweep.stats])
+    best = int(np.nanargmax(means))
+    loss = float((means[best] - means[-1]) / max(means[best], 1e-12))
+    return Claim(
+        figure="Fig. 6",
+        paper_claim="too high an altitude loses throughput",
+        measured=(
+            f"mean throughput after convergence by H = {plotting.fmt_list(means)} Mbps; best at "
+            f"H = {sweep.values[best]:g} m, highest H = {sweep.values[-1]:g} m is {100 * loss:.1f}% below it"
+        ),
+        verdict=verdict_of(loss >= LOSS_MIN, loss > 0),
+        reason=quick_reason(
+            ctx, f"loses = the highest H is >= {100 * LOSS_MIN:g}% below the best H"
+        ),
+    )
+
+
+def sweep_note(ctx: StudyContext, params: TimeseriesParams, what: str) -> str:
+    n_seeds = ctx.num_seeds(params.num_seeds)
+    budget = (
+        f"; ppo: one policy per value, {ctx.iterations(params.train_iterations)} iterations"
+        if params.planner == "ppo"
+        else ""
+    )
+    return f"{ctx.scenario.name}: {what}, planner '{params.planner}', mean of {n_seeds} held-out seeds{budget}"
+
+
+def sweep_summary(sweep: Sweep, short: str) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for v, st in zip(sweep.values, sweep.stats):
+        out.update({f"{short}{v:g}_{k}": val for k, val in st.items() if k != "window_slots"})
+    return out
+
+
+def run_altitude_timeseries_study(
+    scenario: Scenario | str | Path, out_dir: str | Path, **kw: Any
+) -> StudyResult:
+    """Run Fig. 6 alone (keyword arguments: the Params plus ``quick``, ``policy_for``, ...)."""
+    return run_standalone("altitude_timeseries", scenario, out_dir, **kw)

@@ -1,0 +1,324 @@
+"""The study framework (aeronet.experiments.studies) and the Fig. 3-7 studies.
+
+Unit tests run the figure and claim functions on synthetic arrays; the integration tests run
+every study in quick mode with a stub ``policy_for`` (an untrained scripted linear policy) and
+are skipped while the simulator's plugins are not importable.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from pydantic import ValidationError
+from shapely.geometry import box
+
+from aeronet.config import Scenario, StudySpec, with_overrides
+from aeronet.experiments import fig3, fig4, fig5, fig6, plotting
+from aeronet.experiments.studies import (
+    STUDY_TYPES,
+    StudyContext,
+    StudyResult,
+    run_study,
+    validate_study,
+)
+from aeronet.interfaces import Building
+
+ROOT = Path(__file__).resolve().parents[1]
+_PLUGINS = ("aeronet.mobility.hybrid", "aeronet.channel.fading", "aeronet.allocation.qos_heuristic")
+
+
+def _plugins_ready() -> bool:
+    try:
+        return all(importlib.util.find_spec(m) is not None for m in _PLUGINS)
+    except ImportError:
+        return False
+
+
+needs_sim = pytest.mark.skipif(not _plugins_ready(), reason="simulator plugins not importable yet")
+
+
+def _ctx(tmp_path: Path, scenario: Scenario | None = None, **kw) -> StudyContext:
+    return StudyContext(
+        scenario=scenario or Scenario(), out_dir=tmp_path, log=lambda _m: None, **kw
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# Validation
+# ----------------------------------------------------------------------------------------
+def test_unknown_type_lists_known_types() -> None:
+    with pytest.raises(ValueError, match="unknown study type 'nope'") as exc:
+        validate_study(StudySpec(type="nope"), Scenario())
+    for name in STUDY_TYPES:
+        assert name in str(exc.value)
+
+
+@pytest.mark.parametrize(
+    ("type_", "params"),
+    [
+        ("trajectories", {"sed": 3}),  # unknown key
+        ("altitude_speed_grid", {"altitudes_m": [-50.0]}),  # bound
+        ("altitude_speed_grid", {"num_seeds": 0}),
+        ("allocation_comparison", {"fronthaul_bps": []}),
+        ("altitude_timeseries", {"settle_fraction": 1.5}),
+        ("users_timeseries", {"num_users": "many"}),
+    ],
+)
+def test_bad_params_raise_validation_error(type_: str, params: dict) -> None:
+    with pytest.raises(ValidationError):
+        validate_study(StudySpec(type=type_, params=params), Scenario())
+
+
+@pytest.mark.parametrize(
+    ("type_", "params", "match"),
+    [
+        ("trajectories", {"planner": "autopilot"}, "unknown planner"),
+        ("allocation_comparison", {"allocators": ["magic"]}, "unknown allocator"),
+        ("allocation_comparison", {"allocators": ["equal"]}, "reference"),
+        ("altitude_speed_grid", {"altitudes_m": [150.0, 100.0]}, "increasing"),
+        ("altitude_timeseries", {"num_users": 5}, "group members"),
+        ("users_timeseries", {"num_users": [5, 30]}, "group members"),
+    ],
+)
+def test_params_checked_against_scenario(type_: str, params: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        validate_study(StudySpec(type=type_, params=params), Scenario())
+
+
+def test_defaults_validate_and_validation_stays_light() -> None:
+    """Config load validates studies: that must not import matplotlib or the simulator (whose
+    plugins may be missing in a minimal install)."""
+    code = (
+        "import sys\n"
+        "from aeronet.config import Scenario, StudySpec\n"
+        "from aeronet.experiments.studies import STUDY_TYPES, validate_study\n"
+        "for t in STUDY_TYPES: validate_study(StudySpec(type=t), Scenario())\n"
+        "heavy = [m for m in ('matplotlib', 'aeronet.core.simulator') if m in sys.modules]\n"
+        "assert not heavy, heavy\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+
+
+# ----------------------------------------------------------------------------------------
+# Figure and claim functions on synthetic arrays
+# ----------------------------------------------------------------------------------------
+def _synthetic_trace(n: int = 12, k: int = 6) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(0)
+    users = 150 + np.cumsum(rng.normal(0, 2, (n, k, 2)), 0)
+    group = np.tile(np.array([0, 0, 1, 1, -1, -1]), (n, 1))
+    group[5:, 4] = 1  # user 4 joins group 1 at slot 5
+    group[8:, 0] = -1  # user 0 leaves group 0 at slot 8
+    rp = np.stack([users[:, :2].mean(1), users[:, 2:4].mean(1)], 1)
+    uav = np.stack([np.linspace(100, 160, n), np.linspace(100, 150, n)], -1)[:, None]
+    return {"uav_xy": uav, "user_xy": users, "group": group, "rp_xy": rp}
+
+
+def test_membership_events() -> None:
+    joined, left = fig3.membership_events(_synthetic_trace()["group"])
+    assert list(zip(*np.nonzero(joined))) == [(5, 4)]
+    assert list(zip(*np.nonzero(left))) == [(8, 0)]
+
+
+def test_tracking_distances_and_claim(tmp_path: Path) -> None:
+    tr = _synthetic_trace()
+    near = {k: v[None] for k, v in tr.items()}
+    far = dict(near, uav_xy=np.full_like(near["uav_xy"], 10.0))
+    d = {"ppo": fig3.tracking_distances(near), "kmeans_hover": fig3.tracking_distances(far)}
+    assert d["ppo"]["centroid"].shape == (1,)
+    assert d["ppo"]["centroid"][0] < d["kmeans_hover"]["centroid"][0]
+    claim = fig3.tracking_claim(d, "ppo", "kmeans_hover", _ctx(tmp_path))
+    assert claim.verdict == "reproduced" and "m (ppo)" in claim.measured
+
+
+def test_trajectory_figure_and_gif(tmp_path: Path) -> None:
+    tr = _synthetic_trace()
+    buildings = [Building(box(20, 20, 60, 70), 30.0), Building(box(200, 200, 240, 260), 55.0)]
+    paths = fig3.plot_trajectories(
+        tr, buildings, (300.0, 300.0), 1.0, tmp_path, "f3", "ppo", "note"
+    )
+    assert [p.suffix for p in paths] == [".png", ".pdf"] and all(
+        p.stat().st_size > 0 for p in paths
+    )
+    gif = fig3.animate(
+        tr, buildings, (300.0, 300.0), 1.0, tmp_path / "figures" / "f3.gif", max_frames=6
+    )
+    assert gif.read_bytes()[:3] == b"GIF"
+
+
+def test_grid_claims_follow_the_numbers(tmp_path: Path) -> None:
+    hs, vs = [50.0, 100.0, 150.0, 200.0, 250.0], [5.0, 10.0, 20.0, 30.0, 40.0]
+    h_curve = np.array([40.0, 60.0, 80.0, 70.0, 50.0])
+    v_curve = np.array([0.8, 0.95, 1.0, 1.01, 1.0])
+    peaked = {"ppo": h_curve[:, None] * v_curve[None], "greedy": h_curve[:, None] * np.ones(5)}
+    claims = fig4.grid_claims(hs, vs, peaked, ("ppo", "greedy"), _ctx(tmp_path))
+    assert [c.verdict for c in claims] == ["reproduced", "reproduced"]
+    monotone = {"ppo": np.arange(25, dtype=float).reshape(5, 5)}
+    claims = fig4.grid_claims(hs, vs, monotone, ("ppo",), _ctx(tmp_path))
+    assert claims[0].verdict == "not reproduced"  # best H at the top edge
+    paths = fig4.plot_grid(hs, vs, peaked, tmp_path, "f4", note="synthetic")
+    assert all(p.exists() for p in paths)
+
+
+def _fake_comparison(n: int = 30) -> dict:
+    t = np.linspace(0, 1, n)[None]
+    exact = 150 + 20 * np.sin(6 * t)
+    ok = np.ones((1, n), bool)
+
+    def entry(rate: np.ndarray, qos: np.ndarray = ok) -> dict:
+        return {
+            "sum_rate_bps": rate * 1e6,
+            "qos_ok": qos,
+            "feasible": qos,
+            "ms_per_cell": np.asarray(0.1),
+        }
+
+    hi = {
+        "qos_heuristic": entry(exact * 0.99),
+        "dual_ascent": entry(exact * 0.97),
+        "exact": entry(exact),
+    }
+    capped = np.minimum(exact, 200.0)
+    bad = ok.copy()
+    bad[0, ::3] = False
+    lo = {
+        "qos_heuristic": entry(capped * 0.99),
+        "dual_ascent": entry(capped * 0.6, bad),
+        "exact": entry(capped),
+    }
+    return {500e6: hi, 200e6: lo}
+
+
+def test_allocation_summary_claims_and_figure(tmp_path: Path) -> None:
+    res = _fake_comparison()
+    s = fig5.summarize_comparison(res, "exact")
+    assert s["cf500_exact_gap_to_exact"] == 0.0
+    assert s["cf200_dual_ascent_gap_to_exact"] == pytest.approx(0.4)
+    assert s["cf200_dual_ascent_qos_met_share"] == pytest.approx(2 / 3)
+    claims = fig5.make_claims(s, fig5.AllocationStudy.Params(), _ctx(tmp_path))
+    assert [c.verdict for c in claims] == ["reproduced", "reproduced"]
+    assert "40.00%" in claims[1].measured
+    assert all(p.exists() for p in fig5.plot_allocation(res, "exact", 1.0, tmp_path, "f5"))
+    rows = fig5.slot_rows(res, [7], 1.0, "exact")
+    assert len(rows) == 2 * 3 * 30 and rows[0]["seed"] == 7
+
+
+def test_timeseries_stats_trend_and_figure(tmp_path: Path) -> None:
+    rng = np.random.default_rng(1)
+    series = [100 + amp * rng.standard_normal((3, 40)) for amp in (8.0, 4.0, 2.0)]
+    stats = [fig6.series_stats(s, 0.5) for s in series]
+    assert stats[0]["window_slots"] == 20
+    assert stats[0]["std_within_mbps"] > stats[2]["std_within_mbps"]
+    sweep = fig6.Sweep("uav.altitude_m", [60.0, 150.0, 300.0], series, 1.0, 0.5, stats)
+    claim = fig6.trend_claim("Fig. 6", "x", sweep, "std_within_mbps", -1, "H", _ctx(tmp_path))
+    assert claim.verdict == "reproduced" and "rho = -1.00" in claim.measured
+    assert fig6.height_loss_claim(sweep, _ctx(tmp_path)).verdict in (
+        "reproduced",
+        "partly",
+        "not reproduced",
+    )
+    paths = fig6.plot_timeseries(
+        sweep, "H", " m", "std_within_mbps", "std [Mbps]", tmp_path, "f6", "t"
+    )
+    assert all(p.exists() for p in paths)
+
+
+def test_spearman_and_csv(tmp_path: Path) -> None:
+    assert plotting.spearman([1, 2, 3], [3, 2, 1]) == pytest.approx(-1.0)
+    assert np.isnan(plotting.spearman([1], [2]))
+    p = plotting.write_csv(tmp_path / "x.csv", [{"a": 1.23456789, "b": True}, {"a": 2, "c": "z"}])
+    assert plotting.read_csv(p) == [
+        {"a": "1.23457", "b": "1", "c": ""},
+        {"a": "2", "b": "", "c": "z"},
+    ]
+
+
+# ----------------------------------------------------------------------------------------
+# Every study end to end, quick mode
+# ----------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def paper() -> Scenario:
+    from aeronet.config import load_scenario
+
+    return load_scenario(ROOT / "scenarios" / "paper.yaml")
+
+
+@pytest.fixture
+def stub_policy_for(tmp_path: Path):
+    """``policy_for`` that trains nothing: a scripted Linear(obs_dim, 2) per observation size."""
+    calls: list[tuple[int, int | None]] = []
+
+    def policy_for(sc: Scenario, iterations: int | None) -> Path:
+        dim = 2 * sc.uav.count + 2 * sc.users.num_users
+        calls.append((dim, iterations))
+        path = tmp_path / "policies" / f"linear{dim}.pt"
+        if not path.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            torch.manual_seed(dim)
+            lin = torch.nn.Linear(dim, 2)
+            torch.jit.script(lin).save(str(path))
+        return path
+
+    policy_for.calls = calls  # type: ignore[attr-defined]
+    return policy_for
+
+
+def _check_result(res: StudyResult, name: str, out: Path, n_claims: int) -> None:
+    assert {p.name for p in res.figures} >= {f"{name}.png", f"{name}.pdf"}
+    assert all(p.is_file() and p.parent == out / "figures" for p in res.figures)
+    assert res.csvs and all(p.is_file() and p.parent == out / "studies" for p in res.csvs)
+    assert len(res.claims) == n_claims
+    for c in res.claims:
+        assert c.verdict in ("reproduced", "partly", "not reproduced") and c.measured
+        assert any(ch.isdigit() for ch in c.measured)
+    assert res.summary["runtime_s"] > 0
+
+
+STUDIES = [
+    ("fig3", "trajectories", {"planner": "ppo", "num_seeds": 2}, 1),
+    ("fig4", "altitude_speed_grid", {"planners": ["ppo", "centroid"], "num_seeds": 2}, 2),
+    ("fig5", "allocation_comparison", {"num_seeds": 2}, 2),
+    ("fig6", "altitude_timeseries", {"num_seeds": 2}, 2),
+    ("fig7", "users_timeseries", {"num_seeds": 2}, 1),
+]
+
+
+@needs_sim
+@pytest.mark.parametrize(("name", "type_", "params", "n_claims"), STUDIES)
+def test_study_quick(paper, stub_policy_for, tmp_path, name, type_, params, n_claims) -> None:
+    ctx = _ctx(tmp_path, paper, quick=True, policy_for=stub_policy_for)
+    res = run_study(name, StudySpec(type=type_, params=params), ctx)
+    _check_result(res, name, tmp_path, n_claims)
+    if name == "fig3":
+        assert (tmp_path / "figures" / "fig3.gif").read_bytes()[:3] == b"GIF"
+    if name in ("fig4", "fig6", "fig7"):  # one policy per swept value, on the capped budget
+        assert len(stub_policy_for.calls) >= 2 and all(it == 2 for _, it in stub_policy_for.calls)
+
+
+@needs_sim
+def test_fig5_exact_dominates(paper, tmp_path) -> None:
+    """Where every allocator meets every QoS target without slack, no one beats the optimum."""
+    sc = with_overrides(paper, ["world.horizon_slots=15"])
+    seeds = [paper.evaluation.seed_start, paper.evaluation.seed_start + 1]
+    gain, active, bctx = fig5.record_channels(sc, "centroid", {}, seeds)
+    allocs = fig5.build_allocators(sc, ("qos_heuristic", "dual_ascent", "exact", "equal"), bctx)
+    for cf in (500e6, 200e6):
+        per = fig5.compare_allocators(gain, active, sc, cf, allocs)
+        ex = per["exact"]["sum_rate_bps"]
+        assert np.all(ex <= cf * (1 + 1e-3))
+        for name, r in per.items():
+            both = r["qos_ok"] & r["feasible"] & per["exact"]["feasible"]
+            assert np.all(r["sum_rate_bps"][both] <= ex[both] * (1 + 1e-3) + 1e3), name
+
+
+@needs_sim
+def test_fig5_deterministic(paper) -> None:
+    sc = with_overrides(paper, ["world.horizon_slots=5"])
+    a = fig5.record_channels(sc, "centroid", {}, [3])[0]
+    b = fig5.record_channels(sc, "centroid", {}, [3])[0]
+    assert torch.equal(a, b)
