@@ -55,3 +55,31 @@ allocation:
 
 reward:
   name: paper
+
+# The paper's figures (Section V), run by the pipeline after training (aeronet.experiments.studies).
+# `--quick` cuts every grid to its first 2 values, 2 seeds and 20-slot episodes.
+studies:
+  fig3:                         # user/UAV trajectories over 120 s, buildings, join/leave; GIF
+    type: trajectories
+    params: {planner: ppo, baseline: kmeans_hover, num_seeds: 8, gif: true, gif_fps: 10, tail_slots: 15}
+  fig4:                         # mean throughput over H x v_max; ppo = one policy per cell
+    type: altitude_speed_grid
+    params:
+      altitudes_m: [50.0, 100.0, 150.0, 200.0, 250.0]
+      speeds_mps: [5.0, 10.0, 20.0, 30.0, 40.0]
+      planners: [ppo, greedy]
+      num_seeds: 8
+      train_iterations: 40      # PPO iterations per cell (small budget, cached)
+  fig5:                         # allocators on identical channels, C_f = 500 and 200 Mbps
+    type: allocation_comparison
+    params:
+      fronthaul_bps: [500.0e6, 200.0e6]
+      allocators: [qos_heuristic, dual_ascent, exact]
+      trajectory_planner: centroid
+      num_seeds: 4
+  fig6:                         # throughput vs time per altitude, K = 20
+    type: altitude_timeseries
+    params: {altitudes_m: [60.0, 100.0, 150.0, 200.0, 300.0], num_users: 20, planner: ppo, num_seeds: 8, train_iterations: 40}
+  fig7:                         # throughput vs time per K, H = 100 m
+    type: users_timeseries
+    params: {num_users: [20, 30, 40, 50], altitude_m: 100.0, planner: ppo, num_seeds: 8, train_iterations: 40}
