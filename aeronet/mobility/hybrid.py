@@ -1,0 +1,221 @@
+"""Hybrid mobility: reference-point group mobility (RPGM) plus random-walk individuals, with
+join/leave (paper Section II-A, eqs. (1)-(3); SPEC section 2).
+
+One slot, in order (every draw is one uniform per entity from a named stream):
+
+1. **RPs**, eq. (1): step ``v_r ~ U[0, v dt]``, heading ``U[0, 2 pi)``, moved by
+   :func:`~aeronet.mobility.motion.move`. RPs are movers like any other (SPEC 2 lists them):
+   buildings block them, so a group's centre walks the streets instead of crossing blocks its
+   members would have to walk around.
+2. **Proposals**: each user draws a random-walk step ``w`` (length ``U[0, v dt]``, heading
+   ``U[0, 2 pi)``). A member's proposed offset from its RP is, for ``deviation: random_walk``,
+   its current actual offset plus ``w`` (the deviation's own bounded random walk, so members
+   fluctuate and can drift away); for ``deviation: resample`` (the literal eq. (2)) a fresh point
+   uniform in the disc of radius ``deviation_max_m``.
+3. **Leave** (:meth:`MembershipRule.detach` on the proposed offsets): members beyond ``d_g``
+   leave with ``p_leave`` (and take the individual step ``w`` this slot), the others have their
+   offset projected back onto the ``d_g`` circle.
+4. **Users move** in one :func:`move` call: individuals by ``w`` (eq. (3)); members toward
+   ``RP_new + offset``, from their old position, so no member ever enters a building. A member's
+   step is capped at ``member_step_max_m`` (``2 v dt`` for random_walk: the RP's step plus the
+   deviation's step, which the projection preserves; ``v dt + 2 deviation_max_m`` for resample);
+   the cap binds only for a member that lags its target after being blocked.
+5. **Join** (:meth:`MembershipRule.attach` on the final positions): individuals (since the slot
+   began) within ``d_g`` of an RP join the nearest group with ``p_join``.
+
+The deviation of a member is its *actual* offset from its RP (``extra["deviation_m"]``), so a
+member held back by a building simply carries a larger offset.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Literal
+
+import torch
+from pydantic import Field
+
+from aeronet.city.geometry import CityGeometry
+from aeronet.core.rng import BatchedRNG
+from aeronet.interfaces import BuildContext, MobilityState, PluginParams, UserLayout
+from aeronet.mobility.membership import MembershipSpec
+from aeronet.mobility.motion import move, points_blocked
+
+#: Placement candidates per entity and round at reset, and the most rounds before giving up.
+_CANDIDATES = 16
+_ROUNDS = 16
+
+
+def polar(length: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    """``length, angle (...)`` -> vectors ``(..., 2)``."""
+    return torch.stack((length * torch.cos(angle), length * torch.sin(angle)), -1)
+
+
+def at_group(rp_xy_m: torch.Tensor, group: torch.Tensor) -> torch.Tensor:
+    """``rp_xy_m (E, G, 2)``, ``group (E, K)`` -> ``(E, K, 2)`` each user's RP (garbage if -1)."""
+    index = group.clamp(min=0).unsqueeze(-1).expand(-1, -1, 2)
+    return torch.gather(rp_xy_m, 1, index)
+
+
+def _first_free(
+    propose: Callable[[int], torch.Tensor],
+    area_m: tuple[float, float],
+    city: CityGeometry | None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The first candidate inside the area and outside every building, per entity.
+
+    ``propose(round) -> (E, n, C, 2)`` candidates; rounds go on until every entity has one
+    (at most ``_ROUNDS``; stopping early changes nothing, later rounds only fill gaps).
+    Returns ``xy (E, n, 2)`` and ``found (E, n)`` bool.
+    """
+    xy = found = None
+    for r in range(_ROUNDS):
+        cand = propose(r)
+        e, n, c, _ = cand.shape
+        area = torch.tensor(area_m, dtype=cand.dtype, device=cand.device)
+        ok = ((cand >= 0) & (cand <= area)).all(-1)
+        ok &= ~points_blocked(cand.reshape(e, n * c, 2), area_m, city).view(e, n, c)
+        first = ok.to(torch.uint8).argmax(-1)  # index of the first valid candidate
+        pick = torch.gather(cand, 2, first[..., None, None].expand(e, n, 1, 2)).squeeze(2)
+        if xy is None:
+            xy, found = pick, ok.any(-1)
+        else:
+            take = ~found & ok.any(-1)
+            xy = torch.where(take[..., None], pick, xy)
+            found = found | take
+        if bool(found.all()):
+            break
+    return xy, found
+
+
+def place_users(
+    layout: UserLayout,
+    area_m: tuple[float, float],
+    city: CityGeometry | None,
+    rng: BatchedRNG,
+    spread_m: float,
+    dtype: torch.dtype = torch.float32,
+) -> MobilityState:
+    """Initial users, ``rng.num_envs`` environments: RPs and individuals uniform in the area
+    outside buildings, members uniform in the disc of radius ``spread_m`` around their RP (inside
+    the area, outside buildings; at the RP itself if no candidate fits). Users ``0 .. G*S-1``
+    are in group ``k // S``, the rest are individuals (-1).
+
+    Raises:
+        RuntimeError: no free spot for an RP or an individual (the city covers the area).
+    """
+    g, s, ni = layout.num_groups, layout.group_size, layout.num_individuals
+    e, dev = rng.num_envs, rng.device
+    area = torch.tensor(area_m, dtype=dtype, device=dev)
+
+    def uniform(stream: str, n: int) -> Callable[[int], torch.Tensor]:
+        return lambda r: rng.uniform(stream, (n, _CANDIDATES, 2), dtype, index=r) * area
+
+    rp, ok_rp = _first_free(uniform("mobility.reset.rp", g), area_m, city)
+    ind, ok_ind = _first_free(uniform("mobility.reset.individual", ni), area_m, city)
+    if not (bool(ok_rp.all()) and bool(ok_ind.all())):
+        raise RuntimeError(
+            f"could not place users outside buildings after {_ROUNDS * _CANDIDATES} uniform "
+            "candidates: the buildings cover (almost) the whole area"
+        )
+    centre = rp.repeat_interleave(s, dim=1)  # (E, G*S, 2)
+
+    def around(r: int) -> torch.Tensor:
+        u = rng.uniform("mobility.reset.member", (g * s, _CANDIDATES, 2), dtype, index=r)
+        offset = polar(spread_m * torch.sqrt(u[..., 0]), 2.0 * math.pi * u[..., 1])
+        return centre[:, :, None, :] + offset
+
+    mem, ok_mem = _first_free(around, area_m, city)
+    mem = torch.where(ok_mem[..., None], mem, centre)
+    xy = torch.cat((mem, ind), 1)
+    group = torch.full((e, g * s + ni), -1, dtype=torch.int64, device=dev)
+    group[:, : g * s] = torch.arange(g * s, device=dev) // s
+    deviation = torch.cat((mem - centre, torch.zeros_like(ind)), 1)
+    flags = torch.zeros(group.shape, dtype=torch.bool, device=dev)
+    extra = {"deviation_m": deviation, "joined": flags, "left": flags.clone()}
+    return MobilityState(user_xy_m=xy, user_group=group, rp_xy_m=rp, extra=extra)
+
+
+class HybridRpgm:
+    """RPGM groups and random-walk individuals with a pluggable join/leave rule."""
+
+    class Params(PluginParams):
+        speed_max_mps: float = Field(2.0, ge=0, description="r_d^max: user speed bound [m/s]")
+        deviation: Literal["random_walk", "resample"] = Field(
+            "random_walk", description="members' deviation: bounded random walk or eq. (2)"
+        )
+        deviation_max_m: float = Field(
+            20.0, ge=0, description="initial spread of members and the resample radius [m]"
+        )
+        membership: MembershipSpec = Field(
+            default_factory=MembershipSpec, description="join/leave rule {name, params}"
+        )
+        retries: int = Field(8, ge=0, le=32, description="retries of a blocked move")
+        shrink: float = Field(0.5, gt=0, le=1, description="step factor per retry")
+
+    def __init__(self, params: Params, ctx: BuildContext) -> None:
+        self.params = params
+        world = ctx.world
+        self.area_m = (float(world.area_m[0]), float(world.area_m[1]))
+        self.layout = world.layout
+        self.dtype = world.dtype
+        self.city = ctx.city
+        self.membership = params.membership.build(ctx)
+        self.step_max_m = params.speed_max_mps * world.dt_s
+        if params.deviation == "random_walk":
+            self.member_step_max_m = 2.0 * self.step_max_m
+        else:
+            self.member_step_max_m = self.step_max_m + 2.0 * params.deviation_max_m
+
+    def reset(self, num_envs: int, rng: BatchedRNG) -> MobilityState:
+        if num_envs != rng.num_envs:
+            raise ValueError(f"num_envs = {num_envs} but the rng has {rng.num_envs} envs")
+        return place_users(
+            self.layout, self.area_m, self.city, rng, self.params.deviation_max_m, self.dtype
+        )
+
+    def _move(self, xy: torch.Tensor, step: torch.Tensor, rng: BatchedRNG, stream: str):
+        p = self.params
+        return move(xy, step, self.area_m, self.city, rng, stream, -math.inf, p.retries, p.shrink)[
+            0
+        ]
+
+    def step(self, state: MobilityState, rng: BatchedRNG) -> MobilityState:
+        xy, group, rp = state.user_xy_m, state.user_group, state.rp_xy_m
+        num_users, num_groups = xy.shape[1], rp.shape[1]
+        two_pi = 2.0 * math.pi
+        u = rng.uniform("mobility.user.step", (num_users, 2), xy.dtype)
+        walk = polar(self.step_max_m * u[..., 0], two_pi * u[..., 1])  # (E, K, 2)
+        if num_groups == 0:
+            flags = torch.zeros(group.shape, dtype=torch.bool, device=xy.device)
+            extra = {"deviation_m": torch.zeros_like(xy), "joined": flags, "left": flags.clone()}
+            return MobilityState(self._move(xy, walk, rng, "mobility.user.move"), group.clone(),
+                                 rp.clone(), extra)  # fmt: skip
+
+        v = rng.uniform("mobility.rp.step", (num_groups, 2), xy.dtype)
+        rp_step = polar(self.step_max_m * v[..., 0], two_pi * v[..., 1])
+        rp_new = self._move(rp, rp_step, rng, "mobility.rp.move")
+
+        member = group >= 0
+        if self.params.deviation == "random_walk":
+            offset = (xy - at_group(rp, group)) + walk
+        else:
+            w = rng.uniform("mobility.user.deviation", (num_users, 2), xy.dtype)
+            r = self.params.deviation_max_m * torch.sqrt(w[..., 0])
+            offset = polar(r, two_pi * w[..., 1])
+        group, offset, left = self.membership.detach(group, offset, rng)
+        stay = group >= 0
+        step = torch.where(stay[..., None], (at_group(rp_new, group) + offset) - xy, walk)
+        # Cap members' steps (binds only for a member lagging behind its target).
+        cap = self.member_step_max_m
+        len2 = step[..., 0] * step[..., 0] + step[..., 1] * step[..., 1]
+        scale = torch.where(stay & (len2 > cap * cap), cap / torch.sqrt(len2.clamp(min=1e-30)), 1.0)
+        new_xy = self._move(xy, step * scale[..., None], rng, "mobility.user.move")
+
+        group, joined = self.membership.attach(new_xy, group, rp_new, ~member, rng)
+        deviation = torch.where(
+            (group >= 0)[..., None], new_xy - at_group(rp_new, group), torch.zeros_like(new_xy)
+        )
+        extra = {"deviation_m": deviation, "joined": joined, "left": left}
+        return MobilityState(user_xy_m=new_xy, user_group=group, rp_xy_m=rp_new, extra=extra)

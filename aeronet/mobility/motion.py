@@ -1,0 +1,274 @@
+"""The motion rule shared by every mover: users, group reference points (RPs) and UAVs.
+
+One slot of a mover with desired displacement ``s`` from ``x`` (SPEC section 2, paper II-A):
+
+1. **velocity update** ``u = x + s``;
+2. **reflection** at the area boundary, per axis (mirror at ``0`` and at ``x_max``). The
+   unfolded coordinate is first clamped to ``[-L, 2L]``, so a step longer than the area is
+   shortened to at most one reflection per axis instead of folding many times;
+3. **rejection**: the move is rejected if its *actual path* meets a blocking footprint: the
+   reflected polyline ``x -> wall -> (other wall) -> end`` is checked leg by leg (not the
+   straight chord ``x -> end``, which could cut a corner the mover never visits), end point
+   included (closed footprints: touching a wall counts as blocked). A building blocks iff its
+   height is ``>= min_height_m`` (ground movers: every building; a UAV at altitude H passes H);
+4. **retries**: a rejected mover tries ``retries`` new directions, retry ``r`` with step length
+   ``|s| * shrink**r``, all evaluated at once from the original position; the first retry that
+   succeeds wins; if none does, the mover stays put (``blocked`` is then True).
+
+Retry directions come from one uniform ``u`` per mover and slot (stream ``stream``, index 0)
+through the additive golden-ratio sequence ``theta_r = 2 pi frac(u + (r - 1) phi)``: each
+``theta_r`` is uniform on ``[0, 2 pi)`` and consecutive retries are ~222 degrees apart (a
+well-spread search, better than i.i.d. draws at escaping a wall), at the cost of one draw per
+slot instead of ``retries`` (the draw is ~0.45 ms at E*M = 25k on two cores). Everything is a
+function of the mover's own environment key, so results do not depend on the other envs.
+
+Speed: a conservative clearance raster (a lower bound on the distance to the nearest blocking
+building, per cell, computed once per city and ``min_height_m``) skips the exact test for
+movers whose whole path stays farther from every building than its length; the rest are tested
+exactly by :meth:`CityGeometry.segment_blocked` on compacted index sets. Skipping is exact,
+so results are identical to testing everything.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass
+
+import torch
+
+from aeronet.city.geometry import CityGeometry
+from aeronet.core.rng import BatchedRNG
+
+#: Conjugate golden ratio: step of the retry-direction sequence.
+_PHI = 0.6180339887498949
+#: Raster cells along the longer side of the area.
+_RASTER_CELLS = 256
+#: Rows of raster centres evaluated at once while building it (memory bound).
+_RASTER_CHUNK = 4096
+
+
+@dataclass
+class Obstacles:
+    """The buildings of one city that block at one ``min_height_m``, with a clearance raster.
+
+    Attributes:
+        city: the city; exact queries go to :meth:`CityGeometry.segment_blocked`.
+        min_height_m: buildings at least this tall block.
+        clearance_m: ``(ny * nx,)`` per cell, a lower bound of the distance [m] from any point
+            of the cell to the nearest blocking footprint (<= 0 in or next to a building).
+        cell_m: raster cell side [m]; ``nx``, ``ny``: raster size.
+        margin_m: slack [m] for float rounding in the skip test.
+    """
+
+    city: CityGeometry
+    min_height_m: float
+    clearance_m: torch.Tensor
+    cell_m: float
+    nx: int
+    ny: int
+    margin_m: float
+
+    @property
+    def inv_cell(self) -> float:
+        return 1.0 / self.cell_m
+
+    @classmethod
+    def build(
+        cls,
+        city: CityGeometry,
+        min_height_m: float,
+        area_m: tuple[float, float],
+        dtype: torch.dtype,
+    ) -> Obstacles | None:
+        """Precompute (once) the raster of the buildings as tall as ``min_height_m``; None if
+        there are none (nothing blocks)."""
+        keep = city.height_m >= min_height_m
+        if city.num_pieces == 0 or not bool(keep.any()):
+            return None
+        n64, c64 = city.normal[keep].double(), city.offset_m[keep].double()
+        cell = max(area_m) / _RASTER_CELLS
+        nx, ny = max(1, math.ceil(area_m[0] / cell)), max(1, math.ceil(area_m[1] / cell))
+        # max_j (n_j . p - c_j) over a convex piece's edges is <= the Euclidean distance from an
+        # outside point p to the piece (each edge line is a supporting line), and <= 0 inside:
+        # a lower bound. Over a cell of centre q, n_j . p >= n_j . q - |n_j|_1 cell / 2, so
+        # subtracting that per edge makes it hold for every point of the cell (for the
+        # axis-aligned edges of rectangles that is half a cell, not half a diagonal).
+        # (Padded edges have n = 0, c = 0: f = 0, which only lowers the bound inside.)
+        slack = n64.abs().sum(-1) * (0.5 * cell)  # (P, V)
+        iy, ix = torch.meshgrid(
+            torch.arange(ny, dtype=torch.float64, device=city.device),
+            torch.arange(nx, dtype=torch.float64, device=city.device),
+            indexing="ij",
+        )
+        centres = torch.stack(((ix + 0.5) * cell, (iy + 0.5) * cell), -1).reshape(-1, 2)
+        parts = []
+        for s in range(0, centres.shape[0], _RASTER_CHUNK):
+            p = centres[s : s + _RASTER_CHUNK]
+            f = p[:, None, None, 0] * n64[..., 0] + p[:, None, None, 1] * n64[..., 1]
+            parts.append((f - c64 - slack).amax(-1).amin(-1))
+        clearance = torch.cat(parts).to(dtype)
+        margin = 1e-3 + 1e-6 * max(area_m)
+        return cls(city, float(min_height_m), clearance, cell, nx, ny, margin)
+
+    def clearance_at(self, xy_m: torch.Tensor) -> torch.Tensor:
+        """``xy_m (N, 2)`` inside the area -> ``(N,)`` clearance lower bound [m]."""
+        ix = (xy_m[:, 0] * self.inv_cell).long().clamp_(0, self.nx - 1)
+        iy = (xy_m[:, 1] * self.inv_cell).long().clamp_(0, self.ny - 1)
+        return self.clearance_m[iy * self.nx + ix]
+
+    def hits(self, a_m: torch.Tensor, b_m: torch.Tensor) -> torch.Tensor:
+        """Exact: segment ``a -> b`` ``(N, 2)`` meets a blocking footprint -> ``(N,)`` bool."""
+        if a_m.shape[0] == 0:
+            return torch.zeros(0, dtype=torch.bool, device=a_m.device)
+        return self.city.segment_blocked(a_m[None], b_m[None], self.min_height_m)[0]
+
+
+_CACHE: dict[tuple, tuple[weakref.ref, Obstacles | None]] = {}
+
+
+def obstacles(
+    city: CityGeometry | None, min_height_m: float, area_m: tuple[float, float], dtype: torch.dtype
+) -> Obstacles | None:
+    """The cached :class:`Obstacles` of ``city`` (None: nothing blocks)."""
+    if city is None or city.num_pieces == 0:
+        return None
+    key = (id(city), float(min_height_m), tuple(map(float, area_m)), dtype, str(city.device))
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0]() is city:
+        return hit[1]
+    for k in [k for k, (ref, _) in _CACHE.items() if ref() is None]:
+        del _CACHE[k]  # cities that are gone (their id may be reused)
+    obs = Obstacles.build(city, float(min_height_m), area_m, dtype)
+    _CACHE[key] = (weakref.ref(city), obs)
+    return obs
+
+
+def points_blocked(
+    xy_m: torch.Tensor,
+    area_m: tuple[float, float],
+    city: CityGeometry | None,
+    min_height_m: float = -math.inf,
+) -> torch.Tensor:
+    """``xy_m (E, M, 2)`` -> ``(E, M)`` bool: the point is in (or on) a blocking footprint."""
+    obs = obstacles(city, min_height_m, area_m, xy_m.dtype)
+    flat = xy_m.reshape(-1, 2)
+    out = torch.zeros(flat.shape[0], dtype=torch.bool, device=xy_m.device)
+    if obs is not None:
+        idx = (~(obs.clearance_at(flat) > obs.margin_m)).nonzero().squeeze(1)
+        if idx.numel() and min_height_m == -math.inf:
+            out[idx] = obs.city.contains(flat[idx][None])[0]
+        elif idx.numel():
+            out[idx] = obs.hits(flat[idx], flat[idx])
+    return out.reshape(xy_m.shape[:-1])
+
+
+def _fold(u: torch.Tensor, area: torch.Tensor) -> torch.Tensor:
+    """Mirror ``u (N, 2)`` in ``[-L, 2L]`` into ``[0, L]`` (one reflection per axis).
+
+    Exact in IEEE arithmetic: ``|u|`` and ``2L - u`` for ``u`` in ``(L, 2L]`` (Sterbenz) stay
+    in ``[0, L]`` without a final clamp.
+    """
+    u = u.abs()
+    return torch.where(u > area, 2 * area - u, u)
+
+
+def _attempt(
+    obs: Obstacles | None, a: torch.Tensor, step: torch.Tensor, area: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One try from ``a (N, 2)`` with ``step (N, 2)`` -> end point ``(N, 2)``, blocked ``(N,)``."""
+    u = torch.clamp(a + step, -area, 2 * area)  # the unfolded end: at most one reflection
+    end = _fold(u, area)
+    blocked = torch.zeros(a.shape[0], dtype=torch.bool, device=a.device)
+    if obs is None:
+        return end, blocked
+    d = u - a
+    # The reflected path has the unfolded length and starts at a: it stays within `length`.
+    length = torch.hypot(d[:, 0], d[:, 1])
+    near = (obs.clearance_at(a) <= length + obs.margin_m).nonzero().squeeze(1)
+    if near.numel() == 0:
+        return end, blocked
+    a, u, e = a[near], u[near], end[near]
+    refl = ((u < 0) | (u > area)).any(-1).nonzero().squeeze(1)
+    if refl.numel() == 0:
+        blocked[near] = obs.hits(a, e)
+        return end, blocked
+    # Reflected movers: the path is a -> b -> c -> e with b, c the wall hits (t1 <= t2, t = 1
+    # for an axis without reflection); the fold is affine between them, so each leg is straight.
+    ar, ur = a[refl], u[refl]
+    dr = ur - ar
+    denom = torch.where(dr == 0, torch.ones_like(dr), dr)
+    wall = torch.where(ur < 0, torch.zeros_like(ur), area.expand_as(ur))
+    t = torch.where((ur < 0) | (ur > area), (wall - ar) / denom, torch.ones_like(dr))
+    b = _fold(ar + t.amin(-1, keepdim=True) * dr, area)
+    c = _fold(ar + t.amax(-1, keepdim=True) * dr, area)
+    first_end = e.clone()
+    first_end[refl] = b
+    hit = obs.hits(torch.cat((a, b, c)), torch.cat((first_end, c, e[refl])))
+    n, r = near.numel(), refl.numel()
+    first = hit[:n].clone()
+    first[refl] |= hit[n : n + r] | hit[n + r :]
+    blocked[near] = first
+    return end, blocked
+
+
+def move(
+    xy_m: torch.Tensor,
+    step_m: torch.Tensor,
+    area_m: tuple[float, float],
+    city: CityGeometry | None,
+    rng: BatchedRNG,
+    stream: str,
+    min_height_m: float = -math.inf,
+    retries: int = 8,
+    shrink: float = 0.5,
+    active: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Move every mover one slot (see the module docstring for the rule).
+
+    Args:
+        xy_m: ``(E, M, 2)`` positions [m], inside the area (and outside blocking buildings).
+        step_m: ``(E, M, 2)`` desired displacements [m].
+        area_m: ``(x_max, y_max)`` [m].
+        city: the buildings (None: no buildings).
+        rng: the batched RNG; ``stream`` is drawn once (index 0) if some mover needs a retry.
+        stream: RNG stream name of the retry directions, unique to this caller.
+        min_height_m: only buildings with ``height >= min_height_m`` block (UAVs pass H).
+        retries: number of retries of a rejected move (0: a rejected mover stays put).
+        shrink: step-length factor per retry (retry r tries ``|step| * shrink**r``).
+        active: ``(E, M)`` bool, movers that move (None: all); the others stay put.
+
+    Returns:
+        ``new_xy_m (E, M, 2)``, inside the area; ``blocked (E, M)`` bool, True where every try
+        failed and the mover stayed put (False for inactive movers).
+    """
+    num_envs, num_movers, _ = xy_m.shape
+    obs = obstacles(city, min_height_m, area_m, xy_m.dtype)
+    area = torch.tensor(area_m, dtype=xy_m.dtype, device=xy_m.device)
+    a = xy_m.reshape(-1, 2)
+    s = step_m.reshape(-1, 2)
+    if active is not None:
+        s = torch.where(active.reshape(-1, 1), s, torch.zeros_like(s))
+    end, blocked = _attempt(obs, a, s, area)
+    if active is not None:
+        blocked &= active.reshape(-1)
+    new = torch.where(blocked[:, None], a, end)
+    pend = blocked.nonzero().squeeze(1) if retries > 0 else blocked.new_zeros(0).long()
+    if pend.numel():
+        u = rng.uniform(stream, (num_movers,), xy_m.dtype).reshape(-1)[pend]  # (n,)
+        r = torch.arange(retries, dtype=xy_m.dtype, device=xy_m.device)
+        frac = torch.frac(u[:, None] + r * _PHI)
+        theta = (2.0 * math.pi) * frac  # (n, R)
+        sp = s[pend]
+        length = torch.sqrt(sp[:, 0] * sp[:, 0] + sp[:, 1] * sp[:, 1])
+        length = length[:, None] * (shrink ** (r + 1))
+        steps = torch.stack((length * torch.cos(theta), length * torch.sin(theta)), -1)
+        start = a[pend][:, None, :].expand(-1, retries, -1).reshape(-1, 2)
+        ends, fail = _attempt(obs, start, steps.reshape(-1, 2), area)
+        ok = ~fail.view(-1, retries)
+        first = ok.to(torch.uint8).argmax(1)  # the first successful retry
+        found = ok.any(1)
+        pick = ends.view(-1, retries, 2)[torch.arange(pend.numel(), device=a.device), first]
+        new[pend] = torch.where(found[:, None], pick, a[pend])
+        blocked[pend] = ~found
+    return new.view(num_envs, num_movers, 2), blocked.view(num_envs, num_movers)
