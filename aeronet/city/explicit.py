@@ -71,11 +71,13 @@ def _polygon_of(vertices: Any) -> Polygon:
     if len(pts) < 3:
         raise ValueError(f"footprint needs >= 3 distinct vertices, got {len(pts)}")
     poly = Polygon(pts)
-    if poly.area <= 0:
-        raise ValueError("footprint has zero area (collinear vertices?)")
     if not poly.is_valid:
         reason = shapely.is_valid_reason(poly)
-        raise ValueError(f"footprint is not a simple polygon: {reason}")
+        raise ValueError(
+            f"footprint is not a simple polygon ({reason}; collinear or crossing edges?)"
+        )
+    if poly.area <= 0:
+        raise ValueError("footprint has zero area")
     return poly
 
 
