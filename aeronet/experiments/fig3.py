@@ -311,9 +311,14 @@ def animate(
     tail_slots: int = 15,
     max_frames: int = 120,
 ) -> Path:
-    """An animated GIF of the episode (small: 5 in at 64 dpi, <= ``max_frames`` frames)."""
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    """An animated GIF of the episode (small: 5 in at 64 dpi, <= ``max_frames`` frames).
+
+    The static part (city, axes) is drawn once and each frame only blits the moving artists,
+    written with Pillow: about 10x faster than ``FuncAnimation`` + ``PillowWriter``, which
+    redraws the whole figure (axes, ticks, every building) twice per frame.
+    """
     from matplotlib.collections import LineCollection
+    from PIL import Image
 
     from aeronet.experiments.render import draw_city, group_colour
 
@@ -324,42 +329,60 @@ def animate(
     fig, ax = plt.subplots(figsize=(5, 5), dpi=64)
     draw_city(ax, buildings, area_m, colorbar=False)
     ax.grid(False)
-    tails = LineCollection([], linewidths=0.9, alpha=0.8, zorder=2)
+    ax.set_title("users by group (grey: individual), RPs *, UAV ^")
+    kw = {"animated": True}
+    tails = LineCollection([], linewidths=0.9, alpha=0.8, zorder=2, **kw)
     ax.add_collection(tails)
-    pts = ax.scatter(users[0, :, 0], users[0, :, 1], s=16, edgecolors="k", linewidths=0.3, zorder=4)
+    pts = ax.scatter(
+        users[0, :, 0], users[0, :, 1], s=16, edgecolors="k", linewidths=0.3, zorder=4, **kw
+    )
+    rp_colours = [group_colour(g) for g in range(rp.shape[1])]
     rps = ax.scatter(
-        rp[0, :, 0],
-        rp[0, :, 1],
-        marker="*",
-        s=70,
-        zorder=5,
-        c=[group_colour(g) for g in range(rp.shape[1])],
-        edgecolors="k",
+        rp[0, :, 0], rp[0, :, 1], marker="*", s=70, zorder=5, c=rp_colours, edgecolors="k", **kw
     )
-    (uav_tail,) = ax.plot([], [], color="red", lw=1.6, zorder=6)
+    (uav_tail,) = ax.plot([], [], color="red", lw=1.6, zorder=6, **kw)
     drone = ax.scatter(
-        uav[0, :, 0], uav[0, :, 1], marker="^", s=90, c="red", edgecolors="k", zorder=7
+        uav[0, :, 0], uav[0, :, 1], marker="^", s=90, c="red", edgecolors="k", zorder=7, **kw
     )
-    title = ax.set_title("")
-
-    def update(i: int) -> tuple:
+    clock = ax.text(
+        0.02,
+        0.97,
+        "",
+        transform=ax.transAxes,
+        va="top",
+        fontsize=9,
+        zorder=8,
+        bbox={"fc": "white", "alpha": 0.8, "lw": 0},
+        **kw,
+    )
+    fig.tight_layout()
+    fig.canvas.draw()
+    background = fig.canvas.copy_from_bbox(fig.bbox)
+    images = []
+    for i in frames:
         lo = max(0, i - tail_slots)
-        if i > lo:
-            segs, cols = _user_segments(users[lo : i + 1], group[lo : i + 1])
-            tails.set_segments(segs)
-            tails.set_color(cols)
+        segs, cols = _user_segments(users[lo : i + 1], group[lo : i + 1]) if i > lo else ([], [])
+        tails.set_segments(segs)
+        tails.set_color(cols)
         pts.set_offsets(users[i])
         pts.set_facecolor([group_colour(int(g)) for g in group[i]])
         rps.set_offsets(rp[i] if rp.shape[1] else np.zeros((0, 2)))
-        uav_tail.set_data(uav[lo : i + 1, 0, 0], uav[lo : i + 1, 0, 1])
+        # one polyline per UAV, separated by NaN so the tails of different UAVs are not joined
+        gap = np.full((uav.shape[1], 1), np.nan)
+        tx, ty = (np.hstack([uav[lo : i + 1, :, d].T, gap]).ravel() for d in (0, 1))
+        uav_tail.set_data(tx, ty)
         drone.set_offsets(uav[i])
-        title.set_text(f"t = {(i + 1) * dt_s:g} s")
-        return tails, pts, rps, uav_tail, drone, title
-
-    anim = FuncAnimation(fig, update, frames=frames, blit=False)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    anim.save(str(path), writer=PillowWriter(fps=fps))
+        clock.set_text(f"t = {(i + 1) * dt_s:g} s")
+        fig.canvas.restore_region(background)
+        for artist in (tails, pts, rps, uav_tail, drone, clock):
+            ax.draw_artist(artist)
+        rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+        images.append(
+            Image.fromarray(rgb.copy()).quantize(colors=128, method=Image.Quantize.FASTOCTREE)
+        )
     plt.close(fig)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
     return path
 
 

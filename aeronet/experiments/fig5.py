@@ -231,27 +231,19 @@ def slot_rows(
     dt_s: float,
     reference: str,
 ) -> list[dict[str, Any]]:
+    """One row per (C_f, allocator, seed, slot)."""
     rows = []
     for cf, per in res.items():
         ref = per[reference]["sum_rate_bps"]
         for name, r in per.items():
             gap = relative_gap(r["sum_rate_bps"], ref)
-            s, n = r["sum_rate_bps"].shape
-            for i in range(s):
-                for t in range(n):
-                    rows.append(
-                        {
-                            "seed": seeds[i],
-                            "slot": t + 1,
-                            "time_s": (t + 1) * dt_s,
-                            "fronthaul_mbps": cf / 1e6,
-                            "allocator": name,
-                            "sum_rate_mbps": r["sum_rate_bps"][i, t] / 1e6,
-                            "qos_met": bool(r["qos_ok"][i, t]),
-                            "feasible": bool(r["feasible"][i, t]),
-                            f"gap_to_{reference}": gap[i, t],
-                        }
-                    )
+            for (i, t), rate in np.ndenumerate(r["sum_rate_bps"]):
+                rows.append(
+                    {"seed": seeds[i], "slot": t + 1, "time_s": (t + 1) * dt_s}
+                    | {"fronthaul_mbps": cf / 1e6, "allocator": name, "sum_rate_mbps": rate / 1e6}
+                    | {"qos_met": bool(r["qos_ok"][i, t]), "feasible": bool(r["feasible"][i, t])}
+                    | {f"gap_to_{reference}": gap[i, t]}
+                )
     return rows
 
 

@@ -174,7 +174,7 @@ def plot_timeseries(
     a.legend(fontsize=7)
     x = np.asarray(sweep.values, float)
     b.plot(x, [st[metric] for st in sweep.stats], "o-", color="#D55E00", label=metric_label)
-    b.set_xlabel(f"{label} [{unit.strip() or '-'}]")
+    b.set_xlabel(f"{label} [{unit.strip()}]" if unit.strip() else label)
     b.set_ylabel(metric_label, color="#D55E00")
     b2 = b.twinx()
     b2.plot(

@@ -60,7 +60,7 @@ class UsersTimeseriesStudy:
         note = sweep_note(ctx, params, f"H = {params.altitude_m:g} m")
         figs = plot_timeseries(
             sweep,
-            "K",
+            "number of users K",
             "",
             "cv_within",
             "within-episode CV (std / mean)",

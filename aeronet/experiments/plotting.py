@@ -83,7 +83,10 @@ def savefig(fig: Any, out_dir: Path, name: str, note: str | None = None) -> list
     """
     plt = pyplot()
     if note:
-        fig.text(0.01, 0.005, note, fontsize=7, color="0.3", ha="left", va="bottom", wrap=True)
+        # just under everything drawn so far (tight bbox, inches), so no blank band opens up
+        box = fig.get_tightbbox(fig.canvas.get_renderer())
+        x, y = box.x0 / fig.get_figwidth(), box.y0 / fig.get_figheight()
+        fig.text(x, y - 0.01, note, fontsize=7, color="0.3", ha="left", va="top")
     d = figures_dir(out_dir)
     paths = [d / f"{name}.png", d / f"{name}.pdf"]
     for p in paths:
