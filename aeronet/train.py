@@ -152,13 +152,16 @@ def train_policy(
         with contextlib.redirect_stdout(io.StringIO()):
             runner.learn(1)
         runner.current_learning_iteration = it + 1
+        window = env.tracker.pop_window()  # this iteration's rollout, per slot
         row = {
             "iteration": it + 1,
             "mean_return": env.tracker.recent_mean("return"),
-            "mean_sum_rate_mbps": env.tracker.recent_mean("mean_sum_rate_bps") / 1e6,
-            "mean_jain": env.tracker.recent_mean("mean_jain"),
-            "infeasible_share": env.tracker.recent_mean("mean_infeasible"),
-            "action_std": float(runner.alg.get_policy().output_std.mean()),
+            "slot_reward": window["reward"],
+            "mean_sum_rate_mbps": window["sum_rate_bps"] / 1e6,
+            "mean_jain": window["jain"],
+            "qos_satisfaction": window["qos_satisfaction"],
+            "infeasible_share": window["infeasible"],
+            "action_std": float(runner.alg.get_policy().output_std.detach().mean()),
             "iteration_s": time.time() - t_it,
         }
         curve_rows.append(row)

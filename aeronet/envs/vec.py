@@ -27,12 +27,18 @@ class EpisodeTracker:
     def __init__(self, num_envs: int, device: torch.device, history: int = 200) -> None:
         self.sums = {k: torch.zeros(num_envs, dtype=torch.float64, device=device) for k in self.KEYS}
         self.length = torch.zeros(num_envs, dtype=torch.float64, device=device)
+        # Per-slot means since the last read (training curves need a value every iteration,
+        # also when no episode ended in it).
+        self.window = {k: torch.zeros((), dtype=torch.float64, device=device) for k in self.KEYS}
+        self.window_slots = 0
         self.finished: deque[dict[str, float]] = deque(maxlen=history)
 
     def add(self, values: dict[str, torch.Tensor], done: torch.Tensor) -> dict[str, float]:
         """Accumulate one slot ``(E,)`` per key; return the means of episodes ending now."""
         for k in self.KEYS:
             self.sums[k].add_(values[k].to(torch.float64))
+            self.window[k].add_(values[k].to(torch.float64).mean())
+        self.window_slots += 1
         self.length.add_(1.0)
         out: dict[str, float] = {}
         if bool(done.any()):
@@ -48,6 +54,15 @@ class EpisodeTracker:
             for k in self.KEYS:
                 self.sums[k].masked_fill_(done, 0.0)
             self.length.masked_fill_(done, 0.0)
+        return out
+
+    def pop_window(self) -> dict[str, float]:
+        """Per-slot means of every key since the last call (then start a new window)."""
+        n = max(self.window_slots, 1)
+        out = {k: float(v) / n for k, v in self.window.items()}
+        for v in self.window.values():
+            v.zero_()
+        self.window_slots = 0
         return out
 
     def recent_mean(self, key: str = "return") -> float:

@@ -164,11 +164,11 @@ def run(scenario: Scenario, opts: RunOptions) -> RunSummary:
             bar.update(row["iteration"] - 1)
             bar_state[label] = bar
         bar.update(1)
-        bar.set_postfix(ret=f"{row['mean_return']:.1f}", rate=f"{row['mean_sum_rate_mbps']:.0f}Mb")
+        bar.set_postfix(r=f"{row['slot_reward']:.2f}", rate=f"{row['mean_sum_rate_mbps']:.0f}Mb")
         if row["iteration"] % max(1, row["total"] // 10) == 0 or row["iteration"] == row["total"]:
             log(
                 f"train {label}: it {row['iteration']}/{row['total']} "
-                f"return {row['mean_return']:.2f} sum-rate {row['mean_sum_rate_mbps']:.1f} Mbps "
+                f"reward/slot {row['slot_reward']:.3f} sum-rate {row['mean_sum_rate_mbps']:.1f} Mbps "
                 f"ETA {row['eta_s']:.0f}s"
             )
         if row["iteration"] == row["total"]:

@@ -34,8 +34,8 @@ def _training_section(out: Path) -> list[str]:
     lines = ["## PPO training", ""]
     first, last = rows[0], rows[-1]
     lines.append(
-        f"{last['iteration']} iterations; mean episode return {float(first['mean_return']):.2f} "
-        f"(first iteration) -> {float(last['mean_return']):.2f} (last); training wall time "
+        f"{last['iteration']} iterations; mean reward per slot {float(first['slot_reward']):.3f} "
+        f"(first iteration) -> {float(last['slot_reward']):.3f} (last); training wall time "
         f"{meta.get('wall_s', float('nan')):.0f} s (the run that trained it; a cache hit costs 0)."
     )
     fig = _plot_curve(rows, out / "figures" / "training_curve.png")
@@ -51,14 +51,14 @@ def _plot_curve(rows: list[dict[str, str]], path: Path) -> Path | None:
     import matplotlib.pyplot as plt
 
     it = np.array([float(r["iteration"]) for r in rows])
-    ret = np.array([float(r["mean_return"]) for r in rows])
+    ret = np.array([float(r["slot_reward"]) for r in rows])
     if not np.isfinite(ret).any():
         return None
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(5, 3))
     ax.plot(it, ret)
     ax.set_xlabel("PPO iteration")
-    ax.set_ylabel("mean episode return")
+    ax.set_ylabel("mean reward per slot")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
