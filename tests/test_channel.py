@@ -1,0 +1,133 @@
+"""Path loss, Rician/Rayleigh fading statistics, batch independence, and the rate helpers."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import pytest
+import torch
+
+from aeronet.channel.fading import RicianRayleighChannel
+from aeronet.channel.rate import gain_hz_per_w, rate_bps
+from aeronet.core.rng import BatchedRNG
+from aeronet.interfaces import BuildContext, UserLayout, WorldSpec
+from aeronet.testing import check_channel
+
+WORLD = WorldSpec((300.0, 300.0), 1.0, 10, 100.0, 1, UserLayout(0, 1, 4))
+
+
+def model(**channel: float) -> RicianRayleighChannel:
+    consts = {"beta0_db": -50.0, "alpha_los": 2.2, "alpha_nlos": 3.5, "kappa_db": 10.0, **channel}
+    ctx = BuildContext(world=WORLD, scenario=SimpleNamespace(channel=SimpleNamespace(**consts)))
+    return RicianRayleighChannel(RicianRayleighChannel.Params(), ctx)
+
+
+def rng_for(num_envs: int, first_seed: int = 0) -> BatchedRNG:
+    rng = BatchedRNG(num_envs)
+    rng.reseed(torch.arange(first_seed, first_seed + num_envs))
+    return rng
+
+
+def fading_samples(m: RicianRayleighChannel, los: bool, slots: int = 4) -> torch.Tensor:
+    """``slots`` slots of 64 envs x 1 UAV x 1000 users: 256,000 draws of |g|^2 (float64)."""
+    rng = rng_for(64)
+    mask = torch.full((64, 1, 1000), los)
+    out = []
+    for _ in range(slots):
+        rng.advance()
+        out.append(m.fading_power(mask, rng, torch.float64).reshape(-1))
+    return torch.cat(out)
+
+
+@pytest.mark.parametrize("los", [True, False])
+def test_mean_fading_power_is_one(los: bool) -> None:
+    g2 = fading_samples(model(), los)
+    assert float(g2.mean()) == pytest.approx(1.0, abs=0.01)
+    assert bool((g2 >= 0).all())
+
+
+@pytest.mark.parametrize("kappa_db", [0.0, 6.0, 10.0])
+def test_rician_k_factor_recovered(kappa_db: float) -> None:
+    g2 = fading_samples(model(kappa_db=kappa_db), los=True)
+    gamma = float(g2.var() / g2.mean() ** 2)  # = (1 + 2K) / (1 + K)^2 for a Rician |g|^2
+    k_hat = math.sqrt(1 - gamma) / (1 - math.sqrt(1 - gamma))
+    assert k_hat == pytest.approx(10 ** (kappa_db / 10), rel=0.05)
+
+
+def test_rayleigh_power_is_exponential() -> None:
+    g2, _ = fading_samples(model(), los=False).sort()
+    n = g2.numel()
+    cdf = 1 - torch.exp(-g2)
+    ks = max(
+        float((torch.arange(1, n + 1) / n - cdf).max()), float((cdf - torch.arange(n) / n).max())
+    )
+    assert ks < 1.95 / math.sqrt(n)  # Kolmogorov-Smirnov, alpha = 0.001
+    assert float(g2.var()) == pytest.approx(1.0, abs=0.02)  # Exp(1)
+
+
+def test_pathloss_hand_values() -> None:
+    m = model()
+    d = torch.tensor([100.0, 100.0, 1.0, 0.25, 0.0], dtype=torch.float64)
+    los = torch.tensor([True, False, True, False, True])
+    beta = m.pathloss_gain(d, los)
+    want = [10 ** (-5 - 2.2 * 2), 10 ** (-5 - 3.5 * 2), 1e-5, 1e-5, 1e-5]  # clamp at 1 m
+    assert beta.tolist() == pytest.approx(want, rel=1e-12)
+    # sample(): 3-D distance including the user's antenna height
+    uav = torch.tensor([[[0.0, 0.0, 100.0]]], dtype=torch.float64)
+    user = torch.tensor([[[30.0, 40.0, 50.0], [0.0, 0.0, 0.0]]], dtype=torch.float64)
+    s = m.sample(uav, user, torch.tensor([[[True, False]]]), rng_for(1))
+    d3 = math.sqrt(30**2 + 40**2 + 50**2)
+    assert s.pathloss_gain[0, 0].tolist() == pytest.approx([1e-5 * d3**-2.2, 1e-5 * 100**-3.5])
+    assert s.pathloss_gain.shape == s.fading_power.shape == (1, 1, 2)
+
+
+def test_defaults_without_scenario() -> None:
+    m = RicianRayleighChannel(RicianRayleighChannel.Params(), BuildContext(world=WORLD))
+    assert (m.beta0_db, m.alpha_los, m.alpha_nlos, m.kappa) == (
+        -50.0,
+        2.2,
+        3.5,
+        pytest.approx(10.0),
+    )
+
+
+def test_fading_batch_independence_and_slots() -> None:
+    m = model()
+    los = torch.rand(8, 2, 6) < 0.5
+    small, big = rng_for(3), rng_for(8)  # the first 3 envs have the same seeds
+    small.advance()
+    big.advance()
+    a = m.fading_power(los[:3], small, torch.float32)
+    b = m.fading_power(los, big, torch.float32)
+    assert torch.equal(a, b[:3])
+    assert torch.equal(a, m.fading_power(los[:3], small, torch.float32))  # same slot: same draw
+    small.advance()
+    assert not torch.equal(a, m.fading_power(los[:3], small, torch.float32))  # redrawn per slot
+
+
+def test_channel_contract() -> None:
+    check_channel("rician_rayleigh")
+
+
+def test_rate_bps() -> None:
+    b = torch.tensor([1e6, 0.0, 2e6, 0.0], dtype=torch.float64, requires_grad=True)
+    p = torch.tensor([1.0, 1.0, 0.5, 0.0], dtype=torch.float64)
+    a = torch.tensor([1e6, 1e6, 1e7, 1e7], dtype=torch.float64)
+    r = rate_bps(b, p, a)
+    assert r.tolist() == pytest.approx([1e6, 0.0, 2e6 * math.log2(1 + 2.5), 0.0])
+    r.sum().backward()
+    assert bool(torch.isfinite(b.grad).all())
+
+
+def test_gain_hz_per_w() -> None:
+    n0 = 10 ** ((-170 - 30) / 10)  # -170 dBm/Hz in W/Hz
+    assert n0 == pytest.approx(1e-20)
+    beta = torch.tensor([1e-9, 1e-12])
+    g2 = torch.tensor([0.5, 2.0])
+    assert gain_hz_per_w(beta, g2, n0).tolist() == pytest.approx([5e10, 2e8])
+    assert gain_hz_per_w(beta, g2, n0, csi="mean").tolist() == pytest.approx([1e11, 1e8])
+    with pytest.raises(ValueError):
+        gain_hz_per_w(beta, g2, 0.0)
+    with pytest.raises(ValueError):
+        gain_hz_per_w(beta, g2, n0, csi="perfect")  # type: ignore[arg-type]
