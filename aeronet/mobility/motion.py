@@ -12,8 +12,8 @@ One slot of a mover with desired displacement ``s`` from ``x`` (SPEC section 2, 
    included (closed footprints: touching a wall counts as blocked). A building blocks iff its
    height is ``>= min_height_m`` (ground movers: every building; a UAV at altitude H passes H);
 4. **retries**: a rejected mover tries ``retries`` new directions, retry ``r`` with step length
-   ``|s| * shrink**r``, all evaluated at once from the original position; the first retry that
-   succeeds wins; if none does, the mover stays put (``blocked`` is then True).
+   ``|s| * shrink**r``, from the original position; the first retry that succeeds wins; if
+   none does, the mover stays put (``blocked`` is then True).
 
 Retry directions come from one uniform ``u`` per mover and slot (stream ``stream``, index 0)
 through the additive golden-ratio sequence ``theta_r = 2 pi frac(u + (r - 1) phi)``: each
@@ -25,8 +25,10 @@ function of the mover's own environment key, so results do not depend on the oth
 Speed: a conservative clearance raster (a lower bound on the distance to the nearest blocking
 building, per cell, computed once per city and ``min_height_m``) skips the exact test for
 movers whose whole path stays farther from every building than its length; the rest are tested
-exactly by :meth:`CityGeometry.segment_blocked` on compacted index sets. Skipping is exact,
-so results are identical to testing everything.
+exactly by :meth:`CityGeometry.segment_blocked` on compacted index sets. When few movers are
+near a building, their first try and all retries go into one exact query (fewer calls); else
+retries are tested for the rejected movers only. Both give the same result (the first free
+try in order), and skipping is exact, so results are identical to testing everything.
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ class Obstacles:
             of the cell to the nearest blocking footprint (<= 0 in or next to a building).
         cell_m: raster cell side [m]; ``nx``, ``ny``: raster size.
         margin_m: slack [m] for float rounding in the skip test.
+        index_max: ``(2,)`` int64 ``(nx - 1, ny - 1)``.
     """
 
     city: CityGeometry
@@ -68,6 +71,7 @@ class Obstacles:
     nx: int
     ny: int
     margin_m: float
+    index_max: torch.Tensor
 
     @property
     def inv_cell(self) -> float:
@@ -109,13 +113,13 @@ class Obstacles:
             parts.append((f - c64 - slack).amax(-1).amin(-1))
         clearance = torch.cat(parts).to(dtype)
         margin = 1e-3 + 1e-6 * max(area_m)
-        return cls(city, float(min_height_m), clearance, cell, nx, ny, margin)
+        index_max = torch.tensor([nx - 1, ny - 1], dtype=torch.int64, device=city.device)
+        return cls(city, float(min_height_m), clearance, cell, nx, ny, margin, index_max)
 
     def clearance_at(self, xy_m: torch.Tensor) -> torch.Tensor:
         """``xy_m (N, 2)`` inside the area -> ``(N,)`` clearance lower bound [m]."""
-        ix = (xy_m[:, 0] * self.inv_cell).long().clamp_(0, self.nx - 1)
-        iy = (xy_m[:, 1] * self.inv_cell).long().clamp_(0, self.ny - 1)
-        return self.clearance_m[iy * self.nx + ix]
+        cell = torch.minimum((xy_m * self.inv_cell).long().clamp_(min=0), self.index_max)
+        return self.clearance_m[cell[:, 1] * self.nx + cell[:, 0]]
 
     def hits(self, a_m: torch.Tensor, b_m: torch.Tensor) -> torch.Tensor:
         """Exact: segment ``a -> b`` ``(N, 2)`` meets a blocking footprint -> ``(N,)`` bool."""
@@ -173,27 +177,14 @@ def _fold(u: torch.Tensor, area: torch.Tensor) -> torch.Tensor:
     return torch.where(u > area, 2 * area - u, u)
 
 
-def _attempt(
-    obs: Obstacles | None, a: torch.Tensor, step: torch.Tensor, area: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """One try from ``a (N, 2)`` with ``step (N, 2)`` -> end point ``(N, 2)``, blocked ``(N,)``."""
-    u = torch.clamp(a + step, -area, 2 * area)  # the unfolded end: at most one reflection
-    end = _fold(u, area)
-    blocked = torch.zeros(a.shape[0], dtype=torch.bool, device=a.device)
-    if obs is None:
-        return end, blocked
-    d = u - a
-    # The reflected path has the unfolded length and starts at a: it stays within `length`.
-    length = torch.hypot(d[:, 0], d[:, 1])
-    near = (obs.clearance_at(a) <= length + obs.margin_m).nonzero().squeeze(1)
-    if near.numel() == 0:
-        return end, blocked
-    a, u, e = a[near], u[near], end[near]
+def _blocked_paths(
+    obs: Obstacles, a: torch.Tensor, u: torch.Tensor, end: torch.Tensor, area: torch.Tensor
+) -> torch.Tensor:
+    """Exact test of the paths ``a -> end`` (unfolded end ``u``), all ``(N, 2)`` -> ``(N,)``."""
     refl = ((u < 0) | (u > area)).any(-1).nonzero().squeeze(1)
     if refl.numel() == 0:
-        blocked[near] = obs.hits(a, e)
-        return end, blocked
-    # Reflected movers: the path is a -> b -> c -> e with b, c the wall hits (t1 <= t2, t = 1
+        return obs.hits(a, end)
+    # Reflected movers: the path is a -> b -> c -> end with b, c the wall hits (t1 <= t2, t = 1
     # for an axis without reflection); the fold is affine between them, so each leg is straight.
     ar, ur = a[refl], u[refl]
     dr = ur - ar
@@ -202,14 +193,16 @@ def _attempt(
     t = torch.where((ur < 0) | (ur > area), (wall - ar) / denom, torch.ones_like(dr))
     b = _fold(ar + t.amin(-1, keepdim=True) * dr, area)
     c = _fold(ar + t.amax(-1, keepdim=True) * dr, area)
-    first_end = e.clone()
-    first_end[refl] = b
-    hit = obs.hits(torch.cat((a, b, c)), torch.cat((first_end, c, e[refl])))
-    n, r = near.numel(), refl.numel()
-    first = hit[:n].clone()
-    first[refl] |= hit[n : n + r] | hit[n + r :]
-    blocked[near] = first
-    return end, blocked
+    first_end = end.index_copy(0, refl, b)
+    hit = obs.hits(torch.cat((a, b, c)), torch.cat((first_end, c, end[refl])))
+    n, r = a.shape[0], refl.numel()
+    later_legs = torch.zeros_like(hit[:n]).index_put_((refl,), hit[n : n + r] | hit[n + r :])
+    return hit[:n] | later_legs
+
+
+#: Below this many candidate paths, a move's first try and all its retries are tested in one
+#: exact query (fewer, larger calls); above it, retries are tested for the rejected only.
+_SPECULATE = 6000
 
 
 def move(
@@ -231,7 +224,8 @@ def move(
         step_m: ``(E, M, 2)`` desired displacements [m].
         area_m: ``(x_max, y_max)`` [m].
         city: the buildings (None: no buildings).
-        rng: the batched RNG; ``stream`` is drawn once (index 0) if some mover needs a retry.
+        rng: the batched RNG; ``stream`` is drawn once (index 0) when some mover is near a
+            building (its retry directions).
         stream: RNG stream name of the retry directions, unique to this caller.
         min_height_m: only buildings with ``height >= min_height_m`` block (UAVs pass H).
         retries: number of retries of a rejected move (0: a rejected mover stays put).
@@ -243,32 +237,56 @@ def move(
         failed and the mover stayed put (False for inactive movers).
     """
     num_envs, num_movers, _ = xy_m.shape
-    obs = obstacles(city, min_height_m, area_m, xy_m.dtype)
     area = torch.tensor(area_m, dtype=xy_m.dtype, device=xy_m.device)
-    a = xy_m.reshape(-1, 2)
-    s = step_m.reshape(-1, 2)
+    a, s = xy_m.reshape(-1, 2), step_m.reshape(-1, 2)
     if active is not None:
         s = torch.where(active.reshape(-1, 1), s, torch.zeros_like(s))
-    end, blocked = _attempt(obs, a, s, area)
+    u = torch.clamp(a + s, -area, 2 * area)  # the unfolded end: at most one reflection
+    new = _fold(u, area)
+    blocked = torch.zeros(a.shape[0], dtype=torch.bool, device=a.device)
+    obs = obstacles(city, min_height_m, area_m, xy_m.dtype)
+    if obs is None:
+        return new.view(num_envs, num_movers, 2), blocked.view(num_envs, num_movers)
+    d = u - a
+    # The reflected path has the unfolded length and starts at a: it stays within `length`.
+    near = obs.clearance_at(a) <= torch.hypot(d[:, 0], d[:, 1]) + obs.margin_m
     if active is not None:
-        blocked &= active.reshape(-1)
-    new = torch.where(blocked[:, None], a, end)
-    pend = blocked.nonzero().squeeze(1) if retries > 0 else blocked.new_zeros(0).long()
-    if pend.numel():
-        u = rng.uniform(stream, (num_movers,), xy_m.dtype).reshape(-1)[pend]  # (n,)
+        near &= active.reshape(-1)
+    near = near.nonzero().squeeze(1)
+    if near.numel() == 0:
+        return new.view(num_envs, num_movers, 2), blocked.view(num_envs, num_movers)
+
+    def retry_steps(idx: torch.Tensor) -> torch.Tensor:
+        """``(n, R, 2)`` retry displacements of movers ``idx`` (flat indices)."""
+        draw = rng.uniform(stream, (num_movers,), xy_m.dtype).reshape(-1)[idx]
         r = torch.arange(retries, dtype=xy_m.dtype, device=xy_m.device)
-        frac = torch.frac(u[:, None] + r * _PHI)
-        theta = (2.0 * math.pi) * frac  # (n, R)
-        sp = s[pend]
-        length = torch.sqrt(sp[:, 0] * sp[:, 0] + sp[:, 1] * sp[:, 1])
-        length = length[:, None] * (shrink ** (r + 1))
-        steps = torch.stack((length * torch.cos(theta), length * torch.sin(theta)), -1)
-        start = a[pend][:, None, :].expand(-1, retries, -1).reshape(-1, 2)
-        ends, fail = _attempt(obs, start, steps.reshape(-1, 2), area)
-        ok = ~fail.view(-1, retries)
-        first = ok.to(torch.uint8).argmax(1)  # the first successful retry
+        theta = (2.0 * math.pi) * torch.frac(draw[:, None] + r * _PHI)
+        sp = s[idx]
+        length = torch.hypot(sp[:, 0], sp[:, 1])[:, None] * (shrink ** (r + 1))
+        return torch.stack((length * torch.cos(theta), length * torch.sin(theta)), -1)
+
+    def first_free(idx: torch.Tensor, steps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Movers ``idx`` try ``steps (n, T, 2)`` in order: the first free end, and found."""
+        n, tries = steps.shape[:2]
+        start = a[idx][:, None, :].expand(-1, tries, -1).reshape(-1, 2)
+        uu = torch.clamp(start + steps.reshape(-1, 2), -area, 2 * area)
+        end = _fold(uu, area)
+        fail = _blocked_paths(obs, start, uu, end, area).view(n, tries)
+        ok = ~fail
+        pick = end.view(n, tries, 2)[torch.arange(n, device=a.device), ok.to(torch.uint8).argmax(1)]
         found = ok.any(1)
-        pick = ends.view(-1, retries, 2)[torch.arange(pend.numel(), device=a.device), first]
-        new[pend] = torch.where(found[:, None], pick, a[pend])
-        blocked[pend] = ~found
+        return torch.where(found[:, None], pick, a[idx]), found
+
+    if retries > 0 and near.numel() * (retries + 1) <= _SPECULATE:
+        steps = torch.cat((s[near][:, None, :], retry_steps(near)), 1)
+        pos, found = first_free(near, steps)
+    else:
+        pos, found = first_free(near, s[near][:, None, :])
+        pend = (~found).nonzero().squeeze(1)
+        if retries > 0 and pend.numel():
+            again, found_again = first_free(near[pend], retry_steps(near[pend]))
+            pos = pos.index_copy(0, pend, again)
+            found = found.index_copy(0, pend, found_again)
+    new = new.index_copy(0, near, pos)
+    blocked = blocked.index_copy(0, near, ~found)
     return new.view(num_envs, num_movers, 2), blocked.view(num_envs, num_movers)
