@@ -26,7 +26,8 @@ from aeronet.registry import KIND_ALIASES, KINDS
 from aeronet.testing.allocation import check_allocator
 from aeronet.testing.channel import check_channel, check_los
 from aeronet.testing.common import CheckReport, DependencyMissing
-from aeronet.testing.misc import check_association, check_city, check_membership, check_reward
+from aeronet.testing.membership import check_membership
+from aeronet.testing.misc import check_association, check_city, check_reward
 from aeronet.testing.mobility import check_mobility
 from aeronet.testing.planner import check_planner
 

@@ -1,4 +1,4 @@
-"""Contract checks of city, association, reward and membership plugins."""
+"""Contract checks of city, association and reward plugins."""
 
 from __future__ import annotations
 
@@ -294,26 +294,4 @@ def check_reward(
         "batch-independence",
     ):
         chk.ok(name)
-    return chk.report
-
-
-# ----------------------------------------------------------------------------------------
-# Membership (join/leave rules)
-# ----------------------------------------------------------------------------------------
-def check_membership(
-    cls_or_name: Any,
-    params: Mapping[str, Any] | BaseModel | None = None,
-    ctx: BuildContext | None = None,
-) -> CheckReport:
-    """Check a membership (join/leave) plugin: Params rules and construction.
-
-    ``aeronet.interfaces`` defines no batched protocol for this kind yet (the join/leave rule is
-    driven by the mobility model that owns it), so only what every plugin shares is checked;
-    its behaviour is covered by :func:`check_mobility` of the model using it.
-    """
-    cls, label = resolve("membership", cls_or_name)
-    chk = Checker("membership", label)
-    p = check_params(chk, cls, params)
-    cls(p, ctx or standard_context())
-    chk.ok("construct")
     return chk.report
