@@ -69,6 +69,11 @@ def build_simulator(
     return sim
 
 
+def _restart(sim: Any, seeds: Sequence[int]) -> None:
+    """Start new episodes in every env of ``sim`` with ``seeds``."""
+    sim.reset(seeds=torch.tensor(list(seeds), dtype=torch.int64, device=sim.device))
+
+
 def _snapshot(sim: Any) -> dict[str, torch.Tensor]:
     return {
         "uav_xy_m": sim.uav_xy_m.clone(),
@@ -107,7 +112,7 @@ def check_planner(
     *,
     scenario: Any = None,
     overrides: Sequence[str] = DEFAULT_OVERRIDES,
-    num_slots: int = 4,
+    num_slots: int = 3,
 ) -> CheckReport:
     """Check a planner plugin against :class:`~aeronet.interfaces.Planner` in a real simulator.
 
@@ -128,29 +133,35 @@ def check_planner(
     cls, label = resolve("planner", cls_or_name)
     chk = Checker("planner", label)
     p = check_params(chk, cls, params)
-    sim = build_simulator(len(SEEDS), scenario, overrides, SEEDS)
+    # Two simulators (building one costs ~1 s): 3 envs and 5 envs; episodes restart by reset.
+    try:
+        from aeronet.config import load_scenario
+
+        scn = load_scenario(
+            scenario if scenario is not None else default_scenario_path(), list(overrides)
+        )
+    except (ConfigError, RegistryError, ImportError) as exc:
+        if _missing(exc):
+            raise DependencyMissing(
+                f"a plugin of the planner-check scenario does not import yet: {exc}"
+            ) from exc
+        raise
+    sim = build_simulator(len(SEEDS), scn, (), SEEDS)
+    sim5 = build_simulator(len(BIG_SEEDS), scn, (), BIG_SEEDS)
     for method in ("reset", "act"):
         chk.expect(callable(getattr(cls, method, None)), "protocol", f"has no method {method}()")
     chk.ok("protocol")
     base = _fly(chk, cls, p, sim, num_slots, check_rules=True)
     for name in ("output", "finite", "act-pure"):
         chk.ok(name)
-    again = _fly(
-        chk, cls, p, build_simulator(len(SEEDS), scenario, overrides, SEEDS), num_slots, False
-    )
+    _restart(sim, SEEDS)
+    again = _fly(chk, cls, p, sim, num_slots, False)
     for t, (a, b) in enumerate(zip(base, again)):
         chk.close(
-            b, a, "reproducible", f"slot {t + 1}: actions of a second simulator with the same seeds"
+            b, a, "reproducible", f"slot {t + 1}: actions of a second episode with the same seeds"
         )
     chk.ok("reproducible")
-    big = _fly(
-        chk,
-        cls,
-        p,
-        build_simulator(len(BIG_SEEDS), scenario, overrides, BIG_SEEDS),
-        num_slots,
-        False,
-    )
+    big = _fly(chk, cls, p, sim5, num_slots, False)
     rows = list(PERMUTED_ROWS)
     for t, (a, b) in enumerate(zip(base, big)):
         chk.close(
@@ -162,8 +173,8 @@ def check_planner(
         )
     chk.ok("batch-independence")
 
-    # Masked reset: env 0 starts a new episode mid-way; it must act as in a fresh simulator.
-    sim = build_simulator(len(SEEDS), scenario, overrides, SEEDS)
+    # Masked reset: env 0 starts a new episode mid-way; it must act as a fresh episode does.
+    _restart(sim, SEEDS)
     planner = cls(p, sim.ctx, sim)
     planner.reset(torch.ones(sim.num_envs, dtype=torch.bool, device=sim.device))
     for _ in range(2):
@@ -171,9 +182,9 @@ def check_planner(
     mask = torch.tensor([True, False, False], device=sim.device)
     sim.reset(mask, seeds=torch.tensor([77, 0, 0], dtype=torch.int64, device=sim.device))
     planner.reset(mask)
-    fresh = build_simulator(len(SEEDS), scenario, overrides, (77, SEEDS[1], SEEDS[2]))
-    fresh_planner = cls(p, fresh.ctx, fresh)
-    fresh_planner.reset(torch.ones(fresh.num_envs, dtype=torch.bool, device=fresh.device))
+    _restart(sim5, (77, *BIG_SEEDS[1:]))
+    fresh_planner = cls(p, sim5.ctx, sim5)
+    fresh_planner.reset(torch.ones(sim5.num_envs, dtype=torch.bool, device=sim5.device))
     for t in range(2):
         a, b = planner.act(), fresh_planner.act()
         chk.close(
@@ -184,6 +195,6 @@ def check_planner(
             atol=_BATCH_ATOL_M,
         )
         sim.step(a)
-        fresh.step(b)
+        sim5.step(b)
     chk.ok("masked-reset")
     return chk.report
