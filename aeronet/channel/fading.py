@@ -10,8 +10,9 @@
 
 Only ``|g|^2`` is returned, and ``|mu e^{j phi} + n|^2`` has the same law for every phase ``phi``
 (``n`` is circularly symmetric), so the LoS phase is not drawn: ``phi = 0``. Two uniforms per
-link and slot make one complex Gaussian by Box-Muller, ``x + j y`` with ``x, y ~ N(0, 1)``:
-``e = -ln u1 ~ Exp(1)``, ``x = sqrt(2e) cos(2 pi u2)``, ``x^2 + y^2 = 2e``. Then
+link and slot (stream ``channel.fading``) make one complex Gaussian ``x + j y``, ``x, y ~
+N(0, 1)``, by Box-Muller: ``e = -ln u1 ~ Exp(1)``, ``x = sqrt(2e) cos(2 pi u2)``,
+``x^2 + y^2 = 2e``. Then
 
     NLoS: ``|g|^2 = (x^2 + y^2) / 2 = e``                                   (Exp(1))
     LoS:  ``|g|^2 = (mu + s x)^2 + (s y)^2 = mu^2 + 2 mu s x + 2 s^2 e``,
@@ -47,8 +48,7 @@ class RicianRayleighChannel:
             1.0, gt=0, description="3-D distance clamp [m] (the reference distance of beta_0)"
         )
 
-    stream_radius = "channel.fading.radius"
-    stream_phase = "channel.fading.phase"
+    stream = "channel.fading"
 
     def __init__(self, params: Params, ctx: BuildContext | None = None) -> None:
         self.params = params
@@ -68,13 +68,31 @@ class RicianRayleighChannel:
         )
         return torch.exp(self._ln_beta0 - alpha * torch.log(d))
 
+    def _uniforms(
+        self, rng: BatchedRNG, shape: tuple[int, ...], dtype: torch.dtype
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Two independent uniforms in (0, 1) per link, ``(E, *shape)`` each.
+
+        float64: two 53-bit draws (indices 0 and 1 of the stream). Otherwise one 64-bit hash
+        gives two disjoint 24-bit fields (bits 40-63 and 16-39): half the hashing, and 24 bits
+        is all a float32 uniform holds anyway.
+        """
+        if dtype == torch.float64:
+            return (
+                rng.uniform(self.stream, shape, dtype, 0),
+                rng.uniform(self.stream, shape, dtype, 1),
+            )
+        h = rng.bits(self.stream, shape)
+        scale = 2.0**-24
+        u1 = ((h >> 40) & 0xFFFFFF).to(torch.float32).add_(0.5).mul_(scale)
+        u2 = ((h >> 16) & 0xFFFFFF).to(torch.float32).add_(0.5).mul_(scale)
+        return u1.to(dtype), u2.to(dtype)
+
     def fading_power(self, los: torch.Tensor, rng: BatchedRNG, dtype: torch.dtype) -> torch.Tensor:
         """``|g|^2 (E, U, K)`` for the LoS mask ``los (E, U, K)``; ``E|g|^2 = 1``."""
-        shape = tuple(los.shape[1:])
-        e = -torch.log(rng.uniform(self.stream_radius, shape, dtype))  # Exp(1) = (x^2 + y^2)/2
-        x = torch.sqrt(2.0 * e) * torch.cos(
-            (2.0 * math.pi) * rng.uniform(self.stream_phase, shape, dtype)
-        )
+        u1, u2 = self._uniforms(rng, tuple(los.shape[1:]), dtype)
+        e = -torch.log(u1)  # Exp(1) = (x^2 + y^2) / 2
+        x = torch.sqrt(2.0 * e) * torch.cos((2.0 * math.pi) * u2)
         mu = math.sqrt(self.kappa / (self.kappa + 1.0))
         s2 = 0.5 / (self.kappa + 1.0)
         rician = (mu * mu) + (2.0 * mu * math.sqrt(s2)) * x + (2.0 * s2) * e

@@ -17,8 +17,8 @@ Queries run in two stages, both exact up to float rounding (~1e-5 m):
 2. **Cyrus-Beck stage**, only for the (link, piece) pairs of non-rectangular pieces that passed
    stage 1, compacted with ``nonzero``: the general half-plane clipping.
 
-Zero direction components are replaced by a tiny positive value, so no NaN/inf arises; the
-outcome is then that of a direction perturbed by 1e-20 m, which only matters for grazing cases.
+Reciprocals of direction components are clamped to ``+-1e20`` (a zero component is treated
+as ``+-1e-20`` m), so no NaN or inf arises; this only matters for exactly grazing links.
 
 Shape letters: ``E`` environments, ``M`` query segments or points per environment, ``P``
 convex pieces, ``V`` vertices per piece. City tensors are shared by all environments.
