@@ -1,6 +1,6 @@
 """Hybrid RPGM mobility: long batched runs against the rules of SPEC section 2.
 
-Some checks re-draw the model's own random streams (``mobility.user.step``) to recompute the
+Some checks re-draw the model's own random stream (``mobility.step``) to recompute the
 members' proposed offsets: the RNG is counter-based, so drawing again gives the same values.
 """
 
@@ -74,7 +74,8 @@ def _run(model: HybridRpgm, seeds, slots: int, proposals: bool = False) -> list[
     for _ in range(slots):
         beyond = torch.zeros(0)
         if proposals:  # the random_walk proposal, as HybridRpgm.step computes it
-            u = rng.uniform("mobility.user.step", (k, 2))
+            g = state.rp_xy_m.shape[1]
+            u = rng.uniform("mobility.step", (g + k, 2))[:, g:]
             walk = polar(model.step_max_m * u[..., 0], 2 * math.pi * u[..., 1])
             offset = (state.user_xy_m - at_group(state.rp_xy_m, state.user_group)) + walk
             dist2 = offset[..., 0] * offset[..., 0] + offset[..., 1] * offset[..., 1]

@@ -1,7 +1,8 @@
 """Hybrid mobility: reference-point group mobility (RPGM) plus random-walk individuals, with
 join/leave (paper Section II-A, eqs. (1)-(3); SPEC section 2).
 
-One slot, in order (every draw is one uniform per entity from a named stream):
+One slot, in order (the slot's uniforms come from one draw of stream ``mobility.step``: RP
+steps, user walks, resampled deviations; then the retry and membership streams):
 
 1. **RPs**, eq. (1): step ``v_r ~ U[0, v dt]``, heading ``U[0, 2 pi)``, moved by
    :func:`~aeronet.mobility.motion.move`. RPs are movers like any other (SPEC 2 lists them):
@@ -175,35 +176,37 @@ class HybridRpgm:
             self.layout, self.area_m, self.city, rng, self.params.deviation_max_m, self.dtype
         )
 
-    def _move(self, xy: torch.Tensor, step: torch.Tensor, rng: BatchedRNG, stream: str):
+    def _move(
+        self, xy: torch.Tensor, step: torch.Tensor, rng: BatchedRNG, stream: str
+    ) -> torch.Tensor:
         p = self.params
-        return move(xy, step, self.area_m, self.city, rng, stream, -math.inf, p.retries, p.shrink)[
-            0
-        ]
+        new, _ = move(xy, step, self.area_m, self.city, rng, stream, -math.inf, p.retries, p.shrink)
+        return new
 
     def step(self, state: MobilityState, rng: BatchedRNG) -> MobilityState:
         xy, group, rp = state.user_xy_m, state.user_group, state.rp_xy_m
         num_users, num_groups = xy.shape[1], rp.shape[1]
-        two_pi = 2.0 * math.pi
-        u = rng.uniform("mobility.user.step", (num_users, 2), xy.dtype)
-        walk = polar(self.step_max_m * u[..., 0], two_pi * u[..., 1])  # (E, K, 2)
+        resample = self.params.deviation == "resample"
+        # One draw for all: RP steps (G), user walks (K), resampled deviations (K, if any).
+        rows = num_groups + num_users * (2 if resample else 1)
+        u = rng.uniform("mobility.step", (rows, 2), xy.dtype)
+        moves = num_groups + num_users
+        steps = polar(self.step_max_m * u[:, :moves, 0], (2.0 * math.pi) * u[:, :moves, 1])
+        walk = steps[:, num_groups:]  # (E, K, 2)
         if num_groups == 0:
             flags = torch.zeros(group.shape, dtype=torch.bool, device=xy.device)
             extra = {"deviation_m": torch.zeros_like(xy), "joined": flags, "left": flags.clone()}
-            return MobilityState(self._move(xy, walk, rng, "mobility.user.move"), group.clone(),
-                                 rp.clone(), extra)  # fmt: skip
+            new_xy = self._move(xy, walk, rng, "mobility.user.move")
+            return MobilityState(new_xy, group.clone(), rp.clone(), extra)
 
-        v = rng.uniform("mobility.rp.step", (num_groups, 2), xy.dtype)
-        rp_step = polar(self.step_max_m * v[..., 0], two_pi * v[..., 1])
-        rp_new = self._move(rp, rp_step, rng, "mobility.rp.move")
-
+        rp_new = self._move(rp, steps[:, :num_groups], rng, "mobility.rp.move")
         member = group >= 0
-        if self.params.deviation == "random_walk":
-            offset = (xy - at_group(rp, group)) + walk
-        else:
-            w = rng.uniform("mobility.user.deviation", (num_users, 2), xy.dtype)
+        if resample:
+            w = u[:, moves:]
             r = self.params.deviation_max_m * torch.sqrt(w[..., 0])
-            offset = polar(r, two_pi * w[..., 1])
+            offset = polar(r, (2.0 * math.pi) * w[..., 1])
+        else:
+            offset = (xy - at_group(rp, group)) + walk
         group, offset, left = self.membership.detach(group, offset, rng)
         stay = group >= 0
         step = torch.where(stay[..., None], (at_group(rp_new, group) + offset) - xy, walk)

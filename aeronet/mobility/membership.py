@@ -115,9 +115,12 @@ class DistanceProbabilistic:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         radius = self.params.radius_m
         coin = rng.uniform("membership.join", (group.shape[1],), user_xy_m.dtype)
-        dx = user_xy_m[:, :, None, 0] - rp_xy_m[:, None, :, 0]  # (E, K, G)
-        dy = user_xy_m[:, :, None, 1] - rp_xy_m[:, None, :, 1]
-        nearest_d2, nearest = (dx * dx + dy * dy).min(-1)
+        # (G, E, K): the reduction over groups runs over the outer dimension, vectorised over
+        # users (a min over an inner dimension of size G is slow on the CPU).
+        rp = rp_xy_m.permute(2, 1, 0)[..., None]  # (2, G, E, 1)
+        dx = user_xy_m[None, :, :, 0] - rp[0]
+        dy = user_xy_m[None, :, :, 1] - rp[1]
+        nearest_d2, nearest = (dx * dx + dy * dy).min(0)
         joined = eligible & (group < 0) & (nearest_d2 <= radius * radius)
         joined &= coin < self.params.p_join
         return torch.where(joined, nearest, group), joined

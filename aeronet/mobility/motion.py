@@ -202,7 +202,7 @@ def _blocked_paths(
 
 #: Below this many candidate paths, a move's first try and all its retries are tested in one
 #: exact query (fewer, larger calls); above it, retries are tested for the rejected only.
-_SPECULATE = 6000
+_SPECULATE = 2048
 
 
 def move(
