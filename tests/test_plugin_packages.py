@@ -1,0 +1,160 @@
+"""The two plugin packages under plugins/: discovered by entry point, used by name in a scenario.
+
+They must be pip-installed for entry points to exist (``.ci/run`` installs both with
+``pip install -e``); a test skips, saying so, only when its distribution is not installed.
+Stepping the simulator additionally needs the scenario's built-in plugins; while one of them is
+not written yet the test skips with the loader's message.
+"""
+
+from __future__ import annotations
+
+from importlib import metadata
+from pathlib import Path
+
+import pytest
+import torch
+
+from aeronet.config import load_scenario
+from aeronet.errors import ConfigError
+from aeronet.registry import registry
+
+PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.yaml"
+
+MOBILITY = "aeronet-mobility-extra"
+PROPAGATION = "aeronet-propagation-3gpp"
+ENTRY_POINTS = [
+    (
+        MOBILITY,
+        "mobility",
+        "random_waypoint",
+        "aeronet_mobility_extra.random_waypoint:RandomWaypoint",
+    ),
+    (MOBILITY, "mobility", "gauss_markov", "aeronet_mobility_extra.gauss_markov:GaussMarkov"),
+    (PROPAGATION, "los", "tr36777_uma", "aeronet_propagation_3gpp.los:Tr36777UmaLoS"),
+    (PROPAGATION, "los", "tr36777_umi", "aeronet_propagation_3gpp.los:Tr36777UmiLoS"),
+    (PROPAGATION, "channel", "tr36777_uma", "aeronet_propagation_3gpp.channel:Tr36777UmaChannel"),
+    (PROPAGATION, "channel", "tr36777_umi", "aeronet_propagation_3gpp.channel:Tr36777UmiChannel"),
+]
+
+
+def require(dist: str) -> None:
+    try:
+        metadata.distribution(dist)
+    except metadata.PackageNotFoundError:
+        pytest.skip(
+            f"distribution {dist!r} is not installed, so its entry points do not exist: "
+            f"pip install -e plugins/{dist} (.ci/run does this)"
+        )
+
+
+def scenario_or_skip(overrides: list[str]):
+    """The paper scenario with ``overrides``; skip while a built-in it names is not written."""
+    try:
+        return load_scenario(PAPER, overrides)
+    except ConfigError as exc:
+        if "could not be loaded" in str(exc) and "No module named 'aeronet." in str(exc):
+            pytest.skip(f"a built-in plugin of the paper scenario is not written yet: {exc}")
+        raise
+
+
+def simulator_or_skip(scenario, num_envs: int):
+    try:
+        from aeronet.core.simulator import Simulator
+    except ImportError as exc:
+        pytest.skip(f"the simulator does not import yet: {exc}")
+    return Simulator(scenario, num_envs=num_envs)
+
+
+@pytest.mark.parametrize(
+    ("dist", "kind", "name", "target"),
+    ENTRY_POINTS,
+    ids=[f"{k}:{n}" for _, k, n, _ in ENTRY_POINTS],
+)
+def test_discovered_by_entry_point(dist: str, kind: str, name: str, target: str) -> None:
+    require(dist)
+    eps = [ep for ep in metadata.entry_points(group=f"aeronet.{kind}") if ep.name == name]
+    assert [ep.value for ep in eps] == [target], f"entry point aeronet.{kind}:{name} of {dist}"
+    reg = registry(kind)
+    assert name in reg.names()
+    assert reg.origin(name) == f"entry point aeronet.{kind} ({dist})"
+    assert reg.target(name) == target
+    cls = reg.get(name)
+    assert f"{cls.__module__}:{cls.__qualname__}" == target
+    cls.Params()  # the defaults validate
+
+
+def test_random_waypoint_by_name_in_a_scenario() -> None:
+    require(MOBILITY)
+    scn = scenario_or_skip(["users.mobility.name=random_waypoint", "users.mobility.params={}"])
+    assert scn.users.mobility.name == "random_waypoint"
+    sim = simulator_or_skip(scn, num_envs=2)
+    from aeronet_mobility_extra.random_waypoint import RandomWaypoint
+
+    assert isinstance(sim.mobility, RandomWaypoint)
+    start = sim.mob.user_xy_m.clone()
+    for _ in range(4):
+        result = sim.step(torch.zeros((2, sim.num_uavs, 2)))
+        assert torch.isfinite(result.reward).all()
+    assert bool((sim.mob.user_group == -1).all())  # groups are ignored by this model
+    assert not torch.equal(sim.mob.user_xy_m, start)  # users walked
+
+
+def test_gauss_markov_and_tr36777_by_name_in_a_scenario() -> None:
+    require(MOBILITY)
+    require(PROPAGATION)
+    scn = scenario_or_skip(
+        [
+            "users.mobility.name=gauss_markov",
+            "users.mobility.params={alpha: 0.9}",
+            "channel.los.name=tr36777_uma",
+            "channel.model.name=tr36777_uma",
+            "channel.model.params={fc_ghz: 2.0}",
+        ]
+    )
+    sim = simulator_or_skip(scn, num_envs=2)
+    for _ in range(3):
+        result = sim.step(torch.zeros((2, sim.num_uavs, 2)))
+        assert torch.isfinite(result.reward).all()
+    gain = sim.record.pathloss_gain
+    assert bool(((gain > 0) & (gain < 1e-6)).all())  # ~80-110 dB at 100 m altitude
+    # UMa-AV at h = 100 m: LoS certain within d1 = 220 m and P_LoS > 0.9 to the far corner
+    assert sim.record.los.dtype == torch.bool
+    assert float(sim.record.los.float().mean()) > 0.7
+
+
+def test_plugin_params_are_validated_in_the_scenario() -> None:
+    require(MOBILITY)
+    with pytest.raises(ConfigError) as info:
+        load_scenario(
+            PAPER, ["users.mobility.name=random_waypoint", "users.mobility.params={bogus: 1}"]
+        )
+    msg = str(info.value)
+    assert "users.mobility.params.bogus: unknown key 'bogus'; known keys:" in msg
+    assert "speed_max_mps" in msg
+    with pytest.raises(ConfigError, match=r"speed_min_mps = 3\.0 exceeds speed_max_mps"):
+        load_scenario(
+            PAPER,
+            [
+                "users.mobility.name=random_waypoint",
+                "users.mobility.params={speed_min_mps: 3, speed_max_mps: 1}",
+            ],
+        )
+
+
+@pytest.mark.parametrize(
+    ("override", "location", "kind"),
+    [
+        ("users.mobility.name=no_such_mobility", "users.mobility.name", "mobility"),
+        ("channel.los.name=no_such_los", "channel.los.name", "los"),
+        ("channel.model.name=no_such_channel", "channel.model.name", "channel"),
+    ],
+)
+def test_unregistered_plugin_is_a_clear_error(override: str, location: str, kind: str) -> None:
+    bad = override.split("=")[1]
+    with pytest.raises(ConfigError) as info:
+        load_scenario(PAPER, [override])
+    msg = str(info.value)
+    assert f"{location}: unknown {kind} plugin {bad!r}; known: " in msg
+    known = msg.split(f"unknown {kind} plugin {bad!r}; known: ")[1].splitlines()[0]
+    for name in registry(kind).names():
+        assert name in known  # built-ins and installed entry points are all listed
