@@ -75,7 +75,7 @@ def _run(model: HybridRpgm, seeds, slots: int, proposals: bool = False) -> list[
         beyond = torch.zeros(0)
         if proposals:  # the random_walk proposal, as HybridRpgm.step computes it
             g = state.rp_xy_m.shape[1]
-            u = rng.uniform("mobility.step", (g + k, 2))[:, g:]
+            u = rng.uniform("mobility.step", (g + k, 3))[:, g:]
             walk = polar(model.step_max_m * u[..., 0], 2 * math.pi * u[..., 1])
             offset = (state.user_xy_m - at_group(state.rp_xy_m, state.user_group)) + walk
             dist2 = offset[..., 0] * offset[..., 0] + offset[..., 1] * offset[..., 1]

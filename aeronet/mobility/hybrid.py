@@ -1,27 +1,30 @@
 """Hybrid mobility: reference-point group mobility (RPGM) plus random-walk individuals, with
 join/leave (paper Section II-A, eqs. (1)-(3); SPEC section 2).
 
-One slot, in order (the slot's uniforms come from one draw of stream ``mobility.step``: RP
-steps, user walks, resampled deviations; then the retry and membership streams):
+One slot, in order. All of the slot's own uniforms come from one draw of stream
+``mobility.step`` (per RP and user: step length, heading, retry direction; per user the
+resampled deviation if any); the membership rule draws its own coins.
 
-1. **RPs**, eq. (1): step ``v_r ~ U[0, v dt]``, heading ``U[0, 2 pi)``, moved by
-   :func:`~aeronet.mobility.motion.move`. RPs are movers like any other (SPEC 2 lists them):
-   buildings block them, so a group's centre walks the streets instead of crossing blocks its
-   members would have to walk around.
-2. **Proposals**: each user draws a random-walk step ``w`` (length ``U[0, v dt]``, heading
-   ``U[0, 2 pi)``). A member's proposed offset from its RP is, for ``deviation: random_walk``,
-   its current actual offset plus ``w`` (the deviation's own bounded random walk, so members
-   fluctuate and can drift away); for ``deviation: resample`` (the literal eq. (2)) a fresh point
-   uniform in the disc of radius ``deviation_max_m``.
-3. **Leave** (:meth:`MembershipRule.detach` on the proposed offsets): members beyond ``d_g``
+1. **Proposals.** RPs, eq. (1): step ``U[0, v dt]``, heading ``U[0, 2 pi)``. Every user draws
+   a random-walk step ``w`` the same way. A member's proposed offset from its RP is, for
+   ``deviation: random_walk``, its current actual offset plus ``w`` (the deviation's own bounded
+   random walk: members fluctuate and can drift away); for ``deviation: resample`` (the literal
+   eq. (2)) a fresh point uniform in the disc of radius ``deviation_max_m``.
+2. **Leave** (:meth:`MembershipRule.detach` on the proposed offsets): members beyond ``d_g``
    leave with ``p_leave`` (and take the individual step ``w`` this slot), the others have their
    offset projected back onto the ``d_g`` circle.
-4. **Users move** in one :func:`move` call: individuals by ``w`` (eq. (3)); members toward
-   ``RP_new + offset``, from their old position, so no member ever enters a building. A member's
-   step is capped at ``member_step_max_m`` (``2 v dt`` for random_walk: the RP's step plus the
-   deviation's step, which the projection preserves; ``v dt + 2 deviation_max_m`` for resample);
-   the cap binds only for a member that lags its target after being blocked.
-5. **Join** (:meth:`MembershipRule.attach` on the final positions): individuals (since the slot
+3. **Move**, RPs and users in one :func:`~aeronet.mobility.motion.move` call (reflection at the
+   walls, rejection by buildings, retries). RPs are movers like any other (SPEC 2 lists them):
+   buildings block them, so a group's centre walks the streets instead of crossing blocks its
+   members would have to walk around. Individuals move by ``w`` (eq. (3)); members move from
+   their old position toward ``RP_aim + offset``, where ``RP_aim`` is the RP's unobstructed,
+   reflected new position (one call for all movers is much cheaper than two; if a building
+   turns the RP back, which happens to ~1% of RP moves, its members catch up the next slot). So
+   no member ever enters a building. A member's step is capped at ``member_step_max_m``
+   (``2 v dt`` for random_walk: the RP's step plus the deviation's step, which the projection
+   preserves; ``v dt + 2 deviation_max_m`` for resample); the cap binds only for a member that
+   lags its target after being blocked.
+4. **Join** (:meth:`MembershipRule.attach` on the final positions): individuals (since the slot
    began) within ``d_g`` of an RP join the nearest group with ``p_join``.
 
 The deviation of a member is its *actual* offset from its RP (``extra["deviation_m"]``), so a
@@ -41,7 +44,7 @@ from aeronet.city.geometry import CityGeometry
 from aeronet.core.rng import BatchedRNG
 from aeronet.interfaces import BuildContext, MobilityState, PluginParams, UserLayout
 from aeronet.mobility.membership import MembershipSpec
-from aeronet.mobility.motion import move, points_blocked
+from aeronet.mobility.motion import move, points_blocked, reflect
 
 #: Placement candidates per entity and round at reset, and the most rounds before giving up.
 _CANDIDATES = 16
@@ -176,45 +179,58 @@ class HybridRpgm:
             self.layout, self.area_m, self.city, rng, self.params.deviation_max_m, self.dtype
         )
 
-    def _move(
-        self, xy: torch.Tensor, step: torch.Tensor, rng: BatchedRNG, stream: str
-    ) -> torch.Tensor:
-        p = self.params
-        new, _ = move(xy, step, self.area_m, self.city, rng, stream, -math.inf, p.retries, p.shrink)
-        return new
-
     def step(self, state: MobilityState, rng: BatchedRNG) -> MobilityState:
         xy, group, rp = state.user_xy_m, state.user_group, state.rp_xy_m
         num_users, num_groups = xy.shape[1], rp.shape[1]
+        movers = num_groups + num_users
         resample = self.params.deviation == "resample"
-        # One draw for all: RP steps (G), user walks (K), resampled deviations (K, if any).
-        rows = num_groups + num_users * (2 if resample else 1)
-        u = rng.uniform("mobility.step", (rows, 2), xy.dtype)
-        moves = num_groups + num_users
-        steps = polar(self.step_max_m * u[:, :moves, 0], (2.0 * math.pi) * u[:, :moves, 1])
-        walk = steps[:, num_groups:]  # (E, K, 2)
-        if num_groups == 0:
-            flags = torch.zeros(group.shape, dtype=torch.bool, device=xy.device)
-            extra = {"deviation_m": torch.zeros_like(xy), "joined": flags, "left": flags.clone()}
-            new_xy = self._move(xy, walk, rng, "mobility.user.move")
-            return MobilityState(new_xy, group.clone(), rp.clone(), extra)
+        # One draw per slot: (RPs, users) x (step length, heading, retry direction), then the
+        # users' resampled deviations (radius, angle) if any.
+        u = rng.uniform("mobility.step", (movers + (num_users if resample else 0), 3), xy.dtype)
+        steps = polar(self.step_max_m * u[:, :movers, 0], (2.0 * math.pi) * u[:, :movers, 1])
+        rp_step, walk = steps[:, :num_groups], steps[:, num_groups:]  # (E, G, 2), (E, K, 2)
 
-        rp_new = self._move(rp, steps[:, :num_groups], rng, "mobility.rp.move")
-        member = group >= 0
-        if resample:
-            w = u[:, moves:]
-            r = self.params.deviation_max_m * torch.sqrt(w[..., 0])
-            offset = polar(r, (2.0 * math.pi) * w[..., 1])
-        else:
-            offset = (xy - at_group(rp, group)) + walk
-        group, offset, left = self.membership.detach(group, offset, rng)
-        stay = group >= 0
-        step = torch.where(stay[..., None], (at_group(rp_new, group) + offset) - xy, walk)
-        # Cap members' steps (binds only for a member lagging behind its target).
-        cap = self.member_step_max_m
-        len2 = step[..., 0] * step[..., 0] + step[..., 1] * step[..., 1]
-        scale = torch.where(stay & (len2 > cap * cap), cap / torch.sqrt(len2.clamp(min=1e-30)), 1.0)
-        new_xy = self._move(xy, step * scale[..., None], rng, "mobility.user.move")
+        left = torch.zeros(group.shape, dtype=torch.bool, device=xy.device)
+        if num_groups:
+            member = group >= 0
+            # Members aim at their RP's unobstructed new position (all movers move in one call).
+            rp_aim = reflect(rp, rp_step, self.area_m)
+            if resample:
+                w = u[:, movers:]
+                r = self.params.deviation_max_m * torch.sqrt(w[..., 0])
+                offset = polar(r, (2.0 * math.pi) * w[..., 1])
+            else:
+                offset = (xy - at_group(rp, group)) + walk
+            group, offset, left = self.membership.detach(group, offset, rng)
+            stay = group >= 0
+            target_step = (at_group(rp_aim, group) + offset) - xy
+            # Cap members' steps (binds only for a member lagging behind its target).
+            cap = self.member_step_max_m
+            len2 = (
+                target_step[..., 0] * target_step[..., 0]
+                + target_step[..., 1] * target_step[..., 1]
+            )
+            scale = torch.where(len2 > cap * cap, cap / torch.sqrt(len2.clamp(min=1e-30)), 1.0)
+            walk = torch.where(stay[..., None], target_step * scale[..., None], walk)
+
+        p = self.params
+        new, _ = move(
+            torch.cat((rp, xy), 1),
+            torch.cat((rp_step, walk), 1),
+            self.area_m,
+            self.city,
+            rng,
+            "mobility.move",
+            -math.inf,
+            p.retries,
+            p.shrink,
+            retry_uniform=u[:, :movers, 2],
+        )
+        rp_new, new_xy = new[:, :num_groups], new[:, num_groups:]
+        flags = torch.zeros_like(left)
+        if not num_groups:
+            extra = {"deviation_m": torch.zeros_like(xy), "joined": flags, "left": left}
+            return MobilityState(new_xy, group.clone(), rp_new, extra)
 
         group, joined = self.membership.attach(new_xy, group, rp_new, ~member, rng)
         deviation = torch.where(

@@ -200,6 +200,16 @@ def _blocked_paths(
     return hit[:n] | later_legs
 
 
+def reflect(xy_m: torch.Tensor, step_m: torch.Tensor, area_m: tuple[float, float]) -> torch.Tensor:
+    """Velocity update and boundary reflection only (no buildings), as :func:`move` does it.
+
+    ``xy_m, step_m (..., 2)`` [m] -> ``(..., 2)`` inside the area; bitwise equal to the result
+    of :func:`move` for a mover that no building stops.
+    """
+    area = torch.tensor(area_m, dtype=xy_m.dtype, device=xy_m.device)
+    return _fold(torch.clamp(xy_m + step_m, -area, 2 * area), area)
+
+
 #: Below this many candidate paths, a move's first try and all its retries are tested in one
 #: exact query (fewer, larger calls); above it, retries are tested for the rejected only.
 _SPECULATE = 2048
@@ -216,6 +226,7 @@ def move(
     retries: int = 8,
     shrink: float = 0.5,
     active: torch.Tensor | None = None,
+    retry_uniform: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Move every mover one slot (see the module docstring for the rule).
 
@@ -231,6 +242,8 @@ def move(
         retries: number of retries of a rejected move (0: a rejected mover stays put).
         shrink: step-length factor per retry (retry r tries ``|step| * shrink**r``).
         active: ``(E, M)`` bool, movers that move (None: all); the others stay put.
+        retry_uniform: ``(E, M)`` uniforms in (0, 1) for the retry directions, drawn by the
+            caller with its own draws (saves a draw); None: drawn from ``stream``.
 
     Returns:
         ``new_xy_m (E, M, 2)``, inside the area; ``blocked (E, M)`` bool, True where every try
@@ -258,7 +271,10 @@ def move(
 
     def retry_steps(idx: torch.Tensor) -> torch.Tensor:
         """``(n, R, 2)`` retry displacements of movers ``idx`` (flat indices)."""
-        draw = rng.uniform(stream, (num_movers,), xy_m.dtype).reshape(-1)[idx]
+        if retry_uniform is None:
+            draw = rng.uniform(stream, (num_movers,), xy_m.dtype).reshape(-1)[idx]
+        else:
+            draw = retry_uniform.reshape(-1)[idx]
         r = torch.arange(retries, dtype=xy_m.dtype, device=xy_m.device)
         theta = (2.0 * math.pi) * torch.frac(draw[:, None] + r * _PHI)
         sp = s[idx]
