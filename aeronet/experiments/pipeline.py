@@ -67,7 +67,11 @@ def progress_bar(iterable: Iterable | None = None, desc: str = "", total: int | 
         from tqdm import tqdm
     except ImportError:  # pragma: no cover - tqdm is a dependency
         return iterable
-    return tqdm(iterable, desc=desc, total=total, file=sys.stderr, leave=False, dynamic_ncols=True)
+    # disable=None: bars only on a terminal; logs and CI get the per-stage lines instead.
+    return tqdm(
+        iterable, desc=desc, total=total, file=sys.stderr, leave=False, dynamic_ncols=True,
+        disable=None,
+    )
 
 
 @dataclass
