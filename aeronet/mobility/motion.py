@@ -281,13 +281,25 @@ def move(
         length = torch.hypot(sp[:, 0], sp[:, 1])[:, None] * (shrink ** (r + 1))
         return torch.stack((length * torch.cos(theta), length * torch.sin(theta)), -1)
 
-    def first_free(idx: torch.Tensor, steps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Movers ``idx`` try ``steps (n, T, 2)`` in order: the first free end, and found."""
+    def first_free(
+        idx: torch.Tensor, steps: torch.Tensor, cull: bool
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Movers ``idx`` try ``steps (n, T, 2)`` in order: the first free end, and found.
+        With ``cull``, tries that the clearance raster proves free skip the exact test."""
         n, tries = steps.shape[:2]
         start = a[idx][:, None, :].expand(-1, tries, -1).reshape(-1, 2)
         uu = torch.clamp(start + steps.reshape(-1, 2), -area, 2 * area)
         end = _fold(uu, area)
-        fail = _blocked_paths(obs, start, uu, end, area).view(n, tries)
+        if cull:  # shorter retries often stay clear of the building that stopped the mover
+            dd = uu - start
+            reach = torch.hypot(dd[:, 0], dd[:, 1]).view(n, tries) + obs.margin_m
+            test = (obs.clearance_at(a[idx])[:, None] <= reach).view(-1).nonzero().squeeze(1)
+            fail = torch.zeros(n * tries, dtype=torch.bool, device=a.device)
+            fail = fail.index_copy(
+                0, test, _blocked_paths(obs, start[test], uu[test], end[test], area)
+            ).view(n, tries)
+        else:
+            fail = _blocked_paths(obs, start, uu, end, area).view(n, tries)
         ok = ~fail
         pick = end.view(n, tries, 2)[torch.arange(n, device=a.device), ok.to(torch.uint8).argmax(1)]
         found = ok.any(1)
@@ -295,12 +307,12 @@ def move(
 
     if retries > 0 and near.numel() * (retries + 1) <= _SPECULATE:
         steps = torch.cat((s[near][:, None, :], retry_steps(near)), 1)
-        pos, found = first_free(near, steps)
+        pos, found = first_free(near, steps, cull=True)
     else:
-        pos, found = first_free(near, s[near][:, None, :])
+        pos, found = first_free(near, s[near][:, None, :], cull=False)
         pend = (~found).nonzero().squeeze(1)
         if retries > 0 and pend.numel():
-            again, found_again = first_free(near[pend], retry_steps(near[pend]))
+            again, found_again = first_free(near[pend], retry_steps(near[pend]), cull=True)
             pos = pos.index_copy(0, pend, again)
             found = found.index_copy(0, pend, found_again)
     new = new.index_copy(0, near, pos)
