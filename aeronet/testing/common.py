@@ -94,7 +94,7 @@ class Checker:
             )
         if device is not None:
             self.expect(
-                value.device == torch.device(device),
+                same_device(value.device, device),
                 check,
                 f"{what} is on {value.device}, the inputs are on {device}",
             )
@@ -138,6 +138,12 @@ class Checker:
                 f"{what} differs at {list(idx)}: {got[idx].item()!r} vs {want[idx].item()!r} "
                 f"({int(diff.sum())} of {diff.numel()} entries differ)",
             )
+
+
+def same_device(a: torch.device | str, b: torch.device | str) -> bool:
+    """``cuda`` and ``cuda:0`` are the same device when one of them leaves the index open."""
+    a, b = torch.device(a), torch.device(b)
+    return a.type == b.type and (a.index is None or b.index is None or a.index == b.index)
 
 
 def resolve(kind: str, cls_or_name: Any) -> tuple[type, str]:

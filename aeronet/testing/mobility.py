@@ -10,7 +10,7 @@ import torch
 from pydantic import BaseModel
 
 from aeronet.interfaces import BuildContext, MobilityState
-from aeronet.testing.common import Checker, CheckReport, check_params, resolve
+from aeronet.testing.common import Checker, CheckReport, check_params, resolve, same_device
 from aeronet.testing.fixtures import BIG_SEEDS, PERMUTED_ROWS, SEEDS, seeded_rng, standard_context
 
 #: Positions may differ by this much [m] between batch layouts (float reductions of other sizes).
@@ -68,7 +68,7 @@ def _check_state(
             isinstance(v, torch.Tensor)
             and v.dim() >= 1
             and v.shape[0] == num_envs
-            and v.device == torch.device(dev),
+            and same_device(v.device, dev),
             "shapes",
             f"{when}: extra[{name!r}] must be a tensor on {dev} with leading dimension E={num_envs}, "
             f"got {getattr(v, 'shape', type(v).__name__)}",
