@@ -10,17 +10,20 @@ One slot of a mover with desired displacement ``s`` from ``x`` (SPEC section 2, 
    reflected polyline ``x -> wall -> (other wall) -> end`` is checked leg by leg (not the
    straight chord ``x -> end``, which could cut a corner the mover never visits), end point
    included (closed footprints: touching a wall counts as blocked). A building blocks iff its
-   height is ``>= min_height_m`` (ground movers: every building; a UAV at altitude H passes H);
+   height is ``>= min_height_m`` (ground movers: every building; a UAV at altitude H passes
+   ``min_height_m = H``, so only buildings at least H tall block it);
 4. **retries**: a rejected mover tries ``retries`` new directions, retry ``r`` with step length
    ``|s| * shrink**r``, from the original position; the first retry that succeeds wins; if
    none does, the mover stays put (``blocked`` is then True).
 
-Retry directions come from one uniform ``u`` per mover and slot (stream ``stream``, index 0)
-through the additive golden-ratio sequence ``theta_r = 2 pi frac(u + (r - 1) phi)``: each
-``theta_r`` is uniform on ``[0, 2 pi)`` and consecutive retries are ~222 degrees apart (a
-well-spread search, better than i.i.d. draws at escaping a wall), at the cost of one draw per
-slot instead of ``retries`` (the draw is ~0.45 ms at E*M = 25k on two cores). Everything is a
-function of the mover's own environment key, so results do not depend on the other envs.
+Retry directions come from one uniform ``u`` per mover and slot (stream ``stream``, index 0,
+or the caller's ``retry_uniform``) through the additive golden-ratio sequence
+``theta_r = 2 pi frac(u + (r - 1) phi)``: each ``theta_r`` is uniform on ``[0, 2 pi)`` and
+consecutive retries are ~222 degrees apart (a well-spread search, better than i.i.d. draws at
+escaping a wall), at the cost of one draw per slot instead of one per retry (a draw of
+``E*M = 25k`` uniforms costs ~0.35 ms on this CPU, the retries would cost more than the whole
+move). Everything is a function of the mover's own environment key and index, so results do not
+depend on the other environments.
 
 Speed: a conservative clearance raster (a lower bound on the distance to the nearest blocking
 building, per cell, computed once per city and ``min_height_m``) skips the exact test for
