@@ -158,3 +158,59 @@ def test_unregistered_plugin_is_a_clear_error(override: str, location: str, kind
     known = msg.split(f"unknown {kind} plugin {bad!r}; known: ")[1].splitlines()[0]
     for name in registry(kind).names():
         assert name in known  # built-ins and installed entry points are all listed
+
+
+# ----------------------------------------------------------------------------------------
+# python -m aeronet.plugins
+# ----------------------------------------------------------------------------------------
+def test_listing_shows_origin_target_and_params(capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from aeronet.plugins import main
+
+    require(MOBILITY)
+    assert main(["list", "--kind", "mobility", "--json"]) == 0
+    listing = json.loads(capsys.readouterr().out)["mobility"]
+    rwp = next(p for p in listing if p["name"] == "random_waypoint")
+    assert rwp["origin"] == f"entry point aeronet.mobility ({MOBILITY})"
+    assert rwp["target"] == "aeronet_mobility_extra.random_waypoint:RandomWaypoint"
+    speed = next(r for r in rwp["params"] if r["name"] == "speed_min_mps")
+    assert (
+        speed["type"] == "float" and speed["default"] == 0.5 and speed["constraints"] == {"gt": 0.0}
+    )
+    assert "[m/s]" in speed["description"]
+    assert main(["--kind", "mobility"]) == 0  # `list` is the default command
+    text = capsys.readouterr().out
+    assert "random_waypoint  [entry point aeronet.mobility (aeronet-mobility-extra)]" in text
+
+
+def test_listing_survives_a_plugin_that_does_not_import(capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from aeronet.plugins import main
+
+    reg = registry("los")
+    reg.register("broken_for_listing", "aeronet_no_such_module:Nothing")
+    try:
+        assert main(["list", "--kind", "los", "--json"]) == 0
+        listing = json.loads(capsys.readouterr().out)["los"]
+        broken = next(p for p in listing if p["name"] == "broken_for_listing")
+        assert "No module named 'aeronet_no_such_module'" in broken["error"]
+        assert any("params" in p for p in listing if p["name"] != "broken_for_listing")
+        assert main(["list", "--no-params"]) == 0  # imports nothing
+        assert "broken_for_listing  [runtime]" in capsys.readouterr().out
+    finally:
+        reg.unregister("broken_for_listing")
+
+
+def test_check_command(capsys: pytest.CaptureFixture[str]) -> None:
+    from aeronet.plugins import main
+
+    require(PROPAGATION)
+    require(MOBILITY)
+    assert main(["check", "los", "tr36777_uma"]) == 0
+    assert "OK: los plugin 'tr36777_uma'" in capsys.readouterr().out
+    assert main(["check", "los", "no_such_los"]) == 2
+    assert "unknown los plugin 'no_such_los'" in capsys.readouterr().err
+    assert main(["check", "mobility", "random_waypoint", "--params", '{"speed_min_mps": -1}']) == 1
+    assert "failed [params-defaults]" in capsys.readouterr().err
