@@ -11,8 +11,10 @@ the TR formulas fix the gain at every distance. ``channel.kappa_db`` is used onl
 ``k_factor_db: scenario``. The noise PSD and the rate formula stay the scenario's.
 
 The Rician K-factor: TR 36.777's aerial K-factor tables could not be verified from this
-workspace, so the default is 9 dB, the mean K of TR 38.901 Table 7.5-6 for UMa and UMi LoS
-(terrestrial), and the value is a parameter.
+workspace, so the default is 9 dB, the mean K of TR 38.901 Table 7.5-6 for UMa LoS
+(terrestrial; cross-checked in one public implementation of that table, getOcr/WiLab-plus
+``para_UMa_LOS.m``; the UMi LoS mean is also 9 dB there to our knowledge, not cross-checked),
+and the value is a parameter.
 """
 
 from __future__ import annotations

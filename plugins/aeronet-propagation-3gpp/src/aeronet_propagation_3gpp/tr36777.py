@@ -32,7 +32,8 @@ Sources and verification (SPEC.md asks every table to be checked before it ships
   22 log10(d3) + 20 log10(fc)``, NLoS ``max(PL_LoS, 13.54 + 39.08 log10(d3) + 20 log10(fc) -
   0.6 (h - 1.5))``, ``sigma = 4 / 6``; UMi LoS ``PL1 = 32.4 + 21 log10(d3) + 20 log10(fc)``,
   NLoS ``max(PL_LoS, 35.3 log10(d3) + 22.4 + 21.3 log10(fc) - 0.3 (h - 1.5))``,
-  ``sigma = 4 / 7.82``. **Deviation**: 38.901's second LoS slope beyond the breakpoint
+  ``sigma = 4 / 7.82`` (these 38.901 forms and sigmas agree with several public
+  implementations). **Deviation**: 38.901's second LoS slope beyond the breakpoint
   ``d'_BP = 4 h'_BS h'_UT fc / c`` is not modelled (it is defined for a BS mast; with the
   ground user as the "BS" it degenerates), so the single-slope ``PL1`` is used.
 
