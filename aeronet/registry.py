@@ -131,20 +131,21 @@ class Registry:
 
     def get(self, name: str) -> Any:
         """The plugin class registered as ``name``; unknown names list the known ones."""
+        return self._entry(name).load()
+
+    def _entry(self, name: str) -> _Entry:
         self._scan_entry_points()
         entry = self._entries.get(name)
         if entry is None:
             known = ", ".join(self.names()) or "(none)"
             raise RegistryError(f"unknown {self.kind} plugin {name!r}; known: {known}")
-        return entry.load()
+        return entry
 
     def origin(self, name: str) -> str:
-        self._scan_entry_points()
-        return self._entries[name].origin
+        return self._entry(name).origin
 
     def target(self, name: str) -> str:
-        self._scan_entry_points()
-        t = self._entries[name].target
+        t = self._entry(name).target
         return t if isinstance(t, str) else f"{t.__module__}:{t.__qualname__}"
 
 
