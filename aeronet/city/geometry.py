@@ -91,25 +91,30 @@ def _rectangles(poly: Polygon) -> list[np.ndarray] | None:
 
 
 def _merged_triangles(poly: Polygon, tol: float) -> list[np.ndarray]:
-    """Constrained Delaunay triangles merged greedily while the union stays convex."""
-    pieces = [t for t in shapely.constrained_delaunay_triangles(poly).geoms if t.area > tol]
-    merged = True
-    while merged:
-        merged = False
-        for i in range(len(pieces)):
-            for j in range(i + 1, len(pieces)):
-                shared = pieces[i].intersection(pieces[j])
-                if shared.length <= 0:
-                    continue  # they meet at a point or not at all
-                union = pieces[i].union(pieces[j])
-                if isinstance(union, Polygon) and _is_convex(union, tol):
-                    pieces[i] = union.convex_hull
-                    del pieces[j]
-                    merged = True
-                    break
-            if merged:
-                break
-    return [_ccw(p) for p in pieces]
+    """Constrained Delaunay triangles, merged across each interior diagonal in turn when the
+    union stays convex (Hertel-Mehlhorn: at most 4x the fewest convex pieces)."""
+    tris = [t for t in shapely.constrained_delaunay_triangles(poly).geoms if t.area > tol]
+    owner = list(range(len(tris)))  # union-find over triangles
+    pieces = dict(enumerate(tris))
+    first: dict[frozenset, int] = {}
+
+    def root(i: int) -> int:
+        while owner[i] != i:
+            i = owner[i]
+        return i
+
+    for i, t in enumerate(tris):
+        ring = list(t.exterior.coords)[:-1]
+        for e in (frozenset((ring[k], ring[k - 1])) for k in range(3)):
+            j = first.setdefault(e, i)  # the triangle on the other side of a diagonal
+            a, b = root(i), root(j)
+            if a == b:
+                continue
+            union = pieces[a].union(pieces[b])
+            if isinstance(union, Polygon) and _is_convex(union, tol):
+                pieces[a], owner[b] = union.convex_hull, a
+                del pieces[b]
+    return [_ccw(p) for p in pieces.values()]
 
 
 def convex_pieces(footprint: Polygon, tol: float = 1e-10) -> list[np.ndarray]:
