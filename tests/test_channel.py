@@ -72,13 +72,14 @@ def test_pathloss_hand_values() -> None:
     los = torch.tensor([True, False, True, False, True])
     beta = m.pathloss_gain(d, los)
     want = [10 ** (-5 - 2.2 * 2), 10 ** (-5 - 3.5 * 2), 1e-5, 1e-5, 1e-5]  # clamp at 1 m
-    assert beta.tolist() == pytest.approx(want, rel=1e-12)
+    assert beta.tolist() == pytest.approx(want, rel=1e-12, abs=0)
     # sample(): 3-D distance including the user's antenna height
     uav = torch.tensor([[[0.0, 0.0, 100.0]]], dtype=torch.float64)
     user = torch.tensor([[[30.0, 40.0, 50.0], [0.0, 0.0, 0.0]]], dtype=torch.float64)
     s = m.sample(uav, user, torch.tensor([[[True, False]]]), rng_for(1))
     d3 = math.sqrt(30**2 + 40**2 + 50**2)
-    assert s.pathloss_gain[0, 0].tolist() == pytest.approx([1e-5 * d3**-2.2, 1e-5 * 100**-3.5])
+    want = [1e-5 * d3**-2.2, 1e-5 * 100**-3.5]
+    assert s.pathloss_gain[0, 0].tolist() == pytest.approx(want, rel=1e-12, abs=0)
     assert s.pathloss_gain.shape == s.fading_power.shape == (1, 1, 2)
 
 

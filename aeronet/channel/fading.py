@@ -62,11 +62,14 @@ class RicianRayleighChannel:
 
     def pathloss_gain(self, distance_m: torch.Tensor, los: torch.Tensor) -> torch.Tensor:
         """``beta_0 / max(d, d_min)^alpha``: ``distance_m`` and ``los`` of any common shape."""
-        d = distance_m.clamp(min=self.params.min_distance_m)
-        alpha = torch.where(
-            los, torch.full_like(d, self.alpha_los), torch.full_like(d, self.alpha_nlos)
-        )
-        return torch.exp(self._ln_beta0 - alpha * torch.log(d))
+        return self._gain_from_squared(distance_m * distance_m, los)
+
+    def _gain_from_squared(self, d2: torch.Tensor, los: torch.Tensor) -> torch.Tensor:
+        # beta_0 d^-alpha = exp(ln beta_0 - (alpha / 2) ln d^2): no square root needed.
+        ln_d2 = torch.log(d2.clamp(min=self.params.min_distance_m**2))
+        step = 0.5 * (self.alpha_los - self.alpha_nlos)
+        half_alpha = los.to(d2.dtype).mul_(step).add_(0.5 * self.alpha_nlos)  # in d2's precision
+        return torch.exp(self._ln_beta0 - half_alpha * ln_d2)
 
     def _uniforms(
         self, rng: BatchedRNG, shape: tuple[int, ...], dtype: torch.dtype
@@ -111,8 +114,7 @@ class RicianRayleighChannel:
         (dimensionless linear power ratios).
         """
         diff = uav_xyz_m[:, :, None, :] - user_xyz_m[:, None, :, :]
-        distance = torch.sqrt((diff * diff).sum(-1))
         return ChannelSample(
-            pathloss_gain=self.pathloss_gain(distance, los),
+            pathloss_gain=self._gain_from_squared((diff * diff).sum(-1), los),
             fading_power=self.fading_power(los, rng, uav_xyz_m.dtype),
         )
