@@ -123,6 +123,8 @@ class StudyContext:
         )
         if name != "ppo":
             return spec, {}
+        if "policy_path" in spec.params and variant is self.scenario and iterations is None:
+            return spec, {}  # the scenario names its own policy file for the base config
         if self.policy_for is None:
             raise ValueError(
                 "planner 'ppo' needs a trained policy but this study context has no policy_for; "
