@@ -14,7 +14,7 @@ from shapely.geometry import LineString, Polygon, box
 from aeronet.city.geometry import CityGeometry
 from aeronet.core.rng import BatchedRNG
 from aeronet.interfaces import Building
-from aeronet.mobility.motion import move, obstacles, points_blocked
+from aeronet.mobility.motion import move, obstacles, points_blocked, reflect
 
 AREA = (100.0, 80.0)
 
@@ -193,3 +193,20 @@ def test_property_never_outside_or_inside(movers, seed) -> None:
         assert _UNION.distance(end) > 0 or end.distance(shapely.Point(xy[0, k].tolist())) == 0
         assert math.dist(new[0, k].tolist(), xy[0, k].tolist()) <= math.hypot(*movers[k][1]) + 1e-3
     assert torch.equal(new[~moved], xy[~moved])
+
+
+def test_reflect_and_retry_uniform_agree_with_move() -> None:
+    city = _city()
+    gen = torch.Generator().manual_seed(3)
+    xy = torch.rand((4, 30, 2), generator=gen) * torch.tensor(AREA)
+    xy = torch.where(city.contains(xy)[..., None], torch.tensor([5.0, 5.0]), xy)
+    step = (torch.rand((4, 30, 2), generator=gen) - 0.5) * 8
+    new, blocked = move(xy, step, AREA, city, _rng([1, 2, 3, 4]), "t")
+    _, first_try_blocked = move(xy, step, AREA, city, _rng([1, 2, 3, 4]), "t", retries=0)
+    free = ~first_try_blocked
+    assert torch.equal(new[free], reflect(xy, step, AREA)[free])  # bitwise, unobstructed movers
+    rng = _rng([1, 2, 3, 4])
+    given, blocked2 = move(
+        xy, step, AREA, city, rng, "other", retry_uniform=rng.uniform("t", (30,))
+    )
+    assert torch.equal(given, new) and torch.equal(blocked2, blocked)
