@@ -39,7 +39,7 @@ from aeronet.interfaces import (
     UserLayout,
     WorldSpec,
 )
-from aeronet.mobility.motion import move
+from aeronet.mobility.motion import move, points_blocked
 from aeronet.registry import registry
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -217,7 +217,7 @@ class Simulator:
         self.rng.reseed(seeds, mask)
         fresh = self.mobility.reset(self.num_envs, self.rng)
         self._assign_mobility(fresh, mask)
-        start = self._initial_uav_xy(self.mob.user_xy_m)
+        start = self._safe_start(self._initial_uav_xy(self.mob.user_xy_m), self.mob.user_xy_m)
         self.uav_xy_m.copy_(torch.where(mask[:, None, None], start, self.uav_xy_m))
         self.slot.copy_(torch.where(mask, torch.zeros_like(self.slot), self.slot))
         self.record.assign(
@@ -233,6 +233,23 @@ class Simulator:
         self.mob.rp_xy_m.copy_(merged.rp_xy_m)
         for k, v in merged.extra.items():
             self.mob.extra[k].copy_(v)
+
+    def _safe_start(self, start: torch.Tensor, user_xy_m: torch.Tensor) -> torch.Tensor:
+        """A start inside a building at least as tall as H could never move (the motion rule
+        rejects every step out of it): such a UAV starts above the user nearest to its
+        planned start instead (users are never inside buildings)."""
+        inside = self._tall_at(start)
+        if not bool(inside.any()):
+            return start
+        d = torch.cdist(start, user_xy_m)  # (E,U,K)
+        nearest = torch.gather(
+            user_xy_m, 1, d.argmin(-1)[..., None].expand(-1, -1, 2)
+        )  # (E,U,2)
+        return torch.where(inside[..., None], nearest, start)
+
+    def _tall_at(self, xy_m: torch.Tensor) -> torch.Tensor:
+        """``(E,M)`` bool: the point lies in a building with ``h >= H``."""
+        return points_blocked(xy_m, self.area_m, self.city, self.scenario.uav.altitude_m)
 
     def _initial_uav_xy(self, user_xy_m: torch.Tensor) -> torch.Tensor:
         init = self.scenario.uav.init
