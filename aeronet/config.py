@@ -369,7 +369,7 @@ def load_scenario(
         data, name = read_yaml(source), str(source)
         base_dir = Path(source).parent
         # Relative file paths inside the scenario (e.g. a GeoJSON city) are relative to it.
-        city = data.get("city")
+        city = data.get("city") if isinstance(data, dict) else None
         if isinstance(city, dict) and isinstance(city.get("params"), dict):
             path = city["params"].get("path")
             if isinstance(path, str) and not Path(path).is_absolute():

@@ -78,7 +78,7 @@ def test_duplicate_names_fail():
     with pytest.raises(RegistryError, match="duplicate"):
         r.register("mine", object)
     with pytest.raises(RegistryError, match="duplicate"):
-        r.register("paper", object)  # clashes with the built-in
+        registry("reward").register("paper", object)  # clashes with the built-in
 
 
 def test_entry_point_plugin_is_found_lazily_and_used_from_yaml(fake_distribution, paper_yaml):
