@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import os
+import warnings
 
 import numpy as np
 import pytest
@@ -238,3 +240,31 @@ def test_always_los() -> None:
     uav, user = ring_of_users(3, 7, 50.0)
     out = AlwaysLoS(AlwaysLoS.Params()).los(uav, user, BatchedRNG(3))
     assert out.shape == (3, 1, 7) and bool(out.all())
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    os.environ.get("AERONET_COMPILE") != "1",
+    reason="compiling takes ~15 s cold; run with AERONET_COMPILE=1 (then every query test "
+    "in this file and test_city.py also runs compiled)",
+)
+def test_compiled_slab_stage_matches_eager() -> None:
+    """The opt-in torch.compile path (AERONET_COMPILE=1) gives the eager answers."""
+    import aeronet.city.geometry as geometry
+
+    geo = CityGeometry.from_buildings(mixed_city())
+    w, q = (torch.as_tensor(x, dtype=torch.float32)[None] for x in random_links(3000, seed=2))
+    enabled = geometry._FUSED["enabled"]
+    try:
+        geometry.set_compiled(False)
+        eager = geo.link_blocked(w, q)
+        geometry.set_compiled(True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch's own deprecation notes while compiling
+            fused = geo.link_blocked(w, q)  # one graph only: compiling takes seconds
+        if not geometry._FUSED["enabled"]:  # compiling failed, the queries fell back to eager
+            pytest.skip("torch.compile is not available here")
+    finally:
+        geometry.set_compiled(enabled)
+    # float rounding may differ in the last bit: only exactly grazing links could flip
+    assert int((fused != eager).sum()) <= 1
