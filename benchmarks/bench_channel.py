@@ -5,7 +5,10 @@ alpha=0.3, beta=500, gamma=15, seed 7: 49 buildings), one UAV at the scenario's 
 K = 22 ground users per environment at random free positions, and times one slot of
 ``GeometricLoS.los`` and ``RicianRayleighChannel.sample`` for several batch sizes E.
 
-    python benchmarks/bench_channel.py [--envs 1 64 1024] [--repeats 50] [--threads 2]
+    python benchmarks/bench_channel.py [--envs 1 64 1024] [--repeats 50] [--threads 2] [--compile]
+
+``--compile`` (or ``AERONET_COMPILE=1``) runs the LoS slab stage compiled by ``torch.compile``
+(its one-off compile time is reported apart, not in the timings).
 
 Reports per batched step: milliseconds, environment-steps per second (E / time) and links per
 second (E * U * K / time).
@@ -16,6 +19,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+import warnings
 from pathlib import Path
 
 import torch
@@ -23,6 +27,7 @@ import yaml
 
 from aeronet.channel.fading import RicianRayleighChannel
 from aeronet.channel.los_geometric import GeometricLoS
+from aeronet.city import geometry
 from aeronet.city.geometry import CityGeometry
 from aeronet.city.itu_p1410 import ItuP1410City
 from aeronet.config import Scenario
@@ -73,15 +78,25 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=50)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--scenario", default=str(ROOT / "scenarios" / "paper.yaml"))
+    ap.add_argument("--compile", action="store_true", help="torch.compile the LoS slab stage")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.compile:
+        geometry.set_compiled(True)
     scenario = Scenario.model_validate(yaml.safe_load(Path(args.scenario).read_text()))
     ctx, geo = build(scenario)
     los_model = GeometricLoS(GeometricLoS.Params(), ctx)
     channel = RicianRayleighChannel(RicianRayleighChannel.Params(), ctx)
     u, k = scenario.uav.count, scenario.users.num_users
+    compiled = bool(geometry._FUSED["enabled"])
+    if compiled:  # compile (or load from the on-disk cache) before timing
+        t0 = time.perf_counter()
+        warnings.filterwarnings("ignore", category=DeprecationWarning)
+        bench_envs(los_model, channel, geo, scenario, 64, 1, torch.Generator().manual_seed(1))
+        print(f"torch.compile warm-up: {time.perf_counter() - t0:.1f} s")
     print(f"city: {geo.num_buildings} buildings, {geo.num_pieces} convex pieces; U={u}, K={k}; "
-          f"torch {torch.__version__}, {torch.get_num_threads()} threads")  # fmt: skip
+          f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
+          f"LoS {'compiled' if compiled else 'eager'}")  # fmt: skip
     print(
         f"{'E':>6} {'LoS ms':>8} {'chan ms':>8} {'both ms':>8} {'env-steps/s':>12} {'links/s':>10}"
     )
