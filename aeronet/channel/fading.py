@@ -99,7 +99,9 @@ class RicianRayleighChannel:
         mu = math.sqrt(self.kappa / (self.kappa + 1.0))
         s2 = 0.5 / (self.kappa + 1.0)
         rician = (mu * mu) + (2.0 * mu * math.sqrt(s2)) * x + (2.0 * s2) * e
-        return torch.where(los, rician, e)
+        # rician * 1 + e * 0 (or the converse) is exact and ~3x cheaper than torch.where here
+        on = los.to(dtype)
+        return rician.mul_(on).add_(e.mul_(1.0 - on))
 
     def sample(
         self,
