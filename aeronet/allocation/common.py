@@ -359,6 +359,7 @@ def slack_and_feasible(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Honest slack ``s = min(R_min/10, [R_min - r]^+)`` and ``feasible (N,)``: every active user
     has ``r >= R_min - s`` (relative tolerance ``rel_tol``). Normalised units."""
+    r = torch.nan_to_num(r, nan=0.0, posinf=0.0, neginf=0.0)
     short = (prob.rate_min - r).clamp_min(0.0) * prob.actf
     s = short.clamp(max=prob.slack_max)
     bad = (short - s) > rel_tol * max(prob.rate_min, 1e-30)

@@ -1,0 +1,203 @@
+"""``qos_heuristic``: the paper's Algorithm 1 (QoS-aware bandwidth-power allocation), batched.
+
+Per row (cell), in normalised float64 units (:mod:`aeronet.allocation.common`), as written:
+
+1. ``b_k = B/K``, ``s_k = 0`` over the active users.
+2. Fronthaul slack (Alg. 1 lines 4-6): while ``sum_k R_hat_k > C_f`` add ``delta_s`` to the
+   slack of ``argmin chi``. (Slack changes nothing else inside the ``for`` loop, so this loop only
+   ever runs in the first iteration and is run once, before it.)
+3. For ``i = 1..I_max``: ``p_min`` by eq. (9); stop if ``sum p_min <= P_max``; ``chi`` by eq. (10);
+   move ``delta_b`` from ``argmax chi`` to ``argmin chi`` (``max(., 0)``, renormalised to
+   ``B_max``). With ``bandwidth_update="inverse_chi"`` the step is eq. (11),
+   ``b_k = B w_k / sum w``, ``w = 1/chi``, instead.
+4. Power slack (lines 14-16): while ``sum p_min > P_max`` add ``delta_s`` to ``argmin chi``.
+5. Water-filling eq. (12): ``dp_k = [mu - b_k/a_k]^+`` (the paper's form, on top of ``p_min``)
+   with the largest ``mu`` such that ``sum dp <= P_rem`` *and* ``sum_k R_k <= C_f``: under a
+   binding fronthaul the power that would only raise rates past ``C_f`` stays unspent.
+
+Both ``while`` loops become masked loops over the rows still busy (at most
+``K ceil(R_min / (10 delta_s)) + 1`` passes); the ``for`` loop runs on a shrinking set of
+rows. Infeasibility: when the slack loop would push the ``argmin chi`` user's slack past
+``R_min/10`` the row stops there. Its *least-violating* allocation keeps the bandwidth, serves
+users at ``p_min`` in increasing order of ``p_min`` while the power lasts, and gives every
+remaining user the same fraction of its ``p_min`` with what is left. Reported slack and
+``feasible`` are honest: ``s_k = min(R_min/10, [R_min - R_k]^+)`` of the delivered rates.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Literal
+
+import torch
+from pydantic import Field
+
+from aeronet.allocation.common import (
+    LN2,
+    TINY,
+    Problem,
+    cap_rates,
+    finish,
+    normalize,
+    rate,
+    slack_and_feasible,
+    waterfill_paper,
+)
+from aeronet.interfaces import Allocation, Budget, BuildContext, PluginParams
+
+_INF = float("inf")
+
+
+def _need(
+    b: torch.Tensor, r_hat: torch.Tensor, a: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``p_min`` (eq. 9) and ``chi`` (eq. 10), finite: ``b (2^{R/b} - 1) / a`` and ``a / (2^{R/b}-1)``."""
+    e = torch.expm1((r_hat / b.clamp_min(1e-12)).clamp(max=700.0) * LN2)
+    p_min = (b * e / a.clamp_min(TINY)).clamp(max=1e250)
+    chi = a / e.clamp_min(TINY)
+    return p_min, chi
+
+
+def _argmin_slack(chi: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+    """``argmin_k chi`` over active users, ``(N, 1)``."""
+    return torch.where(act, chi, _INF).argmin(1, keepdim=True)
+
+
+NeedFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def _slack_loop(
+    s: torch.Tensor, b: torch.Tensor, prob: Problem, ds: float, need: NeedFn, max_passes: int
+) -> torch.Tensor:
+    """Add ``ds`` to the slack of ``argmin chi`` in every row while ``need(...)`` says so.
+
+    ``need(r_hat, b, a, p_min) -> (M,) bool`` on the working rows. Updates ``s (N, K)`` in place
+    and returns ``stuck (N,)``: rows whose ``argmin chi`` user was already at ``R_min/10`` when
+    more slack was needed (the heuristic's infeasible rows).
+    """
+    stuck = torch.zeros(s.shape[0], dtype=torch.bool, device=s.device)
+    smax = prob.slack_max
+    rows = torch.arange(s.shape[0], device=s.device)
+    sr, br, ar, actf = s.clone(), b, prob.a, prob.actf
+    pen = torch.where(prob.act, 0.0, _INF)
+    for _ in range(max_passes):
+        r_hat = (prob.rate_min - sr) * actf
+        p_min, chi = _need(br, r_hat, ar)
+        busy = need(r_hat, br, ar, p_min)
+        k = (chi + pen).argmin(1, keepdim=True)
+        cur = sr.gather(1, k)
+        blocked = busy & (cur >= smax * (1.0 - 1e-12)).squeeze(1)
+        grow = busy & ~blocked
+        sr = sr.scatter(1, k, torch.where(grow.unsqueeze(1), (cur + ds).clamp(max=smax), cur))
+        if not bool(grow.all()):
+            s.index_copy_(0, rows, sr)
+            stuck.index_fill_(0, rows[blocked], True)
+            keep = grow.nonzero().squeeze(1)
+            rows, sr, br, ar, actf, pen = (
+                t.index_select(0, keep) for t in (rows, sr, br, ar, actf, pen)
+            )
+        if rows.numel() == 0:
+            break
+    s.index_copy_(0, rows, sr)
+    return stuck
+
+
+class QoSHeuristic:
+    """Algorithm 1 of the paper, batched over rows; see the module docstring."""
+
+    class Params(PluginParams):
+        delta_b_hz: float = Field(0.2e6, gt=0, le=1e12, description="bandwidth step [Hz]")
+        delta_s_bps: float = Field(1e4, gt=0, le=1e12, description="slack step [bit/s]")
+        max_iters: int = Field(200, ge=0, le=1_000_000, description="I_max")
+        bandwidth_update: Literal["transfer", "inverse_chi"] = "transfer"
+        waterfill_iters: int = Field(12, ge=1, le=200, description="Newton steps on mu (fronthaul)")
+
+    def __init__(
+        self, params: QoSHeuristic.Params | None = None, ctx: BuildContext | None = None
+    ) -> None:
+        self.params = params or self.Params()
+
+    def allocate(
+        self, gain_hz_per_w: torch.Tensor, active: torch.Tensor, budget: Budget
+    ) -> Allocation:
+        """``gain_hz_per_w (N,K)`` [Hz/W], ``active (N,K)`` bool -> :class:`Allocation` (SI units)."""
+        prob = normalize(gain_hz_per_w, active, budget)
+        prm = self.params
+        bw = max(float(budget.bandwidth_hz), 1e-30)
+        db, ds = prm.delta_b_hz / bw, prm.delta_s_bps / bw
+        a, act, actf = prob.a, prob.act, prob.actf
+        k = a.shape[1]
+        max_passes = k * math.ceil(prob.slack_max / ds - 1e-9) + 1 if prob.slack_max > 0 else 1
+        b = actf / prob.n_act.clamp_min(1.0).unsqueeze(1)
+        s = torch.zeros_like(b)
+
+        cap = prob.cap * (1.0 + 1e-12)
+        stuck = _slack_loop(s, b, prob, ds, lambda r, b_, a_, p: r.sum(1) > cap, max_passes)
+        b = self._bandwidth_loop(b, prob, (prob.rate_min - s) * actf, db)
+        power = 1.0 + 1e-12
+        stuck |= _slack_loop(s, b, prob, ds, lambda r, b_, a_, p: p.sum(1) > power, max_passes)
+        r_hat = (prob.rate_min - s) * actf
+        p_min = _need(b, r_hat, a)[0] * actf
+        p = p_min + waterfill_paper(
+            b,
+            a,
+            p_min,
+            1.0 - p_min.sum(1),
+            prob.cap,
+            act & ~stuck.unsqueeze(1),
+            prm.waterfill_iters,
+        )
+        if bool(stuck.any()):
+            p = p.index_copy(0, stuck.nonzero().squeeze(1), self._least_violating(p_min[stuck]))
+        r = cap_rates(rate(b, p, a) * actf, prob.cap)
+        slack, feasible = slack_and_feasible(r, prob)
+        return finish(prob, b, p, slack, r, feasible)
+
+    def _bandwidth_loop(
+        self, b: torch.Tensor, prob: Problem, r_hat: torch.Tensor, db: float
+    ) -> torch.Tensor:
+        """Alg. 1 lines 2-13 on the rows still short of power (a shrinking working set)."""
+        rows = torch.arange(b.shape[0], device=b.device)
+        br, inv_a = b.clone(), (1.0 / prob.a.clamp_min(TINY)).clamp(max=1e300) * prob.actf
+        rl = r_hat
+        pen = torch.where(prob.act, 0.0, _INF)
+        transfer = self.params.bandwidth_update == "transfer"
+        for _ in range(self.params.max_iters):
+            # w = 1/chi = p_min / b; exp2 - 1 (not expm1) is twice as fast and exact enough
+            # to pick rows and users. An emptied user gets a huge w (it needs bandwidth back).
+            w = (torch.exp2((rl / br.clamp_min(1e-12)).clamp(max=1000.0)) - 1.0) * inv_a
+            short = (br * w).sum(1) > 1.0
+            if not bool(short.all()):
+                b.index_copy_(0, rows, br)
+                keep = short.nonzero().squeeze(1)
+                rows, br, inv_a, rl, pen, w = (
+                    t.index_select(0, keep) for t in (rows, br, inv_a, rl, pen, w)
+                )
+            if rows.numel() == 0:
+                break
+            if transfer:
+                k1 = w.argmax(1, keepdim=True)  # argmin chi
+                k2 = (w + pen).argmin(1, keepdim=True)  # argmax chi over active users
+                br = br.scatter_add(1, k1, torch.full_like(br[:, :1], db))
+                g2 = br.gather(1, k2)
+                new2 = (g2 - db).clamp_min(0.0)
+                br = br.scatter(1, k2, new2)
+                # the row summed to 1 before the move: renormalise without another reduction
+                br = br / (1.0 + db - (g2 - new2))
+            else:
+                br = w.clamp(max=1e250)
+                br = br / br.sum(1, keepdim=True).clamp_min(TINY)
+        b.index_copy_(0, rows, br)
+        return b / b.sum(1, keepdim=True).clamp_min(1.0)
+
+    @staticmethod
+    def _least_violating(p_min: torch.Tensor) -> torch.Tensor:
+        """Power of rows whose QoS targets need more than ``P_max`` (normalised, ``(M, K)``)."""
+        srt, order = p_min.sort(1)
+        served = srt.cumsum(1) <= 1.0
+        left = (1.0 - (srt * served).sum(1, keepdim=True)).clamp_min(0.0)
+        need = (srt * ~served).sum(1, keepdim=True)
+        frac = (left / need.clamp_min(TINY)).clamp(max=1.0)
+        out = torch.where(served, srt, srt * frac)
+        return torch.empty_like(out).scatter_(1, order, out)
