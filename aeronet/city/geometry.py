@@ -235,10 +235,12 @@ _FUSED: dict[str, object] = {"fn": None, "enabled": os.environ.get("AERONET_COMP
 def set_compiled(enabled: bool) -> None:
     """Opt in (or out) of the slab stage compiled by ``torch.compile`` (also: ``AERONET_COMPILE=1``).
 
-    Fused, it makes no ``(P, N)`` temporaries: ~6x faster on CPU (4.5 -> 0.7 ms for 22,528
-    links x 49 pieces), after a one-off compile of some seconds per process (cached on disk).
-    It needs a C++ compiler (CPU) or Triton (GPU); if compiling fails it warns and stays
-    eager. Results equal the eager ones up to float rounding (grazing links only).
+    Fused, it makes no ``(P, N)`` temporaries: ~2.5x faster on CPU (4.7 -> 1.9 ms for 22,528
+    links x 49 pieces on 2 cores), after a one-off compile of a few seconds per process (cached
+    on disk). The CPU kernel runs on one thread: inductor's C++ kernels use the system libgomp,
+    torch its bundled one, and two spinning OpenMP pools on few cores stall each other for
+    milliseconds. It needs a C++ compiler (CPU) or Triton (GPU); if compiling fails it warns
+    and stays eager. Results equal the eager ones up to float rounding (grazing links only).
     """
     _FUSED["enabled"] = bool(enabled)
 
@@ -248,7 +250,7 @@ def _fused_slab(ps: _PieceSet, rows: torch.Tensor, out: torch.Tensor) -> list | 
     if not _FUSED["enabled"]:
         return None
     if _FUSED["fn"] is None:
-        _FUSED["fn"] = torch.compile(_slab_fusable, dynamic=True)
+        _FUSED["fn"] = torch.compile(_slab_fusable, dynamic=True, options={"cpp.threads": 1})
     try:
         rect, m = _FUSED["fn"](rows, ps.x_lo, ps.x_hi, ps.y_lo, ps.y_hi, ps.h, ps.num_rect)
     except Exception as exc:  # no compiler, no Triton, ...: stay eager from now on
