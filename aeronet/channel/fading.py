@@ -110,7 +110,7 @@ class RicianRayleighChannel:
         los: torch.Tensor,
         rng: BatchedRNG,
     ) -> ChannelSample:
-        """Gains of every link for ``uav_xyz_m (E,U,3)``, ``user_xyz_m (E,K,3)`` [m], ``los (E,U,K)``.
+        """Gains of every link: ``uav_xyz_m (E,U,3)``, ``user_xyz_m (E,K,3)`` [m], ``los (E,U,K)``.
 
         Returns ``pathloss_gain`` ``beta (E,U,K)`` and ``fading_power`` ``|g|^2 (E,U,K)``
         (dimensionless linear power ratios).

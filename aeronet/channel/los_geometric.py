@@ -29,7 +29,7 @@ class GeometricLoS:
     def los(
         self, uav_xyz_m: torch.Tensor, user_xyz_m: torch.Tensor, rng: BatchedRNG | None = None
     ) -> torch.Tensor:
-        """``uav_xyz_m (E, U, 3)``, ``user_xyz_m (E, K, 3)`` [m] -> ``(E, U, K)`` bool, True = LoS."""
+        """``uav_xyz_m (E,U,3)``, ``user_xyz_m (E,K,3)`` [m] -> ``(E,U,K)`` bool, True = LoS."""
         e, u, _ = uav_xyz_m.shape
         k = user_xyz_m.shape[1]
         # Flatten to E x (U*K) links; expand+reshape copies only 3 floats per link.

@@ -233,7 +233,7 @@ _FUSED: dict[str, object] = {"fn": None, "enabled": os.environ.get("AERONET_COMP
 
 
 def set_compiled(enabled: bool) -> None:
-    """Opt in (or out) of the slab stage compiled by ``torch.compile`` (also: ``AERONET_COMPILE=1``).
+    """Opt in (or out) of the ``torch.compile``-d slab stage (or set ``AERONET_COMPILE=1``).
 
     Fused, it makes no ``(P, N)`` temporaries: ~2.5x faster on CPU (4.7 -> 1.9 ms for 22,528
     links x 49 pieces on 2 cores), after a one-off compile of a few seconds per process (cached
