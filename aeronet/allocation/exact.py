@@ -118,7 +118,9 @@ def chain_slack(
     return (total.unsqueeze(1) - smax * rank_from_weak).clamp(0.0, smax) * actf
 
 
-def _costs(s: Sorted, u: torch.Tensor, mask: torch.Tensor, accurate: bool = False) -> torch.Tensor:
+def price_costs(
+    s: Sorted, u: torch.Tensor, mask: torch.Tensor, accurate: bool = False
+) -> torch.Tensor:
     """Per-bit bandwidth and power ``(2, N, K)`` of every user at the price ``theta = e^{-u}``."""
     uu = u.unsqueeze(-1)
     y = s.a * torch.exp(uu.clamp(max=575.0)) if accurate else None
@@ -163,7 +165,7 @@ def _invert_strong_chain(c: torch.Tensor, level: float, n_r: torch.Tensor) -> to
 Fn = Callable[[torch.Tensor, bool], tuple[torch.Tensor, torch.Tensor]]
 
 
-def _search(
+def root_search(
     fn: Fn, u0: torch.Tensor, width: float, iters: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Root of a continuous increasing ``fn(u, accurate) -> (f (N,), c)`` near ``u0`` (per row).
@@ -287,11 +289,11 @@ def least_slack_stage(
     """Stage 1: least total slack ``sigma (N,)``, per-bit costs and price at the crossing."""
 
     def diff(u: torch.Tensor, accurate: bool) -> tuple[torch.Tensor, torch.Tensor]:
-        c = _costs(s, u, s.actf, accurate)  # sigma_P - sigma_B increases with u
+        c = price_costs(s, u, s.actf, accurate)  # sigma_P - sigma_B increases with u
         sig = _invert_weak_chain(c, sv)
         return torch.asinh((sig[1] - sig[0]) / max(sv.smax, TINY)), c
 
-    u, c = _search(diff, u0, 1.5, iters)
+    u, c = root_search(diff, u0, 1.5, iters)
     return _invert_weak_chain(c, sv).amax(0), c, u
 
 
@@ -304,11 +306,11 @@ def least_violating_stage(
     n_r = reach.sum(1)
 
     def tau_diff(u: torch.Tensor, accurate: bool) -> tuple[torch.Tensor, torch.Tensor]:
-        c = _costs(s, u, reach, accurate)  # tau_B - tau_P increases with u
+        c = price_costs(s, u, reach, accurate)  # tau_B - tau_P increases with u
         tau = _invert_strong_chain(c, low, n_r)
         return torch.asinh(tau[0] - tau[1]), c
 
-    u, c = _search(tau_diff, u0, 1.5, iters)
+    u, c = root_search(tau_diff, u0, 1.5, iters)
     tau = _invert_strong_chain(c, low, n_r).amin(0)
     tau = torch.minimum(tau, torch.full_like(tau, sv.cap / max(low, TINY)))
     m = torch.floor(tau * (1.0 + 1e-12)).clamp(torch.zeros_like(n_r), n_r)
@@ -320,11 +322,11 @@ def least_violating_stage(
         return (1.0 - low * (served * c).sum(-1)) / (unserved * c).sum(-1).clamp_min(TINY)
 
     def lam_diff(u: torch.Tensor, accurate: bool) -> tuple[torch.Tensor, torch.Tensor]:
-        c = _costs(s, u, reach, accurate)  # lam_B - lam_P increases with u
+        c = price_costs(s, u, reach, accurate)  # lam_B - lam_P increases with u
         lam = levels(c)
         return torch.asinh((lam[0] - lam[1]) / max(low, TINY)), c
 
-    _, c = _search(lam_diff, u, 1.0, iters)
+    _, c = root_search(lam_diff, u, 1.0, iters)
     lam = torch.minimum(levels(c).amin(0), (sv.cap - m * low) / n_u.clamp_min(1.0)).clamp(0.0, low)
     lam = torch.where(n_u > 0, lam, torch.zeros_like(lam))
     return low * served + lam.unsqueeze(1) * unserved, c
