@@ -172,6 +172,7 @@ def grid_claims(
     v_shape = {p: speed_shape(vs, np.nanmean(mean[p], 0)) for p in planners}
     main = planners[0]
     h, v = h_shape[main], v_shape[main]
+    walk = ctx.scenario.users.mobility.params.get("speed_max_mps", "?")
     short_h = len(hs) < 3
     in_range = PAPER_BEST_V_MPS[0] <= v["best"] <= PAPER_BEST_V_MPS[1]
     return [
@@ -179,7 +180,8 @@ def grid_claims(
             figure="Fig. 4",
             paper_claim=f"throughput is non-monotone in H, best near H = {PAPER_BEST_H_M:g} m",
             measured="; ".join(
-                f"{p}: best H = {s['best']:g} m ({'interior' if s['interior'] else 'at the grid edge'}), "
+                f"{p}: best H = {s['best']:g} m "
+                f"({'interior' if s['interior'] else 'at the grid edge'}), "
                 f"mean over v_max by H [Mbps] = {plotting.fmt_list(np.nanmean(mean[p], 1))}"
                 for p, s in h_shape.items()
             ),
@@ -203,7 +205,8 @@ def grid_claims(
             reason=quick_reason(
                 ctx,
                 f"saturates = last step gains < {SATURATION_RATIO:g}x the first step's; "
-                f"verdict on {main}; users walk at <= 2 m/s, so little speed is needed to follow them",
+                f"verdict on {main}; users walk at <= {walk} m/s, so little UAV speed is needed "
+                "to follow them",
             ),
         ),
     ]

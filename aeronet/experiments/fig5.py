@@ -1,13 +1,12 @@
-"""Fig. 5: sum rate vs time of the allocators (heuristic, dual ascent, exact) at C_f = 500 and
-200 Mbps, on the same channels.
+"""Fig. 5: sum rate vs time of the allocators (heuristic, dual ascent, exact), C_f = 500/200 Mbps.
 
 The paper scenario is flown along one fixed trajectory (``trajectory_planner``, default
 ``centroid``) per seed, and every slot's channel gains ``a_k = beta_k |g_k|^2 / N0`` and
 serving sets are recorded (the gains the simulator itself saw). Every allocator then solves
 problem P2 on exactly those gains for every fronthaul capacity, all slots in one batched call,
 in float64 so the gaps are not rounding. Measured per slot: sum rate, whether every active user
-meets ``R_k >= R_min (1 - 1e-4)`` (no slack used), the allocator's feasible flag. Nothing is
-tuned toward the paper's claims. Runnable alone::
+meets ``R_k >= R_min (1 - 1e-4)`` (no slack used), the feasible flag; nothing is tuned toward
+the paper's claims. Runnable alone::
 
     python -m aeronet.experiments.fig5 scenarios/paper.yaml --out runs/fig5
 """
@@ -70,41 +69,30 @@ class AllocationStudy:
             raise ValueError(f"reference {params.reference!r} must be one of allocators")
 
     def run(self, ctx: StudyContext, params: Params, name: str = "fig5") -> StudyResult:
-        variant = ctx.eval_scenario(ctx.scenario)
-        first = ctx.scenario.evaluation.seed_start if params.seed is None else params.seed
-        seeds = ctx.seeds(params.num_seeds, start=first)
-        spec, pparams = ctx.planner(
-            params.trajectory_planner, ctx.scenario, params.train_iterations
-        )
-        ctx.log(
-            f"{name}: flying {spec.name} on seeds {seeds[0]}..{seeds[-1]} to record the channels"
-        )
+        p, variant = params, ctx.eval_scenario(ctx.scenario)
+        seeds = ctx.seeds(p.num_seeds, start=p.seed)
+        spec, pparams = ctx.planner(p.trajectory_planner, ctx.scenario, p.train_iterations)
+        ctx.log(f"{name}: flying {spec.name} on seeds {seeds[0]}..{seeds[-1]}, recording gains")
         gain, active, build_ctx = record_channels(variant, spec, pparams, seeds, ctx.device)
-        allocators = build_allocators(variant, params.allocators, build_ctx)
-        res = {}
-        for cf in ctx.progress(
-            params.fronthaul_bps, desc=f"{name} C_f", total=len(params.fronthaul_bps)
-        ):
-            res[cf] = compare_allocators(gain, active, variant, cf, allocators)
-        summary = summarize_comparison(res, params.reference)
+        allocators = build_allocators(variant, p.allocators, build_ctx)
+        caps = ctx.progress(p.fronthaul_bps, desc=f"{name} C_f", total=len(p.fronthaul_bps))
+        res = {cf: compare_allocators(gain, active, variant, cf, allocators) for cf in caps}
+        summary = summarize_comparison(res, p.reference)
         dt = variant.world.dt_s
-        rows = slot_rows(res, seeds, dt, params.reference)
         csvs = [
-            plotting.write_csv(ctx.tables / f"{name}_slots.csv", rows),
+            plotting.write_csv(
+                ctx.tables / f"{name}_slots.csv", slot_rows(res, seeds, dt, p.reference)
+            ),
             plotting.write_csv(ctx.tables / f"{name}_summary.csv", summary_rows(summary, res)),
         ]
         note = (
             f"{variant.name}: trajectory '{spec.name}', seed {seeds[0]} shown; gaps over "
             f"{len(seeds)} seed(s) x {gain.shape[1]} slots; allocators on identical channel gains"
         )
-        figs = plot_allocation(res, params.reference, dt, ctx.out_dir, name, note=note)
-        claims = make_claims(summary, params, ctx)
-        return StudyResult(name, figs, csvs, claims, summary)
+        figs = plot_allocation(res, p.reference, dt, ctx.out_dir, name, note=note)
+        return StudyResult(name, figs, csvs, make_claims(summary, p, ctx), summary)
 
 
-# ----------------------------------------------------------------------------------------
-# Computation
-# ----------------------------------------------------------------------------------------
 def record_channels(
     scenario: Scenario,
     planner: Any,
@@ -177,9 +165,11 @@ def compare_allocators(
         rate = res.rate_bps.double().reshape(s, n, u, k).cpu().numpy()
         act = active.cpu().numpy()
         met = (rate >= budget.rate_min_bps * (1 - QOS_TOL)) | ~act
+        total = rate.sum((2, 3))
         out[name] = {
-            "sum_rate_bps": rate.sum((2, 3)),
+            "sum_rate_bps": total,
             "qos_ok": met.all((2, 3)),
+            "over_cap": total > budget.fronthaul_bps * (1 + 1e-3) * u,  # C_f is per cell
             "feasible": res.feasible.reshape(s, n, u).cpu().numpy().all(-1),
             "ms_per_cell": np.asarray(ms),
         }
@@ -195,8 +185,9 @@ def relative_gap(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
 def summarize_comparison(
     res: dict[float, dict[str, dict[str, np.ndarray]]], reference: str
 ) -> dict[str, float]:
-    """Flat summary: per C_f (Mbps) and allocator, mean sum rate, mean relative gap to the
-    reference (all slots, and worst slot), QoS-met share, infeasible share, ms per cell."""
+    """Flat summary: per C_f (Mbps) and allocator, mean sum rate, relative gap to the
+    reference (of the mean rates; per slot: mean and worst), QoS-met, infeasible and
+    over-fronthaul shares, ms per cell."""
     out: dict[str, float] = {}
     for cf, per in res.items():
         ref = per[reference]["sum_rate_bps"]
@@ -204,10 +195,13 @@ def summarize_comparison(
             key = f"cf{cf / 1e6:g}_{name}"
             gap = relative_gap(r["sum_rate_bps"], ref)
             out[f"{key}_mean_sum_rate_mbps"] = float(r["sum_rate_bps"].mean() / 1e6)
-            out[f"{key}_gap_to_{reference}"] = float(gap.mean())
+            # gap of the mean rates: per-slot ratios explode where the optimum is tiny
+            out[f"{key}_gap_to_{reference}"] = float(1.0 - r["sum_rate_bps"].mean() / ref.mean())
+            out[f"{key}_mean_slot_gap_to_{reference}"] = float(gap.mean())
             out[f"{key}_max_gap_to_{reference}"] = float(gap.max())
             out[f"{key}_qos_met_share"] = float(r["qos_ok"].mean())
             out[f"{key}_infeasible_share"] = float(1.0 - r["feasible"].mean())
+            out[f"{key}_over_fronthaul_share"] = float(np.mean(r.get("over_cap", False)))
             out[f"{key}_ms_per_cell"] = float(r["ms_per_cell"])
     return out
 
@@ -247,9 +241,6 @@ def slot_rows(
     return rows
 
 
-# ----------------------------------------------------------------------------------------
-# Figure and claims
-# ----------------------------------------------------------------------------------------
 def plot_allocation(
     res: dict[float, dict[str, dict[str, np.ndarray]]],
     reference: str,
@@ -270,8 +261,8 @@ def plot_allocation(
         for i, (alloc, r) in enumerate(per.items()):
             y = r["sum_rate_bps"][seed_index] / 1e6
             t = dt_s * np.arange(1, y.size + 1)
-            gap = relative_gap(r["sum_rate_bps"], ref).mean()
-            label = alloc if alloc == reference else f"{alloc} (mean gap {100 * gap:.1f}%)"
+            gap = 1.0 - r["sum_rate_bps"].mean() / ref.mean()
+            label = alloc if alloc == reference else f"{alloc} (gap {100 * gap:+.1f}%)"
             style = {"lw": 2.2, "ls": "--"} if alloc == reference else {"lw": 1.3}
             ax.plot(t, y, color=plotting.colour(alloc, i), label=label, **style)
             bad = ~r["qos_ok"][seed_index]
@@ -300,58 +291,70 @@ def make_claims(
     def get(cf: float, alloc: str, what: str) -> float:
         return summary.get(f"cf{cf / 1e6:g}_{alloc}_{what}", float("nan"))
 
+    def over(cf: float, alloc: str) -> str:
+        share = get(cf, alloc, "over_fronthaul_share")
+        return f"; sum rate above C_f in {100 * share:.0f}% of slots" if share > 0 else ""
+
     claims = []
-    heur = "qos_heuristic"
+    heur, dual = "qos_heuristic", "dual_ascent"
+    rate_ref = {cf: get(cf, ref, "mean_sum_rate_mbps") for cf in (hi, lo)}
+    q_ref = {cf: get(cf, ref, "qos_met_share") for cf in (hi, lo)}
     if heur in params.allocators and heur != ref:
-        g = get(hi, heur, f"gap_to_{ref}")
-        qos_h, qos_r = get(hi, heur, "qos_met_share"), get(hi, ref, "qos_met_share")
-        worst = get(hi, heur, f"max_gap_to_{ref}")
+        g, worst = get(hi, heur, f"gap_to_{ref}"), get(hi, heur, f"max_gap_to_{ref}")
         claims.append(
             Claim(
                 figure="Fig. 5a",
                 paper_claim=f"the QoS heuristic is near-optimal at C_f = {hi / 1e6:g} Mbps",
                 measured=(
-                    f"mean gap to {ref} {100 * g:.2f}% (worst slot {100 * worst:.1f}%), "
-                    f"QoS met in {100 * qos_h:.0f}% of slots vs {100 * qos_r:.0f}% for {ref}"
+                    f"gap to {ref} {100 * g:.2f}% of the mean rate "
+                    f"(worst slot {100 * worst:.1f}%): "
+                    f"{get(hi, heur, 'mean_sum_rate_mbps'):.1f} vs {rate_ref[hi]:.1f} Mbps; "
+                    f"QoS met in {100 * get(hi, heur, 'qos_met_share'):.0f}% of slots "
+                    f"vs {100 * q_ref[hi]:.0f}%" + over(hi, heur)
                 ),
                 verdict=verdict_of(g <= NEAR_OPTIMAL_GAP, g <= 2 * NEAR_OPTIMAL_GAP),
                 reason=quick_reason(
-                    ctx,
-                    f"near-optimal means a mean gap <= {100 * NEAR_OPTIMAL_GAP:g}% (partly: 2x)",
+                    ctx, f"near-optimal = gap <= {100 * NEAR_OPTIMAL_GAP:g}% (partly: 2x)"
                 ),
             )
         )
-    dual = "dual_ascent"
     if dual in params.allocators and dual != ref:
         g_lo, g_hi = get(lo, dual, f"gap_to_{ref}"), get(hi, dual, f"gap_to_{ref}")
-        q_lo, q_ref = get(lo, dual, "qos_met_share"), get(lo, ref, "qos_met_share")
+        q_lo = get(lo, dual, "qos_met_share")
         g_heur = get(lo, heur, f"gap_to_{ref}") if heur in params.allocators else float("nan")
-        poor = g_lo >= POOR_GAP or (q_ref - q_lo) >= POOR_GAP
+        rate_poor, qos_poor = g_lo >= POOR_GAP, (q_ref[lo] - q_lo) >= POOR_GAP
         worse = bool(np.isnan(g_heur) or g_lo > g_heur + 0.01)
         degrades = g_lo > g_hi + 0.01
+        note = (
+            "; a negative gap is a sum rate above the optimum bought by missing QoS targets"
+            if g_lo < 0
+            else ""
+        )
         claims.append(
             Claim(
                 figure="Fig. 5b",
                 paper_claim=f"dual ascent performs poorly at C_f = {lo / 1e6:g} Mbps",
                 measured=(
-                    f"dual ascent mean gap to {ref} {100 * g_lo:.2f}% at {lo / 1e6:g} Mbps "
-                    f"(vs {100 * g_hi:.2f}% at {hi / 1e6:g} Mbps; heuristic {100 * g_heur:.2f}%), "
-                    f"QoS met in {100 * q_lo:.0f}% of slots vs {100 * q_ref:.0f}% for {ref}"
+                    f"gap to {ref} {100 * g_lo:.2f}% of the mean rate at {lo / 1e6:g} Mbps: "
+                    f"{get(lo, dual, 'mean_sum_rate_mbps'):.1f} vs {rate_ref[lo]:.1f} Mbps "
+                    f"(gap {100 * g_hi:.2f}% at {hi / 1e6:g} Mbps; heuristic {100 * g_heur:.2f}%); "
+                    f"QoS met in {100 * q_lo:.0f}% of slots vs {100 * q_ref[lo]:.0f}% for {ref}"
+                    + over(lo, dual)
                 ),
-                verdict=verdict_of(poor and worse, poor or (worse and degrades)),
+                verdict=verdict_of(
+                    rate_poor and worse, rate_poor or qos_poor or (worse and degrades)
+                ),
                 reason=quick_reason(
                     ctx,
-                    f"poor means a gap or lost QoS share >= {100 * POOR_GAP:g}% and worse than the "
-                    "heuristic; the dual ascent's step size and iteration count are its defaults",
+                    f"reproduced = sum-rate gap >= {100 * POOR_GAP:g}% and worse than the "
+                    f"heuristic; partly = QoS met {100 * POOR_GAP:g} points less often than {ref}"
+                    f", or a smaller rate loss; dual ascent runs with its default steps{note}",
                 ),
             )
         )
     return claims
 
 
-# ----------------------------------------------------------------------------------------
-# Alone
-# ----------------------------------------------------------------------------------------
 def run_allocation_study(
     scenario: Scenario | str | Path, out_dir: str | Path, **kw: Any
 ) -> StudyResult:
@@ -376,19 +379,15 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     from aeronet.config import load_scenario
 
-    policy_for = (lambda _sc, _it: Path(a.policy)) if a.policy else None
     res = run_allocation_study(
         load_scenario(a.scenario, a.set),
         a.out,
         name="fig5",
         quick=a.quick,
-        policy_for=policy_for,
+        policy_for=(lambda _sc, _it: Path(a.policy)) if a.policy else None,
         device=a.device,
-        seed=a.seed,
-        num_seeds=a.num_seeds,
-        trajectory_planner=a.trajectory_planner,
+        **{k: getattr(a, k) for k in ("seed", "num_seeds", "trajectory_planner", "allocators")},
         fronthaul_bps=[f * 1e6 for f in a.fronthaul_mbps],
-        allocators=a.allocators,
     )
     for c in res.claims:
         print(f"[{c.verdict}] {c.figure}: {c.paper_claim} -- {c.measured}")

@@ -204,7 +204,8 @@ def trend_claim(
         figure=figure,
         paper_claim=paper_claim,
         measured=(
-            f"{metric} by {label} ({plotting.fmt_list(sweep.values, 0)}) = {plotting.fmt_list(ys, 3)}; "
+            f"{metric} by {label} ({plotting.fmt_list(sweep.values, 0)}) = "
+            f"{plotting.fmt_list(ys, 3)}; "
             f"Spearman rho = {rho:+.2f}"
         ),
         verdict=verdict_of(bool(ok and sign * rho >= TREND_RHO), bool(ok and sign * rho > 0)),
@@ -285,7 +286,8 @@ def height_loss_claim(sweep: Sweep, ctx: StudyContext) -> Claim:
         paper_claim="too high an altitude loses throughput",
         measured=(
             f"mean throughput after convergence by H = {plotting.fmt_list(means)} Mbps; best at "
-            f"H = {sweep.values[best]:g} m, highest H = {sweep.values[-1]:g} m is {100 * loss:.1f}% below it"
+            f"H = {sweep.values[best]:g} m, highest H = {sweep.values[-1]:g} m is "
+            f"{100 * loss:.1f}% below it"
         ),
         verdict=verdict_of(loss >= LOSS_MIN, loss > 0),
         reason=quick_reason(
@@ -301,7 +303,10 @@ def sweep_note(ctx: StudyContext, params: TimeseriesParams, what: str) -> str:
         if params.planner == "ppo"
         else ""
     )
-    return f"{ctx.scenario.name}: {what}, planner '{params.planner}', mean of {n_seeds} held-out seeds{budget}"
+    return (
+        f"{ctx.scenario.name}: {what}, planner '{params.planner}', "
+        f"mean of {n_seeds} held-out seeds{budget}"
+    )
 
 
 def sweep_summary(sweep: Sweep, short: str) -> dict[str, float]:

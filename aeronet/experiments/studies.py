@@ -186,7 +186,10 @@ def quick_reason(ctx: StudyContext, reason: str) -> str:
     """Append a caveat to a claim's reason when the numbers come from a quick run."""
     if not ctx.quick:
         return reason
-    caveat = f"quick run ({QUICK_HORIZON}-slot episodes, <= {QUICK_SEEDS} seeds, cut grids): not evidence"
+    caveat = (
+        f"quick run ({QUICK_HORIZON}-slot episodes, <= {QUICK_SEEDS} seeds, cut grids): "
+        "not evidence"
+    )
     return f"{reason}; {caveat}" if reason else caveat
 
 
