@@ -149,6 +149,27 @@ def _invert_weak_chain(c: torch.Tensor, sv: _Stage) -> torch.Tensor:
     return torch.where(count == 0, smax * n + (need - suffix[..., 0]) * slope, sigma)
 
 
+def _weak_usage(c: torch.Tensor, sigma: torch.Tensor, sv: _Stage) -> torch.Tensor:
+    """``sum_k (R_min - s_k(sigma)) c_k`` on the weakest-first chain, continued as in
+    :func:`_invert_weak_chain` (uniform target change below 0 and past full slack)."""
+    n = sv.n
+    inside = sigma.clamp(torch.zeros_like(n), sv.smax * n)
+    pos = torch.arange(c.shape[-1], dtype=c.dtype, device=c.device)
+    s_k = chain_slack(inside, sv.smax, n, pos.unsqueeze(0), sv.actf)
+    extra = (sigma - inside) / n.clamp_min(1.0)
+    return ((sv.rate_min - s_k) * c).sum(-1) - extra * c.sum(-1)
+
+
+def _strong_usage(
+    c: torch.Tensor, tau: torch.Tensor, level: float, n_r: torch.Tensor, pos: torch.Tensor
+) -> torch.Tensor:
+    """``level sum_k clamp(tau - k, 0, 1) c_k`` (strongest first), continued linearly past the
+    last reachable user as in :func:`_invert_strong_chain`."""
+    inside = tau.clamp(torch.zeros_like(n_r), n_r)
+    use = level * ((inside.unsqueeze(-1) - pos).clamp(0.0, 1.0) * c).sum(-1)
+    return use + level * c.sum(-1) * (tau - inside) / n_r.clamp_min(1.0)
+
+
 def _invert_strong_chain(c: torch.Tensor, level: float, n_r: torch.Tensor) -> torch.Tensor:
     """Largest ``tau (2, N)`` with the strongest ``tau`` users (fractional last) at ``level``
     fitting ``sum level c_k <= 1``; continued linearly past the last reachable user."""
@@ -289,9 +310,11 @@ def least_slack_stage(
     """Stage 1: least total slack ``sigma (N,)``, per-bit costs and price at the crossing."""
 
     def diff(u: torch.Tensor, accurate: bool) -> tuple[torch.Tensor, torch.Tensor]:
-        c = price_costs(s, u, s.actf, accurate)  # sigma_P - sigma_B increases with u
-        sig = _invert_weak_chain(c, sv)
-        return torch.asinh((sig[1] - sig[0]) / max(sv.smax, TINY)), c
+        # Power used once the slack just fits the bandwidth: > 1 iff sigma_P > sigma_B, and,
+        # unlike sigma_P - sigma_B, smooth where a strong user is the marginal one.
+        c = price_costs(s, u, s.actf, accurate)
+        sig_b = _invert_weak_chain(c[:1], sv)[0]
+        return torch.asinh(_weak_usage(c[1], sig_b, sv) - 1.0), c
 
     u, c = root_search(diff, u0, 1.5, iters)
     return _invert_weak_chain(c, sv).amax(0), c, u
@@ -306,9 +329,9 @@ def least_violating_stage(
     n_r = reach.sum(1)
 
     def tau_diff(u: torch.Tensor, accurate: bool) -> tuple[torch.Tensor, torch.Tensor]:
-        c = price_costs(s, u, reach, accurate)  # tau_B - tau_P increases with u
-        tau = _invert_strong_chain(c, low, n_r)
-        return torch.asinh(tau[0] - tau[1]), c
+        c = price_costs(s, u, reach, accurate)  # power at the bandwidth's tau, minus 1
+        tau_b = _invert_strong_chain(c[:1], low, n_r)[0]
+        return torch.asinh(_strong_usage(c[1], tau_b, low, n_r, s.pos) - 1.0), c
 
     u, c = root_search(tau_diff, u0, 1.5, iters)
     tau = _invert_strong_chain(c, low, n_r).amin(0)
@@ -322,9 +345,10 @@ def least_violating_stage(
         return (1.0 - low * (served * c).sum(-1)) / (unserved * c).sum(-1).clamp_min(TINY)
 
     def lam_diff(u: torch.Tensor, accurate: bool) -> tuple[torch.Tensor, torch.Tensor]:
-        c = price_costs(s, u, reach, accurate)  # lam_B - lam_P increases with u
-        lam = levels(c)
-        return torch.asinh((lam[0] - lam[1]) / max(low, TINY)), c
+        c = price_costs(s, u, reach, accurate)  # power at the bandwidth's level, minus 1
+        lam_b = levels(c[:1])[0]
+        use = low * (served * c[1]).sum(-1) + lam_b * (unserved * c[1]).sum(-1)
+        return torch.asinh(use - 1.0), c
 
     _, c = root_search(lam_diff, u, 1.0, iters)
     lam = torch.minimum(levels(c).amin(0), (sv.cap - m * low) / n_u.clamp_min(1.0)).clamp(0.0, low)

@@ -1,0 +1,201 @@
+"""``exact`` against cvxpy + Clarabel on random instances of P2 (SPEC.md section 4).
+
+The reference solves P2 in convex form in MHz / W / Mbps: variables ``b, p, r, s``,
+``r_k <= b_k log2(1 + a_k p_k / b_k)`` as ``-rel_entr(b, b + a p) / ln 2``, ``sum r <= C_f``,
+``r_k >= R_min - s_k``, ``0 <= s <= R_min/10``, then lexicographically: least ``sum s`` first,
+then the largest ``sum r`` with ``sum s`` held at its minimum. All instances of one fronthaul
+value are solved by ``exact`` in one padded batch (inactive padding users).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from aeronet.allocation.common import check_allocation
+from aeronet.allocation.exact import ExactAllocator
+from aeronet.interfaces import Budget
+
+cp = pytest.importorskip("cvxpy")
+
+LN2 = math.log(2.0)
+B_HZ, P_W, RMIN = 20e6, 2.0, 1e6
+
+
+def channel_gains(rng: np.random.Generator, k: int, nlos: float) -> np.ndarray:
+    """``a_k`` [Hz/W]: 100-224 m links, LoS (2.2, Rician K=10) or NLoS (3.5, Rayleigh)."""
+    d = np.sqrt(rng.uniform(0.0, 200.0, k) ** 2 + 100.0**2)
+    los = rng.random(k) > nlos
+    kf = 10.0
+    h_los = np.sqrt(kf / (kf + 1)) + np.sqrt(0.5 / (kf + 1)) * (
+        rng.normal(size=k) + 1j * rng.normal(size=k)
+    )
+    fading = np.where(los, np.abs(h_los) ** 2, rng.exponential(size=k))
+    return 1e-5 * d ** np.where(los, -2.2, -3.5) * fading / 1e-20
+
+
+def _resources(a_mhz: np.ndarray, cf_mbps: float):
+    """Variables ``b, p, r`` and the rate, fronthaul and budget constraints (MHz, W, Mbps)."""
+    k = a_mhz.size
+    b, p, r = cp.Variable(k, nonneg=True), cp.Variable(k, nonneg=True), cp.Variable(k)
+    cons = [
+        r <= -cp.rel_entr(b, b + cp.multiply(a_mhz, p)) / LN2,
+        cp.sum(r) <= cf_mbps,
+        cp.sum(b) <= B_HZ / 1e6,
+        cp.sum(p) <= P_W,
+    ]
+    return r, cons
+
+
+def _constraints(a_mhz: np.ndarray, cf_mbps: float):
+    r, cons = _resources(a_mhz, cf_mbps)
+    s = cp.Variable(a_mhz.size)
+    return r, s, [*cons, r >= 1.0 - s, s >= 0, s <= 0.1]
+
+
+def reference(a_hz: np.ndarray, cf_bps: float) -> tuple[float, float] | None:
+    """``(least total slack, largest sum rate)`` in Mbps, or None if infeasible."""
+    r, s, cons = _constraints(a_hz / 1e6, cf_bps / 1e6)
+    first = cp.Problem(cp.Minimize(cp.sum(s)), cons)
+    try:
+        first.solve(solver=cp.CLARABEL)
+    except cp.SolverError:
+        return None
+    if first.status not in ("optimal", "optimal_inaccurate"):
+        return None
+    s_min = max(float(first.value), 0.0)
+    second = cp.Problem(cp.Maximize(cp.sum(r)), [*cons, cp.sum(s) <= s_min + 1e-9])
+    second.solve(solver=cp.CLARABEL)
+    return s_min, float(second.value)
+
+
+def solve_batch(gains: list[np.ndarray], cf_bps: float):
+    """``exact`` on one padded batch (padding spread among the users); users in input order."""
+    k = max(g.size for g in gains)
+    a = torch.zeros(len(gains), k, dtype=torch.float64)
+    act = torch.zeros(len(gains), k, dtype=torch.bool)
+    for i, g in enumerate(gains):
+        a[i, : g.size] = torch.from_numpy(g)
+        act[i, : g.size] = True
+    perm = torch.randperm(k, generator=torch.Generator().manual_seed(1))
+    a, act = a[:, perm], act[:, perm]  # padding spread among the users
+    budget = Budget(B_HZ, P_W, RMIN, cf_bps)
+    out = ExactAllocator().allocate(a, act, budget)
+    assert check_allocation(out, a, act, budget, tol=1e-9) == {}
+    inv = torch.argsort(perm)
+    for name in ("bandwidth_hz", "power_w", "slack_bps", "rate_bps"):
+        setattr(out, name, getattr(out, name)[:, inv])
+    return out
+
+
+def compare(gains: list[np.ndarray], cf_bps: float) -> dict[str, int]:
+    out = solve_batch(gains, cf_bps)
+    counts = {"feasible": 0, "infeasible": 0, "slack": 0, "cap": 0}
+    for i, g in enumerate(gains):
+        ref = reference(g, cf_bps)
+        feasible = bool(out.feasible[i])
+        if ref is None:
+            assert not feasible, f"row {i}: cvxpy says infeasible, exact feasible"
+            counts["infeasible"] += 1
+            continue
+        assert feasible, f"row {i}: cvxpy feasible (slack {ref[0]}), exact infeasible"
+        s_min, r_max = ref
+        slack = float(out.slack_bps[i].sum()) / 1e6
+        total = float(out.rate_bps[i].sum()) / 1e6
+        assert slack == pytest.approx(s_min, abs=1e-4 * max(1.0, s_min)), f"row {i} slack"
+        assert total == pytest.approx(r_max, rel=1e-4), f"row {i} sum rate"
+        counts["feasible"] += 1
+        counts["slack"] += s_min > 1e-6
+        counts["cap"] += abs(r_max - cf_bps / 1e6) < 1e-6 * cf_bps / 1e6
+    return counts
+
+
+@pytest.mark.parametrize("cf_bps", [500e6, 200e6, 30e6, 6e6])
+def test_exact_matches_clarabel_on_random_slots(cf_bps: float) -> None:
+    rng = np.random.default_rng(int(cf_bps) % 9973)
+    gains = []
+    for _ in range(45):
+        k = int(rng.integers(1, 8))
+        g = channel_gains(rng, k, nlos=float(rng.uniform(0.1, 0.9)))
+        if rng.random() < 0.3:  # harder slots: everything a few dB weaker
+            g = g * 10 ** rng.uniform(-2.0, 0.0)
+        gains.append(g)
+    counts = compare(gains, cf_bps)
+    assert counts["feasible"] >= 20 and counts["infeasible"] >= 1
+    if cf_bps <= 30e6:
+        assert counts["cap"] >= 10  # the fronthaul binds
+
+
+def test_exact_least_slack_matches_clarabel() -> None:
+    """Slots that need some but not full slack (a narrow band): scale gains into it."""
+    rng = np.random.default_rng(7)
+    n = 24
+    sizes = rng.integers(2, 8, n)
+    base = torch.zeros(n, 7, dtype=torch.float64)
+    act = torch.arange(7).unsqueeze(0) < torch.from_numpy(sizes).unsqueeze(1)
+    for i, k in enumerate(sizes):
+        base[i, :k] = torch.from_numpy(channel_gains(rng, int(k), nlos=0.7))
+    goal = torch.from_numpy(rng.uniform(0.1, 0.9, n))  # wanted share of the full slack
+    lo, hi = (
+        torch.full((n, 1), -8.0, dtype=torch.float64),
+        torch.full((n, 1), 8.0, dtype=torch.float64),
+    )
+    for _ in range(24):  # bisect every row's gain scale at once
+        mid = 0.5 * (lo + hi)
+        out = ExactAllocator().allocate(base * 10**mid, act, Budget(B_HZ, P_W, RMIN, 500e6))
+        share = out.slack_bps.sum(1) / (torch.from_numpy(sizes) * RMIN / 10)
+        share = torch.where(out.feasible, share, torch.full_like(share, 2.0)).unsqueeze(1)
+        lo, hi = (
+            torch.where(share > goal.unsqueeze(1), mid, lo),
+            torch.where(share > goal.unsqueeze(1), hi, mid),
+        )
+    gains = [(base[i, :k] * 10 ** hi[i]).numpy() for i, k in enumerate(sizes)]
+    counts = compare(gains, 500e6)
+    assert counts["slack"] >= 20
+
+
+def test_exact_fronthaul_slack() -> None:
+    """``C_f`` between ``0.9 K R_min`` and ``K R_min``: slack comes from the fronthaul."""
+    rng = np.random.default_rng(3)
+    gains = [channel_gains(rng, 6, nlos=0.0) for _ in range(10)]
+    counts = compare(gains, 5.7e6)
+    assert counts["slack"] == counts["feasible"] >= 8
+
+
+def _max_min(a_hz: np.ndarray, served: int) -> float | None:
+    """cvxpy: the strongest ``served`` users at >= 0.9 R_min, the largest common floor ``t``
+    of the others (None if even the served ones do not fit)."""
+    r, cons = _resources(a_hz / 1e6, 500.0)
+    t = cp.Variable()
+    if served < a_hz.size:
+        cons += [r[served:] >= t, t >= 0]
+    if served:
+        cons += [r[:served] >= 0.9]
+    prob = cp.Problem(cp.Maximize(t if served < a_hz.size else cp.Constant(0.0)), cons)
+    prob.solve(solver=cp.CLARABEL)
+    if prob.status not in ("optimal", "optimal_inaccurate"):
+        return None
+    return float(t.value) if served < a_hz.size else 0.0
+
+
+def test_least_violating_is_max_min_over_the_unserved() -> None:
+    """Infeasible slots: the strongest ``m`` users at 0.9 R_min (``m`` as large as fits), the
+    others at one common rate that cvxpy cannot raise."""
+    rng = np.random.default_rng(11)
+    gains = []
+    while len(gains) < 8:
+        g = np.sort(channel_gains(rng, 5, nlos=0.9) * 10 ** rng.uniform(-2.5, -0.5))[::-1].copy()
+        if reference(g, 500e6) is None:
+            gains.append(g)
+    out = solve_batch(gains, 500e6)
+    for i, g in enumerate(gains):
+        assert not bool(out.feasible[i])
+        r = out.rate_bps[i].numpy() / 1e6
+        m = int((r >= 0.9 * (1 - 1e-9)).sum())
+        assert (r[:m] >= 0.9 * (1 - 1e-9)).all(), "the served users are the strongest"
+        assert _max_min(g, m + 1) is None, "one more user could have been served"
+        if m < g.size:
+            assert r[m:].min() == pytest.approx(_max_min(g, m), rel=1e-4, abs=1e-9)
