@@ -31,6 +31,9 @@ from aeronet.experiments.studies import (
     verdict_of,
 )
 
+#: Relative reduction of the distance to the nearest group RP that counts as "tracking".
+TRACK_GAIN = 0.10
+
 
 class TrajectoryStudy:
     """Type ``trajectories``."""
@@ -51,23 +54,21 @@ class TrajectoryStudy:
         check_planners([params.planner, params.baseline])
 
     def run(self, ctx: StudyContext, params: Params, name: str = "fig3") -> StudyResult:
+        import torch
+
         from aeronet.core.simulator import build_city, resolve_device
         from aeronet.experiments.evaluate import rollout
 
-        variant = ctx.eval_scenario(ctx.scenario)
-        first = ctx.scenario.evaluation.seed_start if params.seed is None else params.seed
-        seeds = ctx.seeds(params.num_seeds, start=first)
+        variant, p = ctx.eval_scenario(ctx.scenario), params
+        seeds = ctx.seeds(p.num_seeds, start=p.seed)
         runs = {}
-        for planner in ctx.progress(
-            [params.planner, params.baseline], desc=f"{name} planners", total=2
-        ):
-            spec, pparams = ctx.planner(planner, ctx.scenario, params.train_iterations)
-            runs[planner] = rollout(
-                variant, spec, seeds, ctx.num_envs(len(seeds)), pparams, device=ctx.device
-            )
+        for planner in ctx.progress([p.planner, p.baseline], desc=f"{name} planners", total=2):
+            spec, pp = ctx.planner(planner, ctx.scenario, p.train_iterations)
+            runs[planner] = rollout(variant, spec, seeds, ctx.num_envs(len(seeds)), pp, ctx.device)
         ro = runs[params.planner]
         device = resolve_device(ctx.device or variant.device)
-        buildings = build_city(variant, device, _dtype(variant)).buildings
+        # the host-side building list only (the city is seeded: the rollouts' exact city)
+        buildings = build_city(variant, device, getattr(torch, variant.dtype)).buildings
         trace = {k: ro.arrays[k][0] for k in ("uav_xy", "user_xy", "group", "rp_xy")}
         area = tuple(variant.world.area_m)
         dt = variant.world.dt_s
@@ -110,17 +111,13 @@ class TrajectoryStudy:
             plotting.write_csv(ctx.tables / f"{name}_tracking.csv", rows_d),
         ]
         summary = {
-            f"{p}_{k}_m": float(np.mean(d[k])) for p, d in dist.items() for k in ("centroid", "rp")
+            f"{p}_to_{k}_m": float(np.mean(d[k]))
+            for p, d in dist.items()
+            for k in ("centroid", "rp")
         }
         summary.update(joins=float(joined.sum()), leaves=float(left.sum()))
         claim = tracking_claim(dist, params.planner, params.baseline, ctx)
         return StudyResult(name, figs, csvs, [claim], summary)
-
-
-def _dtype(scenario: Scenario) -> Any:
-    import torch
-
-    return torch.float64 if scenario.dtype == "float64" else torch.float32
 
 
 # ----------------------------------------------------------------------------------------
@@ -144,7 +141,8 @@ def membership_events(group: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def tracking_distances(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Per seed ``(S,)``, the mean over slots of the horizontal distance [m] from the users'
     centroid to the nearest UAV (``centroid``) and from each UAV to its nearest group RP,
-    averaged over UAVs (``rp``; NaN without groups). Arrays ``(S, N, ...)`` as in a Rollout."""
+    averaged over UAVs (``rp``; NaN without groups); ``drift``: the farthest the centroid gets
+    from its first position. Arrays ``(S, N, ...)`` as in a Rollout."""
     uav = np.asarray(arrays["uav_xy"], float)  # (S,N,U,2)
     users = np.asarray(arrays["user_xy"], float)  # (S,N,K,2)
     rp = np.asarray(arrays["rp_xy"], float)  # (S,N,G,2)
@@ -155,30 +153,36 @@ def tracking_distances(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     else:
         d = np.linalg.norm(uav[:, :, :, None] - rp[:, :, None], axis=-1)  # (S,N,U,G)
         to_rp = d.min(-1).mean(-1)  # each UAV's nearest RP, averaged over UAVs
-    return {"centroid": to_c.mean(1), "rp": to_rp.mean(1)}
+    drift = np.linalg.norm(centroid - centroid[:, :1], axis=-1).max(1)
+    return {"centroid": to_c.mean(1), "rp": to_rp.mean(1), "drift": drift}
 
 
 def tracking_claim(
     dist: dict[str, dict[str, np.ndarray]], planner: str, baseline: str, ctx: StudyContext
 ) -> Claim:
+    """Verdict on the distance to the nearest group RP (the clusters), the paper's words;
+    reproduced if the planner is >= TRACK_GAIN closer than the static baseline."""
     p, b = dist[planner], dist[baseline]
     pc, bc = float(np.mean(p["centroid"])), float(np.mean(b["centroid"]))
     pr, br = float(np.nanmean(p["rp"])), float(np.nanmean(b["rp"]))
-    wins = int(np.sum(p["centroid"] < b["centroid"]))
-    closer_c, closer_r = pc < bc, pr < br
+    gain = 1.0 - pr / br if br > 0 else float("nan")
+    wins = int(np.sum(p["rp"] < b["rp"]))
+    drift = float(np.mean(p["drift"]))
     return Claim(
         figure="Fig. 3",
         paper_claim="the UAV tracks the user clusters",
         measured=(
-            f"mean distance UAV-users' centroid {pc:.1f} m ({planner}) vs {bc:.1f} m ({baseline}), "
-            f"to the nearest group RP {pr:.1f} m vs {br:.1f} m; {planner} closer to the centroid "
-            f"in {wins}/{len(p['centroid'])} seeds"
+            f"mean distance to the nearest group RP {pr:.1f} m ({planner}) vs {br:.1f} m "
+            f"({baseline}), {100 * gain:+.0f}% closer, closer in {wins}/{len(p['rp'])} seeds; to "
+            f"the users' centroid {pc:.1f} m vs {bc:.1f} m (the centroid drifts only {drift:.0f} m "
+            "per episode)"
         ),
-        verdict=verdict_of(closer_c and closer_r, closer_c or closer_r),
+        verdict=verdict_of(bool(gain >= TRACK_GAIN), bool(gain > 0 or pc < bc)),
         reason=quick_reason(
             ctx,
-            f"tracking = staying closer to the users than the static {baseline} start point; the "
-            "reward favours rate and fairness, not proximity, so the RP distance can differ",
+            f"tracking = >= {100 * TRACK_GAIN:g}% closer to the group RPs than the static "
+            f"{baseline} start (the k-means point, which stays near the slowly drifting users' "
+            "centroid); the reward favours rate and fairness over all users, not proximity",
         ),
     )
 

@@ -64,10 +64,15 @@ class TimeseriesParams(StudyParams):
 # ----------------------------------------------------------------------------------------
 # The shared sweep
 # ----------------------------------------------------------------------------------------
+def settled(series: np.ndarray, settle_fraction: float) -> np.ndarray:
+    """The slots of ``(S, N)`` after convergence (the last ``1 - settle_fraction``, >= 1 slot)."""
+    n = series.shape[1]
+    return series[:, min(int(np.floor(settle_fraction * n)), n - 1) :]
+
+
 def series_stats(series: np.ndarray, settle_fraction: float) -> dict[str, float]:
     """Statistics of ``(S, N)`` per-seed throughput [Mbps] over the settled window."""
-    n = series.shape[1]
-    w = series[:, min(int(np.floor(settle_fraction * n)), n - 1) :]
+    w = settled(series, settle_fraction)
     curve = np.nanmean(w, 0)
     per_mean = np.nanmean(w, 1)
     per_std = np.nanstd(w, 1)
@@ -113,6 +118,9 @@ def run_sweep(
         total = np.where(ro.arrays["alive"].astype(bool), total, np.nan)
         series.append(total)
         stats.append(series_stats(total, params.settle_fraction))
+        infeasible = np.where(ro.arrays["alive"], ~ro.arrays["feasible"].astype(bool), np.nan)
+        late = settled(infeasible, params.settle_fraction)
+        stats[-1]["infeasible_share"] = float(np.nanmean(late))
         ctx.log(
             f"{name}: {key}={v:g}: mean {stats[-1]['mean_mbps']:.1f} Mbps, "
             f"std {stats[-1]['std_within_mbps']:.2f} Mbps, CV {stats[-1]['cv_within']:.3f}"
@@ -195,25 +203,35 @@ def trend_claim(
     sign: int,
     label: str,
     ctx: StudyContext,
+    also: str | None = None,
 ) -> Claim:
-    """A monotone-trend claim: ``sign * rho(value, metric) >= TREND_RHO`` -> reproduced."""
-    ys = [st[metric] for st in sweep.stats]
-    rho = plotting.spearman(sweep.values, ys)
+    """A monotone-trend claim: ``sign * rho(value, metric) >= TREND_RHO`` -> reproduced.
+    ``also``: a second fluctuation metric reported beside it (not in the verdict)."""
+
+    def trend(m: str) -> tuple[list[float], float]:
+        ys = [st[m] for st in sweep.stats]
+        return ys, plotting.spearman(sweep.values, ys)
+
+    ys, rho = trend(metric)
     ok = np.isfinite(rho)
+    measured = (
+        f"{metric} by {label} ({plotting.fmt_list(sweep.values, 0)}) = "
+        f"{plotting.fmt_list(ys, 3)}, Spearman rho = {rho:+.2f}"
+    )
+    if also:
+        ys2, rho2 = trend(also)
+        measured += f"; {also} = {plotting.fmt_list(ys2, 3)}, rho = {rho2:+.2f}"
     return Claim(
         figure=figure,
         paper_claim=paper_claim,
-        measured=(
-            f"{metric} by {label} ({plotting.fmt_list(sweep.values, 0)}) = "
-            f"{plotting.fmt_list(ys, 3)}; "
-            f"Spearman rho = {rho:+.2f}"
-        ),
+        measured=measured,
         verdict=verdict_of(bool(ok and sign * rho >= TREND_RHO), bool(ok and sign * rho > 0)),
         reason=quick_reason(
             ctx,
             (
-                f"trend = |rho| >= {TREND_RHO:g} with the right sign (partly: right sign only); "
-                f"window = last {100 * (1 - sweep.settle_fraction):.0f}% of the episode"
+                f"trend = |rho| >= {TREND_RHO:g} with the right sign (partly: right sign only) "
+                f"on {metric}; window = last {100 * (1 - sweep.settle_fraction):.0f}% of the "
+                "episode (QoS-infeasible slot shares per value: the summary CSV)"
             )
             + ("" if len(sweep.values) >= 3 else "; fewer than 3 values"),
         ),
@@ -271,6 +289,7 @@ class AltitudeTimeseriesStudy:
                 -1,
                 "H [m]",
                 ctx,
+                also="cv_within",
             ),
             height_loss_claim(sweep, ctx),
         ]

@@ -78,6 +78,7 @@ class UsersTimeseriesStudy:
                 +1,
                 "K",
                 ctx,
+                also="std_within_mbps",
             ),
         ]
         return StudyResult(name, figs, csvs, claims, sweep_summary(sweep, "K"))
