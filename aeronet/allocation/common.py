@@ -315,7 +315,7 @@ def waterfill_paper(
 
     ``mu`` is the largest level with ``sum dp <= p_rem`` *and* ``sum_k R_k(b, p0 + dp) <= cap``:
     first the power-only level by sorting, then, on rows where that breaks the fronthaul cap, a
-    bracketed Newton search on ``mu`` that always keeps a feasible lower end (returned). So under
+    bracketed Newton search on ``ln mu`` that always keeps a feasible lower end (returned). So under
     a binding fronthaul the heuristic leaves power unspent instead of trimming rates.
     Normalised units; returns ``dp (N, K)`` (zero off ``mask``).
     """
@@ -332,22 +332,27 @@ def waterfill_paper(
         return dp
     idx = over.nonzero().squeeze(1)
     bs, as_, ps, cs, mf = (t.index_select(0, idx) for t in (b, a, p0, c, maskf))
-    hi = mu.index_select(0, idx)
-    lo = torch.zeros_like(hi)
     base_ok = rate(bs, ps, as_).sum(1) <= cap  # if even p0 breaks the cap, add nothing
-    m = hi.clone()
+    # Search x = ln mu: the sum rate is close to linear in ln mu at high SNR. Below the
+    # smallest b/a no power is added (feasible end), at the power-only level it is too much.
+    lo = torch.log(torch.where(mf > 0, cs, torch.full_like(cs, 1e300)).amin(1).clamp_min(TINY))
+    hi = torch.log(mu.index_select(0, idx).clamp_min(TINY))
+    x = hi.clone()
+    target = cap * (1.0 - 1e-11)
     for _ in range(newton_iters):
+        m = torch.exp(x)
         pk = ps + dp_of(m, cs, mf)
-        f = rate(bs, pk, as_).sum(1) - cap
+        total = rate(bs, pk, as_).sum(1)
+        f = total - target  # aim a hair below C_f so that the root itself is feasible
         on = ((m.unsqueeze(1) > cs) & (mf > 0)).to(b.dtype)
-        df = (on * bs * as_ / (LN2 * (bs + as_ * pk).clamp_min(TINY))).sum(1)
-        feas = f <= 0
-        lo = torch.where(feas, m, lo)
-        hi = torch.where(feas, hi, m)
-        newton = m - f / df.clamp_min(TINY)
-        inside = (newton > lo) & (newton < hi)
-        m = torch.where(inside, newton, 0.5 * (lo + hi))
-    lo = torch.where(base_ok, lo, torch.zeros_like(lo))
+        df = m * (on * bs * as_ / (LN2 * (bs + as_ * pk).clamp_min(TINY))).sum(1)
+        feas = total <= cap
+        lo = torch.where(feas, x, lo)
+        hi = torch.where(feas, hi, x)
+        newton = x - f / df.clamp_min(TINY)
+        inside = (newton >= lo) & (newton <= hi)
+        x = torch.where(inside, newton, 0.5 * (lo + hi))
+    lo = torch.where(base_ok, torch.exp(lo), torch.zeros_like(lo))
     return dp.index_copy(0, idx, dp_of(lo, cs, mf))
 
 

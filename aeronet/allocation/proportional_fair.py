@@ -43,13 +43,14 @@ def _market_rates(
     ct: torch.Tensor, wealth: torch.Tensor, t: float, actf: torch.Tensor, omega: torch.Tensor
 ) -> torch.Tensor:
     """``r_k = max(t, M / (c_k + omega))`` with ``sum_k c_k r_k = wealth`` (closed form in ``M``)."""
-    q = ct / (ct + omega.unsqueeze(1)) * actf
+    denom = (ct + omega.unsqueeze(1)).clamp_min(TINY)  # inactive users have ct = 0
+    q = ct / denom * actf
     tau = t * ct * actf
     cum_q = q.cumsum(1)
     rest = tau.sum(1, keepdim=True) - tau.cumsum(1)  # QoS spend of users after the first j
     m = ((wealth.unsqueeze(1) - rest) / cum_q.clamp_min(TINY)).masked_fill(cum_q <= 0, float("inf"))
     m = m.amin(1, keepdim=True)
-    return torch.maximum(torch.full_like(ct, t), m / (ct + omega.unsqueeze(1))) * actf
+    return torch.maximum(torch.full_like(ct, t), m / denom).clamp(max=1e250) * actf
 
 
 def _pf_rates(
