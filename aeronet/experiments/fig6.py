@@ -59,6 +59,9 @@ class TimeseriesParams(StudyParams):
     planner: str = "ppo"
     train_iterations: int = Field(40, ge=1, description="PPO budget per swept value [iterations]")
     settle_fraction: float = Field(0.5, ge=0, lt=1, description="share of the episode ignored")
+    smooth_slots: int = Field(
+        10, ge=1, le=1000, description="moving-average window of the plotted curves (figure only)"
+    )
 
 
 # ----------------------------------------------------------------------------------------
@@ -154,21 +157,23 @@ def plot_timeseries(
     name: str,
     title: str,
     note: str | None = None,
+    smooth_slots: int = 1,
 ) -> list[Path]:
-    """(a) Mean throughput vs time, one line per swept value (settled window shaded);
-    (b) the fluctuation ``metric`` and the settled mean throughput vs the swept value."""
+    """(a) Mean throughput vs time, one line per swept value (settled window shaded): bold a
+    ``smooth_slots`` moving average, faint the raw per-slot mean (5 raw lines are unreadable);
+    (b) the fluctuation ``metric`` and the settled mean throughput vs the swept value.
+    The statistics are always computed on the raw per-slot values."""
     plt = plotting.pyplot()
     fig, (a, b) = plt.subplots(1, 2, figsize=(10.5, 3.9), gridspec_kw={"width_ratios": [1.6, 1]})
     n = sweep.series[0].shape[1]
     t = sweep.dt_s * np.arange(1, n + 1)
+    w = max(1, min(smooth_slots, n))
     for i, (v, s) in enumerate(zip(sweep.values, sweep.series)):
-        a.plot(
-            t,
-            np.nanmean(s, 0),
-            color=plotting.sweep_colour(i),
-            lw=1.3,
-            label=f"{label} = {v:g}{unit}",
-        )
+        c, y = plotting.sweep_colour(i), np.nanmean(s, 0)
+        if w > 1:
+            a.plot(t, y, color=c, lw=0.6, alpha=0.3)
+            y = np.convolve(np.nan_to_num(y), np.ones(w) / w, mode="valid")
+        a.plot(t[w - 1 :], y, color=c, lw=1.6, label=f"{label} = {v:g}{unit}")
     a.axvspan(
         t[min(int(np.floor(sweep.settle_fraction * n)), n - 1)],
         t[-1],
@@ -177,7 +182,7 @@ def plot_timeseries(
         label="after convergence",
     )
     a.set_xlabel("time [s]")
-    a.set_ylabel("average throughput [Mbps]")
+    a.set_ylabel("average throughput [Mbps]" + (f" ({w}-slot moving mean)" if w > 1 else ""))
     a.set_title(f"(a) {title}")
     a.legend(fontsize=7)
     x = np.asarray(sweep.values, float)
@@ -279,6 +284,7 @@ class AltitudeTimeseriesStudy:
             name,
             f"throughput vs time for different altitudes (K = {params.num_users})",
             note,
+            smooth_slots=params.smooth_slots,
         )
         claims = [
             trend_claim(

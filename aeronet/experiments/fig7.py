@@ -68,6 +68,7 @@ class UsersTimeseriesStudy:
             name,
             f"throughput vs time for different numbers of users (H = {params.altitude_m:g} m)",
             note,
+            smooth_slots=params.smooth_slots,
         )
         claims = [
             trend_claim(
