@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from pydantic import ValidationError
 from shapely.geometry import box
 
 from aeronet.config import Scenario, StudySpec, with_overrides
@@ -70,9 +69,11 @@ def test_unknown_type_lists_known_types() -> None:
         ("users_timeseries", {"num_users": "many"}),
     ],
 )
-def test_bad_params_raise_validation_error(type_: str, params: dict) -> None:
-    with pytest.raises(ValidationError):
+def test_bad_params_raise_a_clear_error(type_: str, params: dict) -> None:
+    with pytest.raises(ValueError, match=f"study type '{type_}': params") as exc:
         validate_study(StudySpec(type=type_, params=params), Scenario())
+    if "sed" in params:  # an unknown key lists the known ones
+        assert "unknown key 'sed'" in str(exc.value) and "num_seeds" in str(exc.value)
 
 
 @pytest.mark.parametrize(

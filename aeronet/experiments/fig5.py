@@ -170,6 +170,7 @@ def compare_allocators(
             "sum_rate_bps": total,
             "qos_ok": met.all((2, 3)),
             "over_cap": total > budget.fronthaul_bps * (1 + 1e-3) * u,  # C_f is per cell
+            "at_cap": total >= budget.fronthaul_bps * (1 - 1e-3) * u,  # the cap binds
             "feasible": res.feasible.reshape(s, n, u).cpu().numpy().all(-1),
             "ms_per_cell": np.asarray(ms),
         }
@@ -199,9 +200,9 @@ def summarize_comparison(
             out[f"{key}_gap_to_{reference}"] = float(1.0 - r["sum_rate_bps"].mean() / ref.mean())
             out[f"{key}_mean_slot_gap_to_{reference}"] = float(gap.mean())
             out[f"{key}_max_gap_to_{reference}"] = float(gap.max())
-            out[f"{key}_qos_met_share"] = float(r["qos_ok"].mean())
             out[f"{key}_infeasible_share"] = float(1.0 - r["feasible"].mean())
-            out[f"{key}_over_fronthaul_share"] = float(np.mean(r.get("over_cap", False)))
+            for flag, what in (("qos_ok", "qos_met"), ("over_cap", "over_cf"), ("at_cap", "at_cf")):
+                out[f"{key}_{what}_share"] = float(np.mean(r.get(flag, False)))
             out[f"{key}_ms_per_cell"] = float(r["ms_per_cell"])
     return out
 
@@ -292,7 +293,7 @@ def make_claims(
         return summary.get(f"cf{cf / 1e6:g}_{alloc}_{what}", float("nan"))
 
     def over(cf: float, alloc: str) -> str:
-        share = get(cf, alloc, "over_fronthaul_share")
+        share = get(cf, alloc, "over_cf_share")
         return f"; sum rate above C_f in {100 * share:.0f}% of slots" if share > 0 else ""
 
     claims = []
@@ -325,11 +326,7 @@ def make_claims(
         rate_poor, qos_poor = g_lo >= POOR_GAP, (q_ref[lo] - q_lo) >= POOR_GAP
         worse = bool(np.isnan(g_heur) or g_lo > g_heur + 0.01)
         degrades = g_lo > g_hi + 0.01
-        note = (
-            "; a negative gap is a sum rate above the optimum bought by missing QoS targets"
-            if g_lo < 0
-            else ""
-        )
+        note = "; a negative gap is a rate above the optimum, bought by missed QoS" * (g_lo < 0)
         claims.append(
             Claim(
                 figure="Fig. 5b",
@@ -339,6 +336,7 @@ def make_claims(
                     f"{get(lo, dual, 'mean_sum_rate_mbps'):.1f} vs {rate_ref[lo]:.1f} Mbps "
                     f"(gap {100 * g_hi:.2f}% at {hi / 1e6:g} Mbps; heuristic {100 * g_heur:.2f}%); "
                     f"QoS met in {100 * q_lo:.0f}% of slots vs {100 * q_ref[lo]:.0f}% for {ref}"
+                    f"; C_f binds for {ref} in {100 * get(lo, ref, 'at_cf_share'):.0f}% of slots"
                     + over(lo, dual)
                 ),
                 verdict=verdict_of(

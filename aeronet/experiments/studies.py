@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, ValidationError
 
 from aeronet.config import PluginSpec, Scenario, StudySpec, with_overrides
 
@@ -252,10 +252,18 @@ def study_class(type_name: str) -> type:
 
 
 def validate_study(spec: StudySpec, scenario: Scenario | None = None) -> BaseModel:
-    """The validated ``Params`` of ``spec``; unknown type -> ValueError (known types listed),
-    bad params -> pydantic ValidationError, a params/scenario mismatch -> ValueError."""
+    """The validated ``Params`` of ``spec``. ValueError for an unknown type (the known types
+    listed), bad params (one clause per problem, unknown keys with the known ones) and a
+    params/scenario mismatch (e.g. an unknown planner)."""
     cls = study_class(spec.type)
-    params = cls.Params.model_validate(spec.params)
+    try:
+        params = cls.Params.model_validate(spec.params)
+    except ValidationError as exc:
+        # one line per problem, unknown keys with the known ones (config's own formatter)
+        from aeronet.config import _format_errors
+
+        lines = _format_errors(exc, cls.Params, prefix="params")
+        raise ValueError(f"study type {spec.type!r}: " + "; ".join(lines)) from None
     check = getattr(cls, "check", None)
     if check is not None and scenario is not None:
         check(params, scenario)
