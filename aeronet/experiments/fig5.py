@@ -255,7 +255,7 @@ def plot_allocation(
     crosses mark slots where the allocator could not meet every user's QoS."""
     plt = plotting.pyplot()
     caps = list(res)
-    fig, axes = plt.subplots(1, len(caps), figsize=(5.2 * len(caps), 3.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(caps), figsize=(5.2 * len(caps), 4.4), squeeze=False)
     for j, (ax, cf) in enumerate(zip(axes[0], caps)):
         per = res[cf]
         ref = per[reference]["sum_rate_bps"]
@@ -276,7 +276,7 @@ def plot_allocation(
         ax.set_xlabel("time [s]")
         if j == 0:
             ax.set_ylabel("system sum rate [Mbps]")
-        ax.legend(loc="best")
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, fontsize=7)
     fig.suptitle("Sum rate of the bandwidth-power allocators (x: QoS of some user not met)")
     fig.tight_layout()
     return plotting.savefig(fig, out_dir, name, note=note)
