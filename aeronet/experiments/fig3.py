@@ -394,4 +394,4 @@ def run_trajectory_study(
     scenario: Scenario | str | Path, out_dir: str | Path, **kw: Any
 ) -> StudyResult:
     """Run Fig. 3 alone (keyword arguments: the Params plus ``quick``, ``policy_for``, ...)."""
-    return run_standalone("trajectories", scenario, out_dir, **kw)
+    return run_standalone("trajectories", scenario, out_dir, **{"name": "fig3", **kw})

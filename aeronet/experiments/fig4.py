@@ -274,4 +274,4 @@ def plot_grid(
 
 def run_grid_study(scenario: Scenario | str | Path, out_dir: str | Path, **kw: Any) -> StudyResult:
     """Run Fig. 4 alone (keyword arguments: the Params plus ``quick``, ``policy_for``, ...)."""
-    return run_standalone("altitude_speed_grid", scenario, out_dir, **kw)
+    return run_standalone("altitude_speed_grid", scenario, out_dir, **{"name": "fig4", **kw})

@@ -358,7 +358,7 @@ def run_allocation_study(
 ) -> StudyResult:
     """Run Fig. 5 alone: keyword arguments are the study's Params plus ``quick``,
     ``policy_for``, ``device``, ``name`` (see :func:`run_standalone`)."""
-    return run_standalone("allocation_comparison", scenario, out_dir, **kw)
+    return run_standalone("allocation_comparison", scenario, out_dir, **{"name": "fig5", **kw})
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -345,4 +345,4 @@ def run_altitude_timeseries_study(
     scenario: Scenario | str | Path, out_dir: str | Path, **kw: Any
 ) -> StudyResult:
     """Run Fig. 6 alone (keyword arguments: the Params plus ``quick``, ``policy_for``, ...)."""
-    return run_standalone("altitude_timeseries", scenario, out_dir, **kw)
+    return run_standalone("altitude_timeseries", scenario, out_dir, **{"name": "fig6", **kw})

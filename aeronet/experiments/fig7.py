@@ -89,4 +89,4 @@ def run_users_timeseries_study(
     scenario: Scenario | str | Path, out_dir: str | Path, **kw: Any
 ) -> StudyResult:
     """Run Fig. 7 alone (keyword arguments: the Params plus ``quick``, ``policy_for``, ...)."""
-    return run_standalone("users_timeseries", scenario, out_dir, **kw)
+    return run_standalone("users_timeseries", scenario, out_dir, **{"name": "fig7", **kw})
