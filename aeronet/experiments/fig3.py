@@ -284,7 +284,7 @@ def plot_trajectories(
         linewidths=1.2,
     )
     for u in range(uav.shape[1]):
-        ax.plot(uav[:, u, 0], uav[:, u, 1], color="red", lw=2.0, zorder=6)
+        ax.plot(uav[:, u, 0], uav[:, u, 1], color="red", lw=1.2, alpha=0.85, zorder=6)
         ax.plot(*uav[0, u], marker="o", ms=8, mfc="white", mec="red", mew=2, zorder=7)
         ax.plot(*uav[-1, u], marker="^", ms=10, color="red", mec="k", zorder=7)
     handles = [
