@@ -161,3 +161,36 @@ def test_params_are_validated() -> None:
         DualAscent.Params(recovery="best")
     with pytest.raises(ValueError):
         ExactAllocator.Params(unknown=1)
+
+
+def test_math_helpers() -> None:
+    from aeronet.allocation.common import cap_rates, costs_log, h, hinv, hinv_log, water_level
+    from aeronet.allocation.dual_ascent import lambertw0
+
+    y = torch.logspace(-30, 200, 2001, dtype=torch.float64)
+    g = hinv(y)
+    torch.testing.assert_close(h(g), y, rtol=1e-9, atol=0.0)
+    g2, lg = hinv_log(torch.log(y))
+    torch.testing.assert_close(g2, g, rtol=1e-10, atol=0.0)
+    torch.testing.assert_close(lg, torch.log1p(g), rtol=1e-12, atol=0.0)
+    bw, pw = costs_log(torch.log(y), torch.ones_like(y), accurate=False)
+    torch.testing.assert_close(bw, math.log(2) / torch.log1p(g), rtol=1e-5, atol=0.0)
+    torch.testing.assert_close(pw, bw * g, rtol=2e-5, atol=0.0)
+    x = torch.cat(
+        [
+            -torch.logspace(-12, math.log10(1 / math.e), 500, dtype=torch.float64),
+            torch.logspace(-12, 12, 500, dtype=torch.float64),
+        ]
+    )
+    w = lambertw0(x)
+    torch.testing.assert_close(w * torch.exp(w), x, rtol=1e-9, atol=1e-15)
+    r = torch.tensor([[10.0, 1.0, 1.0], [3.0, 3.0, 1.0], [1.0, 1.0, 1.0]], dtype=torch.float64)
+    torch.testing.assert_close(
+        cap_rates(r, 5.0),
+        torch.tensor([[3.0, 1.0, 1.0], [2.0, 2.0, 1.0], [1.0, 1.0, 1.0]], dtype=torch.float64),
+    )
+    c = torch.tensor([[0.0, 1.0, 3.0]], dtype=torch.float64)
+    mu = water_level(
+        c, torch.tensor([2.0], dtype=torch.float64), torch.ones_like(c, dtype=torch.bool)
+    )
+    torch.testing.assert_close(mu, torch.tensor([1.5], dtype=torch.float64))  # 1.5 + 0.5 = 2

@@ -160,15 +160,6 @@ def hinv(y: torch.Tensor, steps: int = 2) -> torch.Tensor:
     return g
 
 
-def per_bit_costs(gamma: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Bandwidth and power per unit rate at SNR ``gamma``: ``1/log2(1+g)`` and ``g/(a log2(1+g))``.
-
-    Finite for every input (huge where ``gamma`` or ``a`` is ~0; such users are masked upstream).
-    """
-    bw = LN2 / torch.log1p(gamma).clamp_min(TINY)
-    return bw.clamp(max=1e250), (bw * gamma / a.clamp_min(TINY)).clamp(max=1e250)
-
-
 # ln(hinv(e^v)) tabulated on v in [-700, 580] (step 1/8): its slope runs from 1/2 to 1 and
 # bends gently, so linear interpolation is within ~2e-4 and one Halley step gives ~1e-12.
 # The per-bit costs themselves, tabulated at step 1/128 and interpolated linearly (~2e-6),
@@ -240,29 +231,6 @@ def costs_log(
         return bw, (bw * g * inv_a).clamp(max=1e250)
     bw, pa = _lerp(v, "costs")
     return bw, (pa * inv_a).clamp(max=1e250)
-
-
-def lambertw0(x: torch.Tensor, iters: int = 3) -> torch.Tensor:
-    """Principal branch ``W0(x)`` for ``x >= -1/e`` (clamped there), batched, relative error ~1e-12.
-
-    Initial guess: the branch-point series ``-1 + q - q^2/3 + 11 q^3/72`` (``q = sqrt(2(ex+1))``)
-    for ``x < -0.25``, Winitzki's ``ln(1+x)(1 - ln(1+ln(1+x))/(2+ln(1+x)))`` above; then Halley.
-    """
-    x = x.clamp(-1.0 / _E, 1e250)
-    q = torch.sqrt((2.0 * (_E * x + 1.0)).clamp_min(0.0))
-    w_branch = -1.0 + q - q * q / 3.0 + 11.0 / 72.0 * q * q * q
-    l1 = torch.log1p(x.clamp_min(-0.25))
-    w_win = l1 * (1.0 - torch.log1p(l1) / (2.0 + l1))
-    near = (x < -0.25).to(x.dtype)
-    w = w_win + near * (w_branch - w_win)
-    for _ in range(iters):
-        ew = torch.exp(w)
-        f = w * ew - x
-        wp1 = (w + 1.0).clamp_min(1e-12)
-        denom = ew * wp1 - (w + 2.0) * f / (2.0 * wp1)
-        step = f / torch.where(denom.abs() < TINY, torch.full_like(denom, TINY), denom)
-        w = (w - step).clamp_min(-1.0)
-    return w
 
 
 # ----------------------------------------------------------------------------------------

@@ -35,6 +35,7 @@ Float64 inside, the caller's dtype outside.
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import torch
@@ -45,12 +46,36 @@ from aeronet.allocation.common import (
     TINY,
     cap_rates,
     finish,
-    lambertw0,
     normalize,
     rate,
     slack_and_feasible,
 )
 from aeronet.interfaces import Allocation, Budget, BuildContext, PluginParams
+
+_E = math.e
+
+
+def lambertw0(x: torch.Tensor, iters: int = 3) -> torch.Tensor:
+    """Principal branch ``W0(x)`` for ``x >= -1/e`` (clamped there), batched, relative error ~1e-12.
+
+    Initial guess: the branch-point series ``-1 + q - q^2/3 + 11 q^3/72`` (``q = sqrt(2(ex+1))``)
+    for ``x < -0.25``, Winitzki's ``ln(1+x)(1 - ln(1+ln(1+x))/(2+ln(1+x)))`` above; then Halley.
+    """
+    x = x.clamp(-1.0 / _E, 1e250)
+    q = torch.sqrt((2.0 * (_E * x + 1.0)).clamp_min(0.0))
+    w_branch = -1.0 + q - q * q / 3.0 + 11.0 / 72.0 * q * q * q
+    l1 = torch.log1p(x.clamp_min(-0.25))
+    w_win = l1 * (1.0 - torch.log1p(l1) / (2.0 + l1))
+    near = (x < -0.25).to(x.dtype)
+    w = w_win + near * (w_branch - w_win)
+    for _ in range(iters):
+        ew = torch.exp(w)
+        f = w * ew - x
+        wp1 = (w + 1.0).clamp_min(1e-12)
+        denom = ew * wp1 - (w + 2.0) * f / (2.0 * wp1)
+        step = f / torch.where(denom.abs() < TINY, torch.full_like(denom, TINY), denom)
+        w = (w - step).clamp_min(-1.0)
+    return w
 
 
 class DualAscent:

@@ -19,20 +19,25 @@ Structure used (normalised units of :mod:`aeronet.allocation.common`, users sort
 * Stage 1 (least slack): slack ``sigma`` is spread weakest-first (each up to ``R_min/10``). At a
   price ``theta`` the slack that makes the bandwidth (power) fit, ``sigma_B`` (``sigma_P``), is a
   closed-form inversion of a piecewise-linear chain; ``sigma_B`` rises and ``sigma_P`` falls with
-  ``theta``, so the least slack ``min_theta max(sigma_B, sigma_P)`` is at their crossing (bisection
-  on ``ln theta``, ``search_iters``). The fronthaul adds ``sigma >= K R_min - C_f``.
+  ``theta``, so the least slack ``min_theta max(sigma_B, sigma_P)`` is at their crossing. The
+  fronthaul adds ``sigma >= K R_min - C_f``.
 * Infeasible slots (``sigma > K R_min/10``): every slack is ``R_min/10``; the strongest ``m``
   users are served at ``0.9 R_min`` with ``m`` the largest count that fits (a crossing search on a
   strongest-first chain), and the others share what is left at one common, largest rate
   (max-min, again a crossing search). Users whose whole-budget rate is below ``1e-6 R_min`` are
   left out of the max-min (they get nothing). ``feasible=False``.
+* Every price search (:func:`root_search`) brackets the root around a guess, runs ``search_iters``
+  Illinois (regula falsi) steps on table-interpolated costs and ends with an exact secant step;
+  the crossings are found as "power used at the slack (count, level) that just fits the
+  bandwidth = 1", which stays smooth where the marginal user is a strong one.
 * Fronthaul: delivered rates are ``min(C_f, optimum)`` in total, trimmed from the top
   (:func:`~aeronet.allocation.common.cap_rates`); a trimmed user's power is lowered to what its
   delivered rate needs, so the returned ``rate_bps`` is always achievable by ``(b, p)``.
 
 Tolerance: the QoS rates and the budgets are met exactly by construction (to float64 rounding,
-then the cast); the sum rate is within ~1e-9 relative of the optimum and the least slack within
-~1e-9 R_min (tests check 1e-4 against cvxpy/Clarabel). Internally float64; output in the
+then the cast), whatever the search accuracy; with the defaults the sum rate is within ~1e-12
+relative of the optimum and the least slack within ~1e-12 R_min on realistic slots (tests check
+1e-4 against cvxpy/Clarabel, which itself agrees to ~1e-8). Internally float64; output in the
 caller's dtype.
 """
 
@@ -60,7 +65,7 @@ from aeronet.allocation.common import (
 from aeronet.interfaces import Allocation, Budget, BuildContext, PluginParams
 
 _BIG = 1e250
-_LN_H1 = math.log(float(h(torch.tensor(3.0, dtype=torch.float64))))
+_LN_H3 = math.log(float(h(torch.tensor(3.0, dtype=torch.float64))))  # price guess: SNR 3
 
 
 @dataclass
@@ -90,7 +95,7 @@ class Sorted:
 
 def sort_problem(prob: Problem) -> Sorted:
     key = torch.where(prob.act, prob.a, torch.full_like(prob.a, -1.0))
-    order = key.argsort(1, descending=True)
+    order = key.sort(dim=1, descending=True, stable=True).indices  # ties keep the user order
     a = prob.a.gather(1, order)
     lna = torch.log(a.clamp_min(1e-300)).clamp_min(-1e3)
     actf = prob.actf.gather(1, order)
@@ -406,7 +411,7 @@ def solve(prob: Problem, newton_iters: int = 8, search_iters: int = 10) -> Exact
         ss, rs = s.take(idx), reach.index_select(0, idx)
         # Start where the median reachable user sees SNR 3 (or from stage 1's price).
         med = (ss.lna * rs).sum(1) / rs.sum(1).clamp_min(1.0)
-        u0 = torch.where(need.index_select(0, idx), u.index_select(0, idx), _LN_H1 - med)
+        u0 = torch.where(need.index_select(0, idx), u.index_select(0, idx), _LN_H3 - med)
         sv = _Stage(t, smax, cap, ss.n, ss.actf)
         tg, c = least_violating_stage(ss, sv, rs, u0, search_iters)
         bb, pp = _with_remainder(tg, c, ss.actf)

@@ -20,14 +20,16 @@ Both ``while`` loops become masked loops over the rows still busy (at most
 rows. Infeasibility: when the slack loop would push the ``argmin chi`` user's slack past
 ``R_min/10`` the row stops there. Its *least-violating* allocation keeps the bandwidth, serves
 users at ``p_min`` in increasing order of ``p_min`` while the power lasts, and gives every
-remaining user the same fraction of its ``p_min`` with what is left. Reported slack and
+remaining user the same fraction of its ``p_min`` with what is left. Rows that no allocation can
+serve (the wideband power floor ``sum_k 0.9 R_min ln2 / a_k > P_max``) end there whatever the
+loops do: they skip them and get that allocation on the equal split. Reported slack and
 ``feasible`` are honest: ``s_k = min(R_min/10, [R_min - R_k]^+)`` of the delivered rates.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from dataclasses import replace
 from typing import Literal
 
 import torch
@@ -64,38 +66,62 @@ def _argmin_slack(chi: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
     return torch.where(act, chi, _INF).argmin(1, keepdim=True)
 
 
-NeedFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
-
-
 def _slack_loop(
-    s: torch.Tensor, b: torch.Tensor, prob: Problem, ds: float, need: NeedFn, max_passes: int
+    s: torch.Tensor, b: torch.Tensor, prob: Problem, ds: float, kind: str, max_passes: int
 ) -> torch.Tensor:
-    """Add ``ds`` to the slack of ``argmin chi`` in every row while ``need(...)`` says so.
+    """Alg. 1's slack loops: while the fronthaul (``kind="fronthaul"``: ``sum R_hat > C_f``) or
+    the power (``"power"``: ``sum p_min > P_max``) is short, add ``ds`` to ``argmin chi``.
 
-    ``need(r_hat, b, a, p_min) -> (M,) bool`` on the working rows. Updates ``s (N, K)`` in place
-    and returns ``stuck (N,)``: rows whose ``argmin chi`` user was already at ``R_min/10`` when
-    more slack was needed (the heuristic's infeasible rows).
+    Each pass jumps, per row, over the whole run of increments that go to the same user: it
+    ends when the need is met, when that user's ``chi`` passes the second smallest (then the
+    argmin changes) or at ``R_min/10``; the count comes in closed form from eqs. (9)-(10). So
+    a pass is one change of ``argmin chi``, not one ``ds``. Updates ``s (N, K)`` in place and
+    returns ``stuck (N,)``: rows whose ``argmin chi`` user already sat at ``R_min/10`` when more
+    slack was needed (the heuristic's infeasible rows).
     """
     stuck = torch.zeros(s.shape[0], dtype=torch.bool, device=s.device)
-    smax = prob.slack_max
+    smax, t, cap = prob.slack_max, prob.rate_min, prob.cap
     rows = torch.arange(s.shape[0], device=s.device)
-    sr, br, ar, actf = s.clone(), b, prob.a, prob.actf
-    pen = torch.where(prob.act, 0.0, _INF)
+    sr, br, ar = s.clone(), b, prob.a
+    r_hat = (t - sr) * prob.actf
+    p_min, chi = _need(br, r_hat, ar)
+    chi = torch.where(prob.act, chi, _INF)
+    # Only the chosen user's slack changes in a pass: keep the sums and chi up to date by it.
+    p_sum, rh_sum = p_min.sum(1, keepdim=True), r_hat.sum(1, keepdim=True)
+    inf_col = torch.full_like(p_sum, _INF)
     for _ in range(max_passes):
-        r_hat = (prob.rate_min - sr) * actf
-        p_min, chi = _need(br, r_hat, ar)
-        busy = need(r_hat, br, ar, p_min)
-        k = (chi + pen).argmin(1, keepdim=True)
-        cur = sr.gather(1, k)
-        blocked = busy & (cur >= smax * (1.0 - 1e-12)).squeeze(1)
+        busy = (rh_sum > cap * (1.0 + 1e-12)) if kind == "fronthaul" else (p_sum > 1.0 + 1e-12)
+        if chi.shape[1] > 1:
+            low2 = chi.topk(2, 1, largest=False)
+            k, chi2 = low2.indices[:, :1], low2.values[:, 1:]
+        else:
+            k, chi2 = torch.zeros_like(p_sum, dtype=torch.int64), inf_col
+        cur, bk, ak, pk = sr.gather(1, k), br.gather(1, k), ar.gather(1, k), p_min.gather(1, k)
+        blocked = busy & (cur >= smax * (1.0 - 1e-12))
+        # Slack at which the need is met by this user alone, and at which its chi passes chi2.
+        if kind == "fronthaul":
+            s_met = cur + (rh_sum - cap)
+        else:
+            room = 1.0 - (p_sum - pk)
+            s_met = t - bk * torch.log2(1.0 + ak * room.clamp_min(0.0) / bk.clamp_min(TINY))
+            s_met = torch.where(room > 0, s_met, inf_col)
+        s_pass = t - bk * torch.log2(1.0 + ak / chi2.clamp_min(TINY))
+        n_met = torch.ceil((s_met - cur) / ds - 1e-9)
+        n_pass = torch.floor((s_pass - cur) / ds + 1e-9) + 1.0
         grow = busy & ~blocked
-        sr = sr.scatter(1, k, torch.where(grow.unsqueeze(1), (cur + ds).clamp(max=smax), cur))
+        n = torch.minimum(n_met, n_pass).clamp(1.0, 1e12) * grow
+        new = (cur + n * ds).clamp(max=smax)
+        p_new, chi_new = _need(bk, t - new, ak)
+        sr = sr.scatter(1, k, new)
+        chi, p_min = chi.scatter(1, k, chi_new), p_min.scatter(1, k, p_new)
+        p_sum, rh_sum = p_sum + (p_new - pk), rh_sum - (new - cur)
         if not bool(grow.all()):
             s.index_copy_(0, rows, sr)
-            stuck.index_fill_(0, rows[blocked], True)
-            keep = grow.nonzero().squeeze(1)
-            rows, sr, br, ar, actf, pen = (
-                t.index_select(0, keep) for t in (rows, sr, br, ar, actf, pen)
+            stuck.index_fill_(0, rows[blocked.squeeze(1)], True)
+            keep = grow.squeeze(1).nonzero().squeeze(1)
+            rows, sr, br, ar, chi, p_min, p_sum, rh_sum, inf_col = (
+                t_.index_select(0, keep)
+                for t_ in (rows, sr, br, ar, chi, p_min, p_sum, rh_sum, inf_col)
             )
         if rows.numel() == 0:
             break
@@ -131,12 +157,20 @@ class QoSHeuristic:
         max_passes = k * math.ceil(prob.slack_max / ds - 1e-9) + 1 if prob.slack_max > 0 else 1
         b = actf / prob.n_act.clamp_min(1.0).unsqueeze(1)
         s = torch.zeros_like(b)
-
-        cap = prob.cap * (1.0 + 1e-12)
-        stuck = _slack_loop(s, b, prob, ds, lambda r, b_, a_, p: r.sum(1) > cap, max_passes)
-        b = self._bandwidth_loop(b, prob, (prob.rate_min - s) * actf, db)
-        power = 1.0 + 1e-12
-        stuck |= _slack_loop(s, b, prob, ds, lambda r, b_, a_, p: p.sum(1) > power, max_passes)
+        # No split can serve a row whose wideband power floor for 0.9 R_min (a bit costs at
+        # least ln2 / a_k of power) exceeds P_max: it skips the loops, all slack at R_min/10.
+        floor = ((prob.rate_min - prob.slack_max) * LN2 * actf / a.clamp_min(TINY)).sum(1)
+        stuck = (floor > 1.0) & (prob.rate_min > prob.slack_max)
+        live = (~stuck).nonzero().squeeze(1)
+        if live.numel() < a.shape[0]:
+            s[stuck] = prob.slack_max * actf[stuck]
+        sub = replace(prob, a=a[live], act=act[live], actf=actf[live], n_act=prob.n_act[live])
+        bl, sl = b[live], s[live]
+        stuck_l = _slack_loop(sl, bl, sub, ds, "fronthaul", max_passes)
+        bl = self._bandwidth_loop(bl, sub, (prob.rate_min - sl) * sub.actf, db)
+        stuck_l |= _slack_loop(sl, bl, sub, ds, "power", max_passes)
+        b, s = b.index_copy(0, live, bl), s.index_copy(0, live, sl)
+        stuck = stuck.index_copy(0, live, stuck_l)
         r_hat = (prob.rate_min - s) * actf
         p_min = _need(b, r_hat, a)[0] * actf
         p = p_min + waterfill_paper(
@@ -157,37 +191,45 @@ class QoSHeuristic:
     def _bandwidth_loop(
         self, b: torch.Tensor, prob: Problem, r_hat: torch.Tensor, db: float
     ) -> torch.Tensor:
-        """Alg. 1 lines 2-13 on the rows still short of power (a shrinking working set)."""
+        """Alg. 1 lines 2-13 on the rows still short of power (a shrinking working set).
+
+        A row stops moving bandwidth as soon as its ``p_min`` fits (masked step); finished
+        rows are dropped from the working set every few iterations.
+        """
         rows = torch.arange(b.shape[0], device=b.device)
         br, inv_a = b.clone(), (1.0 / prob.a.clamp_min(TINY)).clamp(max=1e300) * prob.actf
         rl = r_hat
+        inact = (~prob.act).to(b.dtype)  # keeps 0/0 out of r_hat / b for inactive users
         pen = torch.where(prob.act, 0.0, _INF)
         transfer = self.params.bandwidth_update == "transfer"
-        for _ in range(self.params.max_iters):
+        for it in range(self.params.max_iters):
             # w = 1/chi = p_min / b; exp2 - 1 (not expm1) is twice as fast and exact enough
-            # to pick rows and users. An emptied user gets a huge w (it needs bandwidth back).
-            w = (torch.exp2((rl / br.clamp_min(1e-12)).clamp(max=1000.0)) - 1.0) * inv_a
-            short = (br * w).sum(1) > 1.0
-            if not bool(short.all()):
-                b.index_copy_(0, rows, br)
-                keep = short.nonzero().squeeze(1)
-                rows, br, inv_a, rl, pen, w = (
-                    t.index_select(0, keep) for t in (rows, br, inv_a, rl, pen, w)
-                )
-            if rows.numel() == 0:
-                break
+            # to pick rows and users. Active users keep b >= 1e-12 (w stays finite or inf).
+            w = (torch.exp2(rl / (br + inact)) - 1.0) * inv_a
+            short = (br * w).sum(1, keepdim=True) > 1.0
+            if it % 4 == 0:
+                if not bool(short.all()):
+                    b.index_copy_(0, rows, br)
+                    keep = short.squeeze(1).nonzero().squeeze(1)
+                    rows, br, inv_a, rl, inact, pen, w, short = (
+                        t.index_select(0, keep) for t in (rows, br, inv_a, rl, inact, pen, w, short)
+                    )
+                if rows.numel() == 0:
+                    break
             if transfer:
-                k1 = w.argmax(1, keepdim=True)  # argmin chi
-                k2 = (w + pen).argmin(1, keepdim=True)  # argmax chi over active users
-                br = br.scatter_add(1, k1, torch.full_like(br[:, :1], db))
+                step = db * short.to(br.dtype)  # (M, 1): zero once a row's p_min fits
+                k1 = w.max(1, keepdim=True).indices  # argmin chi
+                k2 = (w + pen).min(1, keepdim=True).indices  # argmax chi over active users
+                br = br.scatter_add(1, k1, step)
                 g2 = br.gather(1, k2)
-                new2 = (g2 - db).clamp_min(0.0)
+                new2 = (g2 - step).clamp_min(1e-12)
                 br = br.scatter(1, k2, new2)
                 # the row summed to 1 before the move: renormalise without another reduction
-                br = br / (1.0 + db - (g2 - new2))
+                br = br / (1.0 + step - (g2 - new2))
             else:
-                br = w.clamp(max=1e250)
-                br = br / br.sum(1, keepdim=True).clamp_min(TINY)
+                br_new = w.clamp(max=1e250)
+                br_new = br_new / br_new.sum(1, keepdim=True).clamp_min(TINY)
+                br = torch.where(short, br_new, br)
         b.index_copy_(0, rows, br)
         return b / b.sum(1, keepdim=True).clamp_min(1.0)
 
