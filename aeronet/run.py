@@ -78,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
             device=args.device,
             cache_dir=args.cache_dir,
             echo=not args.quiet,
+            overrides=list(args.overrides),
         )
         run(scenario, opts)
     except AeroNetError as exc:

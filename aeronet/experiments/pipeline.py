@@ -83,6 +83,8 @@ class RunOptions:
     device: str | None = None
     cache_dir: Path | None = None
     echo: bool = True
+    # The user's --set overrides, re-applied after --quick's so that the user's win.
+    overrides: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -137,7 +139,7 @@ def _planner_needs_policy(spec: PluginSpec) -> bool:
 def run(scenario: Scenario, opts: RunOptions) -> RunSummary:
     """Execute the whole pipeline into ``opts.out_dir``. Raises AeroNetError on bad input."""
     if opts.quick:
-        scenario = with_overrides(scenario, QUICK_OVERRIDES)
+        scenario = with_overrides(scenario, [*QUICK_OVERRIDES, *opts.overrides])
     if opts.device is not None:
         scenario = with_overrides(scenario, [f"device={opts.device}"])
     resolve_device(scenario.device)  # fail before anything is written
