@@ -107,3 +107,19 @@ def test_exact_is_an_upper_bound() -> None:
         out = alloc.allocate(gain, active, budget)
         met = ((out.rate_bps >= RMIN * (1 - 1e-12)) | ~active).all(1)
         assert bool((out.rate_bps.sum(1)[met] <= best[met] * (1 + 1e-9)).all()), name
+
+
+@pytest.mark.parametrize("name", sorted(ALLOCATORS))
+def test_empty_and_qos_free_inputs(name: str) -> None:
+    alloc = ALLOCATORS[name]
+    for n, k in ((0, 22), (3, 0), (0, 0)):
+        gain = torch.full((n, k), 1e9, dtype=torch.float64)
+        out = alloc.allocate(
+            gain, torch.ones(n, k, dtype=torch.bool), Budget(B_HZ, P_W, RMIN, 500e6)
+        )
+        assert tuple(out.rate_bps.shape) == (n, k) and bool(out.feasible.all())
+    gain, active = make_gains(9, 4, 6, 0.2, 0.0, 0.2)
+    budget = Budget(B_HZ, P_W, 0.0, 200e6)  # no QoS at all: every row is feasible
+    out = alloc.allocate(gain, active, budget)
+    assert_valid(out, gain, active, budget)
+    assert bool(out.feasible.all())

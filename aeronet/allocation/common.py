@@ -349,7 +349,7 @@ def check_allocation(
     """Constraint violations of ``alloc`` (P2, SPEC.md section 4), worst over all rows.
 
     Every entry is a relative violation (bandwidth and power against their budgets, rates
-    against ``max(R_min, 1e-9 B_max)``); only entries larger than ``tol`` are returned, so an
+    against ``max(R_min, 1e-9 B_max)``, ``achievable`` against the achievable rate); only entries larger than ``tol`` are returned, so an
     empty dict means the allocation is valid. Keys: ``non_finite``, ``shape``, ``negative``,
     ``bandwidth``, ``power``, ``fronthaul``, ``slack_range``, ``inactive``, ``achievable``
     (delivered rate above ``b log2(1 + a p / b)``), ``qos`` (in rows flagged feasible).
@@ -379,6 +379,7 @@ def check_allocation(
     act = active.detach().to(torch.bool).cpu().expand(n, k)
     a = torch.nan_to_num(gain_hz_per_w.detach().to(torch.float64).cpu(), nan=0.0).clamp_min(0.0)
     feas = alloc.feasible.detach().to(torch.bool).cpu()
+    phys = rate(b, p, a).clamp_min(0.0)
     zero = torch.zeros(())
 
     def worst(x: torch.Tensor) -> float:
@@ -399,9 +400,7 @@ def check_allocation(
             if (~act).any()
             else zero
         ),
-        "achievable": worst(
-            ((r - rate(b, p, a).clamp_min(0.0)) / rscale)[act] if act.any() else zero
-        ),
+        "achievable": worst(((r - phys) / phys.clamp_min(rscale))[act] if act.any() else zero),
         "qos": worst(
             ((rmin - s - r) / rscale)[act & feas.unsqueeze(1)]
             if (act & feas.unsqueeze(1)).any()

@@ -449,6 +449,9 @@ class ExactAllocator:
     ) -> Allocation:
         """``gain_hz_per_w (N,K)`` [Hz/W], ``active (N,K)`` bool -> :class:`Allocation` (SI units)."""
         prob = normalize(gain_hz_per_w, active, budget)
+        if prob.a.shape[1] == 0:  # no users at all
+            z = prob.a
+            return finish(prob, z, z, z, z, torch.ones(z.shape[0], dtype=torch.bool))
         sol = solve(prob, self.params.newton_iters, self.params.search_iters)
         u = sol.s.unsort
         return finish(prob, u(sol.b), u(sol.p), u(sol.slack), u(sol.rate), sol.level < 2)

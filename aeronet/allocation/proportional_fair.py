@@ -97,6 +97,9 @@ class ProportionalFair:
     ) -> Allocation:
         """``gain_hz_per_w (N,K)`` [Hz/W], ``active (N,K)`` bool -> :class:`Allocation` (SI units)."""
         prob = normalize(gain_hz_per_w, active, budget)
+        if prob.a.shape[1] == 0:  # no users at all
+            z = prob.a
+            return finish(prob, z, z, z, z, torch.ones(z.shape[0], dtype=torch.bool))
         sol = solve(prob, search_iters=self.params.search_iters)
         s, t, cap, iters = sol.s, prob.rate_min, prob.cap, self.params.search_iters
         b, p = sol.b, sol.p

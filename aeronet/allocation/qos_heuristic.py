@@ -149,6 +149,9 @@ class QoSHeuristic:
     ) -> Allocation:
         """``gain_hz_per_w (N,K)`` [Hz/W], ``active (N,K)`` bool -> :class:`Allocation` (SI units)."""
         prob = normalize(gain_hz_per_w, active, budget)
+        if prob.a.shape[1] == 0:  # no users at all
+            z = prob.a
+            return finish(prob, z, z, z, z, torch.ones(z.shape[0], dtype=torch.bool))
         prm = self.params
         bw = max(float(budget.bandwidth_hz), 1e-30)
         db, ds = prm.delta_b_hz / bw, prm.delta_s_bps / bw
