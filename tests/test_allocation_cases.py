@@ -194,3 +194,23 @@ def test_math_helpers() -> None:
         c, torch.tensor([2.0], dtype=torch.float64), torch.ones_like(c, dtype=torch.bool)
     )
     torch.testing.assert_close(mu, torch.tensor([1.5], dtype=torch.float64))  # 1.5 + 0.5 = 2
+
+
+@pytest.mark.parametrize(
+    "alloc",
+    [
+        QoSHeuristic(QoSHeuristic.Params(bandwidth_update="inverse_chi")),
+        QoSHeuristic(QoSHeuristic.Params(max_iters=0, delta_s_bps=3e4)),
+        DualAscent(DualAscent.Params(recovery="last", iterations=30)),
+    ],
+)
+def test_options_give_valid_allocations(alloc) -> None:
+    from aeronet.allocation.common import check_allocation
+
+    a = torch.cat(
+        [typical_gains(4, 12), 10.0 ** torch.linspace(4.0, 10.0, 12, dtype=torch.float64)[None]]
+    )
+    act = torch.ones_like(a, dtype=torch.bool)
+    for cf in (500e6, 10e6):
+        out = alloc.allocate(a, act, budget(cf))
+        assert check_allocation(out, a, act, budget(cf), tol=1e-9) == {}

@@ -14,22 +14,24 @@ with ``w_k = 1 + nu_k - eta``. Each iteration
    users with ``w_k <= 0`` get nothing;
 3. projected subgradient steps, each normalised by its constraint's scale:
    ``lam_B += alpha_t lam_B0 (sum b - 1)``, ``lam_P += alpha_t lam_P0 (sum p - 1)``,
-   ``nu_k += alpha_t (R_min - R_k) / R_min``, ``eta += alpha_t (sum R - C_f) / C_f``, all kept
+   ``nu_k += alpha_t c_k (R_min - R_k) / R_min``, ``eta += alpha_t (sum R - C_f) / C_f``, all kept
    ``>= 0`` (the prices at ``>= 1e-6`` of their start), with ``alpha_t = step_size / sqrt(t)``.
    ``lam_B0, lam_P0`` (the start) are the mean marginal rates per unit bandwidth and power of
-   the equal split, so every multiplier moves on its own scale.
+   the equal split, and ``c_k = 1 + lam_P0 ln2 / a_k`` (about what a bit costs user ``k`` in
+   power) lets a weak user's QoS price grow as fast as it has to.
 
 Because rate is homogeneous of degree 1 the per-user subproblem has no interior optimum at
 fixed prices; the alternating updates keep the iterates finite (the water-filling sees
 ``b >= 1e-4 B/K`` so a user that lost its band can come back) but they oscillate around the
-budgets. Primal recovery is the last iterate or the running average of all iterates
-(``recovery``). The result is then projected onto the budgets (``b, p`` scaled down to
-``sum <= B, P``), delivered rates are capped at ``C_f`` (trimmed from the top), and the slack
-and ``feasible`` are computed honestly from those rates: ``s = min(R_min/10, [R_min - R]^+)``.
-Defaults: 200 iterations, ``step_size = 0.5``, ``recovery = "average"`` (the ergodic mean of
-the second half of the iterates); a plain, untuned setting. On the paper's channels this leaves
-the weakest users of most slots at 0.6-0.95 ``R_min`` (so those slots come out infeasible) and
-gives the strong users more than the exact optimum does.
+budgets. Primal recovery is the last iterate or the running average of the second half of the
+iterates (``recovery``). The point is then scaled onto the budgets (``b`` and ``p`` each to
+exactly ``B`` and ``P``: an optimum spends both, and scaling both up or down is feasible),
+delivered rates are capped at ``C_f`` (trimmed from the top), and the slack and ``feasible``
+are computed honestly from those rates: ``s = min(R_min/10, [R_min - R]^+)``.
+Defaults: 200 iterations, ``step_size = 0.5``, ``recovery = "average"``; a plain, untuned
+setting. On the paper's channels this leaves the weakest users of most slots at 0.6-0.95
+``R_min`` (so those slots come out infeasible) and gives the strong users more than the exact
+optimum does; at ``C_f = 200`` Mbps the fronthaul price adds to the oscillation.
 Float64 inside, the caller's dtype outside.
 """
 

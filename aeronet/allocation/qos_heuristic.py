@@ -61,11 +61,6 @@ def _need(
     return p_min, chi
 
 
-def _argmin_slack(chi: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-    """``argmin_k chi`` over active users, ``(N, 1)``."""
-    return torch.where(act, chi, _INF).argmin(1, keepdim=True)
-
-
 def _slack_loop(
     s: torch.Tensor, b: torch.Tensor, prob: Problem, ds: float, kind: str, max_passes: int
 ) -> torch.Tensor:
