@@ -116,12 +116,17 @@ def train_policy(
     num_envs: int | None = None,
     progress: Callable[[dict[str, float]], None] | None = None,
     resume: bool = True,
+    init_from: str | Path | None = None,
 ) -> TrainResult:
     """Train PPO on ``scenario`` and write ``checkpoint.pt``, ``policy.pt``, the curve.
 
     Resumes from ``out_dir/checkpoint.pt`` when it exists (and ``resume``), so an interrupted
     run continues from its last checkpoint. ``progress`` receives one dict per iteration
     (iteration, total, mean_return, mean_sum_rate_mbps, eta_s, ...).
+
+    ``init_from`` (a ``checkpoint.pt`` of a policy with the same observation size) warm-starts
+    a fresh run from those actor and critic weights, the observation normaliser included; the
+    optimiser starts afresh. Used to fine-tune the paper policy for each cell of a sweep.
     """
     train = scenario.train
     total = iterations if iterations is not None else train.iterations
@@ -143,6 +148,12 @@ def train_policy(
         start = int(infos.get("iteration", 0))
         curve_rows = list(infos.get("curve", []))
         runner.current_learning_iteration = start
+    elif init_from is not None:
+        runner.load(
+            str(init_from),
+            load_cfg={"actor": True, "critic": True, "optimizer": False, "iteration": False},
+            map_location=str(device),
+        )
     t0 = time.time()
     import contextlib
     import io

@@ -239,9 +239,9 @@ def run(scenario: Scenario, opts: RunOptions) -> RunSummary:
             scenario=scenario,
             out_dir=out,
             quick=opts.quick,
-            policy_for=lambda sc, it=None: main_policy()
-            if training_key(sc, it) == training_key(scenario)
-            else cache.policy_for(sc, it),
+            policy_for=lambda sc, it=None, init_from=None: main_policy()
+            if init_from is None and training_key(sc, it) == training_key(scenario)
+            else cache.policy_for(sc, it, init_from=init_from),
             log=log,
             progress=progress_bar,
             device=opts.device,

@@ -28,10 +28,14 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "aeronet"
 
 
-def training_key(scenario: Scenario, iterations: int | None = None) -> str:
+def training_key(
+    scenario: Scenario, iterations: int | None = None, init_from: str | Path | None = None
+) -> str:
     data = {k: v for k, v in scenario.to_dict().items() if k not in _NOT_TRAINING}
     if iterations is not None:
         data["train"]["iterations"] = iterations
+    if init_from is not None:  # a fine-tune depends on the policy it starts from
+        data["init_from"] = Path(init_from).parent.name
     data["train"].pop("save_interval", None)  # checkpoint cadence does not change the policy
     blob = json.dumps(data, sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
@@ -50,15 +54,27 @@ class PolicyCache:
         self.progress = progress
         self.log = log or (lambda _msg: None)
 
-    def folder(self, scenario: Scenario, iterations: int | None = None) -> Path:
-        return self.root / "policies" / training_key(scenario, iterations)
+    def folder(
+        self, scenario: Scenario, iterations: int | None = None, init_from: Path | None = None
+    ) -> Path:
+        return self.root / "policies" / training_key(scenario, iterations, init_from)
 
     def is_trained(self, scenario: Scenario, iterations: int | None = None) -> bool:
         return (self.folder(scenario, iterations) / "complete.json").is_file()
 
-    def policy_for(self, scenario: Scenario, iterations: int | None = None) -> Path:
-        """``policy.pt`` for exactly this training problem (trained now if not cached)."""
-        folder = self.folder(scenario, iterations)
+    def policy_for(
+        self,
+        scenario: Scenario,
+        iterations: int | None = None,
+        init_from: str | Path | None = None,
+    ) -> Path:
+        """``policy.pt`` for exactly this training problem (trained now if not cached).
+
+        ``init_from``: a ``policy.pt`` or ``checkpoint.pt`` in a cache folder to fine-tune
+        from (its folder's ``checkpoint.pt`` is loaded).
+        """
+        init_ckpt = Path(init_from).parent / CHECKPOINT if init_from is not None else None
+        folder = self.folder(scenario, iterations, init_ckpt)
         done = folder / "complete.json"
         if done.is_file() and (folder / POLICY).is_file():
             self.log(f"policy cache hit: {folder}")
@@ -72,7 +88,9 @@ class PolicyCache:
             if self.progress is not None:
                 self.progress(label, row)
 
-        result = train_policy(scenario, folder, iterations=iterations, progress=on_iteration)
+        result = train_policy(
+            scenario, folder, iterations=iterations, progress=on_iteration, init_from=init_ckpt
+        )
         done.write_text(
             json.dumps(
                 {"iterations": result.iterations, "wall_s": result.wall_s, "key": folder.name}
