@@ -84,6 +84,7 @@ def test_exact_structure() -> None:
         others = torch.ones(10, dtype=torch.bool)
         others[strongest[i]] = False
         torch.testing.assert_close(r[others], torch.full((9,), RMIN, dtype=torch.float64))
+        assert bool((r >= RMIN).all())  # exactly, not just within a tolerance
         assert float(r[strongest[i]]) > 10 * RMIN
         assert float(out.bandwidth_hz[i].sum()) == pytest.approx(B_HZ, rel=1e-12)
         assert float(out.power_w[i].sum()) == pytest.approx(P_W, rel=1e-12)
@@ -152,6 +153,7 @@ def test_float32_in_float32_out() -> None:
         assert float(out.bandwidth_hz.sum(1).max()) <= B_HZ
     out = ExactAllocator().allocate(a, act, budget())
     torch.testing.assert_close(out.rate_bps.double(), ref.rate_bps, rtol=1e-5, atol=1.0)
+    assert bool((out.rate_bps >= RMIN).all())  # QoS users compare >= R_min in float32 too
 
 
 def test_params_are_validated() -> None:

@@ -79,8 +79,10 @@ def finish(
 ) -> Allocation:
     """Denormalise to SI units in the caller's dtype; zero inactive users, never emit NaN/inf.
 
-    Bandwidth, power and delivered rates are shrunk by two ulps of the output dtype so that
-    rounding on the cast cannot push a budget or the fronthaul cap over its limit.
+    Bandwidth and power are shrunk by two ulps of the output dtype so that rounding on the cast
+    cannot push a budget over its limit. A rate within 1e-12 (relative) below ``R_min`` is
+    reported as ``R_min``: users held exactly at their QoS rate then compare ``>= R_min`` in
+    any dtype (their float64 rate is ``R_min`` up to an ulp or two).
     """
     bud = prob.budget
     shrink = 1.0 - 2.0 * torch.finfo(prob.dtype).eps
@@ -89,12 +91,14 @@ def finish(
         x = torch.nan_to_num(x * prob.actf, nan=0.0, posinf=0.0, neginf=0.0).clamp_min(lo)
         return (x * scale).to(device=prob.device, dtype=prob.dtype)
 
+    t = prob.rate_min
+    r = torch.where((r < t) & (r >= t * (1.0 - 1e-12)), torch.full_like(r, t), r)
     bw, pw = float(bud.bandwidth_hz), float(bud.power_w)
     return Allocation(
         bandwidth_hz=out(b, bw * shrink),
         power_w=out(p, pw * shrink),
         slack_bps=out(s.clamp(0.0, prob.slack_max), bw),
-        rate_bps=out(r, bw * shrink),
+        rate_bps=out(r, bw),
         feasible=feasible.to(device=prob.device, dtype=torch.bool),
     )
 
