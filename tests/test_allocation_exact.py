@@ -1,4 +1,4 @@
-"""``exact`` against cvxpy + Clarabel on random instances of P2 (SPEC.md section 4).
+"""``exact`` (and ``proportional_fair``) against cvxpy + Clarabel on random instances of P2.
 
 The reference solves P2 in convex form in MHz / W / Mbps: variables ``b, p, r, s``,
 ``r_k <= b_k log2(1 + a_k p_k / b_k)`` as ``-rel_entr(b, b + a p) / ln 2``, ``sum r <= C_f``,
@@ -199,3 +199,41 @@ def test_least_violating_is_max_min_over_the_unserved() -> None:
         assert _max_min(g, m + 1) is None, "one more user could have been served"
         if m < g.size:
             assert r[m:].min() == pytest.approx(_max_min(g, m), rel=1e-4, abs=1e-9)
+
+
+def pf_reference(a_hz: np.ndarray, cf_bps: float) -> float | None:
+    """cvxpy: ``max sum log r`` (Mbps) with every ``r_k >= R_min`` (None if that is infeasible)."""
+    r, cons = _resources(a_hz / 1e6, cf_bps / 1e6)
+    prob = cp.Problem(cp.Maximize(cp.sum(cp.log(r))), [*cons, r >= 1.0])
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.SolverError:
+        return None
+    return float(prob.value) if prob.status in ("optimal", "optimal_inaccurate") else None
+
+
+@pytest.mark.parametrize("cf_bps", [500e6, 200e6, 40e6, 10e6])
+def test_proportional_fair_matches_clarabel(cf_bps: float) -> None:
+    """``proportional_fair`` on QoS-feasible slots: ``sum log R`` (Mbps) within 1e-6 of cvxpy."""
+    from aeronet.allocation.proportional_fair import ProportionalFair
+
+    rng = np.random.default_rng(int(cf_bps) % 7919)
+    gains = [channel_gains(rng, int(rng.integers(1, 8)), nlos=0.3) for _ in range(20)]
+    k = max(g.size for g in gains)
+    a = torch.zeros(len(gains), k, dtype=torch.float64)
+    act = torch.zeros(len(gains), k, dtype=torch.bool)
+    for i, g in enumerate(gains):
+        a[i, : g.size], act[i, : g.size] = torch.from_numpy(g), True
+    budget = Budget(B_HZ, P_W, RMIN, cf_bps)
+    out = ProportionalFair().allocate(a, act, budget)
+    assert check_allocation(out, a, act, budget, tol=1e-9) == {}
+    checked = 0
+    for i, g in enumerate(gains):
+        ref = pf_reference(g, cf_bps)
+        if ref is None:
+            continue
+        assert bool(out.feasible[i])
+        mine = float(torch.log(out.rate_bps[i, : g.size] / 1e6).sum())
+        assert mine == pytest.approx(ref, abs=1e-6), f"row {i}"
+        checked += 1
+    assert checked >= 15
