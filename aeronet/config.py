@@ -141,7 +141,9 @@ class TrainConfig(Strict):
 
 
 class EvalConfig(Strict):
-    seed_start: int = Field(10_000, description="held-out seeds start here (training never uses them)")
+    seed_start: int = Field(
+        10_000, description="held-out seeds start here (training never uses them)"
+    )
     num_seeds: int = Field(100, ge=1)
     num_envs: int = Field(100, ge=1, description="episodes evaluated in parallel")
     planners: tuple[PluginSpec, ...] = Field(
@@ -196,7 +198,8 @@ class Scenario(Strict):
             ("reward", "reward", self.reward),
         ]
         specs += [
-            (f"evaluation.planners[{i}]", "planner", p) for i, p in enumerate(self.evaluation.planners)
+            (f"evaluation.planners[{i}]", "planner", p)
+            for i, p in enumerate(self.evaluation.planners)
         ]
         return specs
 
@@ -338,7 +341,9 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
             nxt = {}
             node[part] = nxt
         if not isinstance(nxt, dict):
-            raise ConfigError(f"override {assignment!r}: {'.'.join(parts[: i + 1])} is not a section")
+            raise ConfigError(
+                f"override {assignment!r}: {'.'.join(parts[: i + 1])} is not a section"
+            )
         node = nxt
     node[parts[-1]] = value
 

@@ -181,7 +181,9 @@ class LoSModel(Protocol):
 
     Params: ClassVar[type[BaseModel]]
 
-    def los(self, uav_xyz_m: torch.Tensor, user_xyz_m: torch.Tensor, rng: BatchedRNG) -> torch.Tensor:
+    def los(
+        self, uav_xyz_m: torch.Tensor, user_xyz_m: torch.Tensor, rng: BatchedRNG
+    ) -> torch.Tensor:
         """``uav_xyz_m (E,U,3)``, ``user_xyz_m (E,K,3)`` -> ``(E,U,K)`` bool, True = LoS."""
         ...
 
@@ -254,7 +256,9 @@ class Allocator(Protocol):
 
     Params: ClassVar[type[BaseModel]]
 
-    def allocate(self, gain_hz_per_w: torch.Tensor, active: torch.Tensor, budget: Budget) -> Allocation:
+    def allocate(
+        self, gain_hz_per_w: torch.Tensor, active: torch.Tensor, budget: Budget
+    ) -> Allocation:
         """``gain_hz_per_w (N,K)`` is ``a_k = beta_k |g_k|^2 / N0`` [Hz/W]; ``active (N,K)`` bool."""
         ...
 

@@ -99,7 +99,9 @@ def make_runner(sim: Simulator, train: TrainConfig, device: str | None = None) -
 
     # rsl-rl prints the model architectures on construction; keep the console for progress.
     with contextlib.redirect_stdout(io.StringIO()):
-        runner = OnPolicyRunner(env, rsl_rl_config(train), log_dir=None, device=device or str(sim.device))
+        runner = OnPolicyRunner(
+            env, rsl_rl_config(train), log_dir=None, device=device or str(sim.device)
+        )
     return runner
 
 
@@ -138,7 +140,9 @@ def train_policy(
     out = Path(out_dir)
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
-    sim = Simulator(scenario, num_envs=num_envs or train.num_envs, device=device, seed=train.seed + 7919 * rank)
+    sim = Simulator(
+        scenario, num_envs=num_envs or train.num_envs, device=device, seed=train.seed + 7919 * rank
+    )
     runner = make_runner(sim, train, device=str(device))
     env: AeroNetVecEnv = runner.env
     ckpt_path, curve_rows = out / CHECKPOINT, []

@@ -28,8 +28,13 @@ def sweep(seeds: int, horizon: int) -> list[Cell]:
         for v in (5, 10, 20, 30):
             s = load_scenario(base, [f"uav.altitude_m={h}", f"uav.speed_max_mps={v}"])
             cells.append(
-                Cell("bench", {"altitude_m": h, "speed_mps": v}, s.to_dict(),
-                     {"name": "greedy", "params": {}}, tuple(range(10_000, 10_000 + seeds)))
+                Cell(
+                    "bench",
+                    {"altitude_m": h, "speed_mps": v},
+                    s.to_dict(),
+                    {"name": "greedy", "params": {}},
+                    tuple(range(10_000, 10_000 + seeds)),
+                )
             )
     return cells
 

@@ -25,11 +25,22 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def world_step(sim: Simulator, disp: torch.Tensor) -> None:
     """One slot of every environment without the allocator."""
-    new, _ = move(sim.uav_xy_m, disp, sim.area_m, sim.city, sim.rng, stream="uav.move",
-                  min_height_m=sim.scenario.uav.altitude_m)
+    new, _ = move(
+        sim.uav_xy_m,
+        disp,
+        sim.area_m,
+        sim.city,
+        sim.rng,
+        stream="uav.move",
+        min_height_m=sim.scenario.uav.altitude_m,
+    )
     sim.uav_xy_m.copy_(new)
-    sim._assign_mobility(sim.mobility.step(sim.mob, sim.rng), torch.ones_like(sim.slot, dtype=torch.bool))
-    uav = torch.cat([sim.uav_xy_m, torch.full_like(sim.uav_xy_m[..., :1], sim.scenario.uav.altitude_m)], -1)
+    sim._assign_mobility(
+        sim.mobility.step(sim.mob, sim.rng), torch.ones_like(sim.slot, dtype=torch.bool)
+    )
+    uav = torch.cat(
+        [sim.uav_xy_m, torch.full_like(sim.uav_xy_m[..., :1], sim.scenario.uav.altitude_m)], -1
+    )
     users = torch.cat([sim.mob.user_xy_m, torch.zeros_like(sim.mob.user_xy_m[..., :1])], -1)
     los = sim.los_model.los(uav, users, sim.rng)
     sim.channel.sample(uav, users, los, sim.rng)
@@ -54,7 +65,9 @@ def main() -> None:
     # The allocator is not part of a world-step (see bench_allocation.py).
     scenario = load_scenario(ROOT / "scenarios" / "paper.yaml", ["allocation.allocator.name=equal"])
     print(f"torch {torch.__version__}, {args.threads} threads, K = {scenario.users.num_users}")
-    print(f"{'E':>6} {'batched steps/s':>16} {'world-steps/s':>14} {'loop world-steps/s':>19} {'ratio':>7}")
+    print(
+        f"{'E':>6} {'batched steps/s':>16} {'world-steps/s':>14} {'loop world-steps/s':>19} {'ratio':>7}"
+    )
     single = Simulator(scenario, num_envs=1)
     d1 = torch.full((1, 1, 2), 3.0)
     loop_one = rate(lambda: world_step(single, d1), args.seconds)  # one env per call
@@ -62,7 +75,9 @@ def main() -> None:
         sim = Simulator(scenario, num_envs=e)
         d = torch.full((e, 1, 2), 3.0)
         batched = rate(lambda sim=sim, d=d: world_step(sim, d), args.seconds)
-        print(f"{e:>6} {batched:>16.1f} {batched * e:>14.0f} {loop_one:>19.0f} {batched * e / loop_one:>7.1f}")
+        print(
+            f"{e:>6} {batched:>16.1f} {batched * e:>14.0f} {loop_one:>19.0f} {batched * e / loop_one:>7.1f}"
+        )
 
 
 if __name__ == "__main__":

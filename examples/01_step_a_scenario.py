@@ -1,6 +1,6 @@
 """Build a scenario's batched simulator from Python and fly it with a baseline planner.
 
-    python examples/01_step_a_scenario.py
+python examples/01_step_a_scenario.py
 """
 
 from __future__ import annotations

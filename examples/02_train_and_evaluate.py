@@ -1,6 +1,6 @@
 """Train a PPO planner on a small budget, then compare it with the baselines on held-out seeds.
 
-    python examples/02_train_and_evaluate.py
+python examples/02_train_and_evaluate.py
 """
 
 from __future__ import annotations
@@ -15,7 +15,9 @@ scenario = aeronet.load_scenario(
 result = train_policy(
     scenario,
     "runs/example_policy",
-    progress=lambda row: print(f"it {row['iteration']}/{row['total']} reward {row['slot_reward']:.2f}"),
+    progress=lambda row: print(
+        f"it {row['iteration']}/{row['total']} reward {row['slot_reward']:.2f}"
+    ),
 )
 print(f"trained in {result.wall_s:.0f} s -> {result.policy}")
 
@@ -23,4 +25,6 @@ seeds = range(10_000, 10_008)  # held out: training never uses these
 for name in ("ppo", "kmeans_hover", "centroid", "greedy", "random"):
     params = {"policy_path": str(result.policy)} if name == "ppo" else {}
     s = summarize(rollout(scenario, name, seeds, planner_params=params))
-    print(f"{name:>13}: reward {s['mean_reward']:7.3f}  sum rate {s['mean_sum_rate_mbps']:6.1f} Mbps")
+    print(
+        f"{name:>13}: reward {s['mean_reward']:7.3f}  sum rate {s['mean_sum_rate_mbps']:6.1f} Mbps"
+    )

@@ -1,6 +1,6 @@
 """Load an episode trace of a run folder and plot the sum rate and the UAV path.
 
-    python examples/03_load_a_trace.py runs/<run>/traces/ppo_seed10000.npz
+python examples/03_load_a_trace.py runs/<run>/traces/ppo_seed10000.npz
 """
 
 from __future__ import annotations
@@ -22,7 +22,9 @@ print(f"{path}: {n_slots} slots, {n_users} users, H = {float(t['altitude_m'])} m
 b, p = t["bandwidth_hz"], t["power_w"]
 snr = p * t["pathloss_gain"] * t["fading_power"] / np.maximum(b * t["noise_psd_w_per_hz"], 1e-300)
 shannon = np.where(b > 0, b * np.log2(1 + snr), 0.0)
-print("delivered <= Shannon rate everywhere:", bool((t["rate_bps"] <= shannon * (1 + 1e-4) + 1).all()))
+print(
+    "delivered <= Shannon rate everywhere:", bool((t["rate_bps"] <= shannon * (1 + 1e-4) + 1).all())
+)
 
 fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
 ax1.plot(t["rate_bps"].sum(1) / 1e6)

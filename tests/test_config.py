@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from pydantic import ValidationError
 
 from aeronet.config import load_scenario, read_yaml
 from aeronet.errors import ConfigError
@@ -37,7 +38,7 @@ def test_paper_scenario_holds_the_paper_constants(paper_yaml):
 
 def test_config_is_frozen(paper_yaml):
     s = load_scenario(paper_yaml)
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError):
         s.uav.altitude_m = 5.0  # type: ignore[misc]
 
 

@@ -39,7 +39,7 @@ def test_spaces_contain_every_observation_of_full_episodes(path):
                 assert env.observation_space(agent).contains(o), agent
             assert env.state_space.contains(env.state())
             acts = {a: env.action_space(a).sample() * 3 for a in env.agents}  # out of the box too
-            obs, rew, term, trunc, info = env.step(acts)
+            obs, rew, _, _, _ = env.step(acts)
             assert all(math.isfinite(r) for r in rew.values())
 
 

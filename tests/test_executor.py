@@ -8,7 +8,14 @@ import pytest
 
 from aeronet.config import load_scenario
 from aeronet.errors import AeroNetError
-from aeronet.experiments.executor import Cell, CellError, Executor, LocalExecutor, ResultStore, make_executor
+from aeronet.experiments.executor import (
+    Cell,
+    CellError,
+    Executor,
+    LocalExecutor,
+    ResultStore,
+    make_executor,
+)
 
 TINY = ["world.horizon_slots=5", "allocation.allocator.name=equal"]
 
@@ -67,8 +74,11 @@ def test_rerun_computes_only_missing_cells(paper_yaml, tmp_path):
 def test_a_failed_cell_is_reported_and_finished_ones_are_kept(paper_yaml, tmp_path):
     cs = cells(paper_yaml, 2)
     broken = Cell(
-        study="tiny", key={"broken": True}, scenario=cs[0].scenario,
-        planner={"name": "no_such_planner", "params": {}}, seeds=(1,),
+        study="tiny",
+        key={"broken": True},
+        scenario=cs[0].scenario,
+        planner={"name": "no_such_planner", "params": {}},
+        seeds=(1,),
     )
     store = ResultStore(tmp_path / "s.jsonl")
     with pytest.raises(CellError, match="broken"):

@@ -19,7 +19,7 @@ def fake_distribution(tmp_path, monkeypatch):
     pkg.mkdir()
     (pkg / "__init__.py").write_text(
         textwrap.dedent(
-            '''
+            """
             import torch
             from aeronet.interfaces import PluginParams
 
@@ -37,12 +37,14 @@ def fake_distribution(tmp_path, monkeypatch):
 
                 def terminates(self, outcome):
                     return torch.zeros(outcome.feasible.shape[0], dtype=torch.bool)
-            '''
+            """
         )
     )
     dist = tmp_path / "aeronet_fake_plugin-0.1.dist-info"
     dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: aeronet-fake-plugin\nVersion: 0.1\n")
+    (dist / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: aeronet-fake-plugin\nVersion: 0.1\n"
+    )
     (dist / "entry_points.txt").write_text(
         "[aeronet.reward]\nconstant = aeronet_fake_plugin:ConstantReward\n"
         "[aeronet.agent]\nnothing = aeronet_fake_plugin:DoesNotExist\n"
@@ -102,7 +104,7 @@ def test_runtime_registration_and_unregister():
     r = registry("reward")
 
     @r.register("tmp_reward_for_test")
-    class Tmp:  # noqa: B903
+    class Tmp:
         pass
 
     try:

@@ -45,7 +45,7 @@ def test_masked_reseed_touches_only_masked_envs():
 def test_uniform_and_normal_moments():
     r = make([11])
     u = r.uniform("u", (200_000,), torch.float64)
-    assert 0 < u.min() and u.max() < 1
+    assert u.min() > 0 and u.max() < 1
     assert abs(u.mean().item() - 0.5) < 0.005 and abs(u.var().item() - 1 / 12) < 0.002
     n = r.normal("n", (200_000,), torch.float64)
     assert abs(n.mean().item()) < 0.01 and abs(n.std().item() - 1) < 0.01

@@ -13,10 +13,28 @@ from aeronet.run import main
 from tests.conftest import ROOT
 
 PAPER = str(ROOT / "scenarios" / "paper.yaml")
-TRACE_KEYS_NK = ("bandwidth_hz", "power_w", "slack_bps", "rate_bps", "los", "pathloss_gain",
-                 "fading_power", "serving_uav", "group")
-SCALARS = ("dt_s", "altitude_m", "v_max_mps", "area_m", "bandwidth_max_hz", "power_max_w",
-           "rate_min_bps", "fronthaul_bps", "noise_psd_w_per_hz")
+TRACE_KEYS_NK = (
+    "bandwidth_hz",
+    "power_w",
+    "slack_bps",
+    "rate_bps",
+    "los",
+    "pathloss_gain",
+    "fading_power",
+    "serving_uav",
+    "group",
+)
+SCALARS = (
+    "dt_s",
+    "altitude_m",
+    "v_max_mps",
+    "area_m",
+    "bandwidth_max_hz",
+    "power_max_w",
+    "rate_min_bps",
+    "fronthaul_bps",
+    "noise_psd_w_per_hz",
+)
 
 
 @pytest.fixture(scope="module")
@@ -31,11 +49,21 @@ def quick_run(tmp_path_factory):
 def test_quick_run_writes_every_artefact(quick_run):
     out = quick_run
     assert json.loads((out / "run.json").read_text())["status"] == "complete"
-    for name in ("config.yaml", "city.geojson", "report.md", "planners.csv", "run.log",
-                 "policy/checkpoint.pt", "policy/policy.pt", "policy/training_curve.csv"):
+    for name in (
+        "config.yaml",
+        "city.geojson",
+        "report.md",
+        "planners.csv",
+        "run.log",
+        "policy/checkpoint.pt",
+        "policy/policy.pt",
+        "policy/training_curve.csv",
+    ):
         assert (out / name).is_file(), name
     for fig in ("fig3", "fig4", "fig5", "fig6", "fig7"):
-        assert (out / "figures" / f"{fig}.png").is_file() and (out / "figures" / f"{fig}.pdf").is_file()
+        assert (out / "figures" / f"{fig}.png").is_file() and (
+            out / "figures" / f"{fig}.pdf"
+        ).is_file()
     assert (out / "figures" / "fig3.gif").is_file()
     assert list((out / "studies").glob("*.csv"))
     report = (out / "report.md").read_text()
@@ -51,8 +79,10 @@ def test_quick_run_writes_every_artefact(quick_run):
 def test_traces_obey_schema_and_physics(quick_run):
     traces = sorted((quick_run / "traces").glob("*.npz"))
     assert {p.name.split("_seed")[0] for p in traces} >= {"ppo", "greedy", "random"}
-    buildings = [shape(f["geometry"]) for f in
-                 json.loads((quick_run / "city.geojson").read_text())["features"]]
+    buildings = [
+        shape(f["geometry"])
+        for f in json.loads((quick_run / "city.geojson").read_text())["features"]
+    ]
     for path in traces:
         t = np.load(path)
         n, k = t["rate_bps"].shape
@@ -125,8 +155,18 @@ def test_interrupted_training_resumes_from_its_checkpoint(tmp_path, monkeypatch,
     import aeronet.train as train
 
     out, cache = tmp_path / "run", tmp_path / "cache"
-    args = [PAPER, "--quick", "--no-studies", "--out", str(out), "--cache-dir", str(cache),
-            "--quiet", "--set", "train.iterations=4"]
+    args = [
+        PAPER,
+        "--quick",
+        "--no-studies",
+        "--out",
+        str(out),
+        "--cache-dir",
+        str(cache),
+        "--quiet",
+        "--set",
+        "train.iterations=4",
+    ]
     real_save = train._save
     saves = []
 

@@ -12,7 +12,7 @@ def kmeans(points: torch.Tensor, k: int, iterations: int = 20) -> torch.Tensor:
     draw, so the UAV start is a pure function of the user positions), then a fixed number of
     Lloyd iterations; an empty cluster keeps its previous centre.
     """
-    num_envs, num_points, _ = points.shape
+    num_envs = points.shape[0]
     centroid = points.mean(1, keepdim=True)  # (E,1,2)
     if k == 1:
         return centroid

@@ -32,8 +32,8 @@ from aeronet.core.state import SlotRecord
 from aeronet.errors import DeviceError
 from aeronet.interfaces import (
     Allocation,
-    BuildContext,
     Budget,
+    BuildContext,
     MobilityState,
     SlotOutcome,
     UserLayout,
@@ -153,8 +153,12 @@ class Simulator:
         self.episode_count = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
         self.episode_seed = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
         self.slot = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
-        self.uav_xy_m = torch.zeros((num_envs, self.num_uavs, 2), dtype=self.dtype, device=self.device)
-        self.record = SlotRecord.zeros(num_envs, self.num_uavs, self.num_users, self.device, self.dtype)
+        self.uav_xy_m = torch.zeros(
+            (num_envs, self.num_uavs, 2), dtype=self.dtype, device=self.device
+        )
+        self.record = SlotRecord.zeros(
+            num_envs, self.num_uavs, self.num_users, self.device, self.dtype
+        )
         self.mob: MobilityState = self.mobility.reset(num_envs, self.rng)
         self.mob = MobilityState(
             self.mob.user_xy_m.clone(),
@@ -242,9 +246,7 @@ class Simulator:
         if not bool(inside.any()):
             return start
         d = torch.cdist(start, user_xy_m)  # (E,U,K)
-        nearest = torch.gather(
-            user_xy_m, 1, d.argmin(-1)[..., None].expand(-1, -1, 2)
-        )  # (E,U,2)
+        nearest = torch.gather(user_xy_m, 1, d.argmin(-1)[..., None].expand(-1, -1, 2))  # (E,U,2)
         return torch.where(inside[..., None], nearest, start)
 
     def _tall_at(self, xy_m: torch.Tensor) -> torch.Tensor:
@@ -277,7 +279,9 @@ class Simulator:
         )
         new = self._enforce_separation(old, new)
         self.uav_xy_m.copy_(new)
-        self._assign_mobility(self.mobility.step(self.mob, self.rng), torch.ones_like(self.slot, dtype=torch.bool))
+        self._assign_mobility(
+            self.mobility.step(self.mob, self.rng), torch.ones_like(self.slot, dtype=torch.bool)
+        )
         radio = self.radio(self.uav_xy_m, self.mob.user_xy_m, self.rng)
         outcome = self.outcome(radio, new - old)
         reward = self.reward_model(outcome)
@@ -316,7 +320,9 @@ class Simulator:
         the rates use ``E|g|^2 = 1``; otherwise the instantaneous ``|g_k|^2``.
         """
         e, u, k = uav_xy_m.shape[0], uav_xy_m.shape[1], user_xy_m.shape[1]
-        uav_xyz = torch.cat([uav_xy_m, torch.full_like(uav_xy_m[..., :1], self.scenario.uav.altitude_m)], -1)
+        uav_xyz = torch.cat(
+            [uav_xy_m, torch.full_like(uav_xy_m[..., :1], self.scenario.uav.altitude_m)], -1
+        )
         user_xyz = torch.cat(
             [user_xy_m, torch.full_like(user_xy_m[..., :1], self.scenario.users.height_m)], -1
         )
@@ -328,7 +334,9 @@ class Simulator:
         if mean_fading or self.scenario.channel.csi == "mean":
             fading = torch.ones_like(fading)
         gain = sample.pathloss_gain * fading / self.noise_psd_w_per_hz
-        alloc = self.allocator.allocate(gain.reshape(e * u, k), served.reshape(e * u, k), self.budget)
+        alloc = self.allocator.allocate(
+            gain.reshape(e * u, k), served.reshape(e * u, k), self.budget
+        )
         shaped = Allocation(
             bandwidth_hz=alloc.bandwidth_hz.reshape(e, u, k).to(self.dtype),
             power_w=alloc.power_w.reshape(e, u, k).to(self.dtype),

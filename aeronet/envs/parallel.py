@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import functools
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -26,7 +26,11 @@ from aeronet.envs.actions import action_to_displacement
 class AeroNetParallelEnv(ParallelEnv):
     """PettingZoo parallel env of one AeroNet world."""
 
-    metadata = {"render_modes": ["rgb_array"], "name": "aeronet_v0", "is_parallelizable": True}
+    metadata: ClassVar[dict[str, Any]] = {
+        "render_modes": ["rgb_array"],
+        "name": "aeronet_v0",
+        "is_parallelizable": True,
+    }
 
     def __init__(
         self,
@@ -56,11 +60,11 @@ class AeroNetParallelEnv(ParallelEnv):
         return cls(load_scenario(scenario, overrides), **kwargs)
 
     # PettingZoo asks for the same space object every time.
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - one entry per agent, env lives as long
+    @functools.cache  # noqa: B019 - one entry per agent
     def observation_space(self, agent: str) -> spaces.Box:
         return self._obs_space
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Box:
         return self._act_space
 

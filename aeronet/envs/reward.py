@@ -64,5 +64,7 @@ class PaperReward:
     def terminates(self, outcome: SlotOutcome) -> torch.Tensor:
         """``(E,)`` bool: the episode ends on this slot (only with terminate_on_infeasible)."""
         if not self.params.terminate_on_infeasible:
-            return torch.zeros(outcome.feasible.shape[0], dtype=torch.bool, device=outcome.feasible.device)
+            return torch.zeros(
+                outcome.feasible.shape[0], dtype=torch.bool, device=outcome.feasible.device
+            )
         return ~outcome.feasible.all(-1)

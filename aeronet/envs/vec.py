@@ -25,7 +25,9 @@ class EpisodeTracker:
     KEYS = ("reward", "sum_rate_bps", "jain", "qos_satisfaction", "infeasible")
 
     def __init__(self, num_envs: int, device: torch.device, history: int = 200) -> None:
-        self.sums = {k: torch.zeros(num_envs, dtype=torch.float64, device=device) for k in self.KEYS}
+        self.sums = {
+            k: torch.zeros(num_envs, dtype=torch.float64, device=device) for k in self.KEYS
+        }
         self.length = torch.zeros(num_envs, dtype=torch.float64, device=device)
         # Per-slot means since the last read (training curves need a value every iteration,
         # also when no episode ended in it).
@@ -84,7 +86,9 @@ class AeroNetVecEnv(VecEnv):
         self.cfg = cfg or {"scenario": sim.scenario.name}
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self.tracker = EpisodeTracker(sim.num_envs, self.device)
-        self._obs = torch.zeros((self.num_envs, sim.obs_dim), dtype=torch.float32, device=self.device)
+        self._obs = torch.zeros(
+            (self.num_envs, sim.obs_dim), dtype=torch.float32, device=self.device
+        )
         self._refresh()
 
     def _refresh(self) -> None:
@@ -93,7 +97,9 @@ class AeroNetVecEnv(VecEnv):
 
     def get_observations(self) -> TensorDict:
         obs = self._obs.clone()
-        return TensorDict({"policy": obs, "critic": obs}, batch_size=[self.num_envs], device=self.device)
+        return TensorDict(
+            {"policy": obs, "critic": obs}, batch_size=[self.num_envs], device=self.device
+        )
 
     def reset(self) -> TensorDict:
         self.sim.reset()

@@ -96,8 +96,12 @@ def _safe_run(cell: Cell) -> dict[str, Any]:
     try:
         return run_cell(cell)
     except Exception as exc:  # reported with the cell, never lost
-        return {"id": cell.cell_id, "key": cell.key, "error": f"{type(exc).__name__}: {exc}",
-                "traceback": traceback.format_exc()}
+        return {
+            "id": cell.cell_id,
+            "key": cell.key,
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(),
+        }
 
 
 class ResultStore:
@@ -203,9 +207,7 @@ class RayExecutor(Executor):
         try:
             import ray
         except ImportError:
-            raise AeroNetError(
-                "executor 'ray' needs Ray: pip install \"aeronet[ray]\""
-            ) from None
+            raise AeroNetError("executor 'ray' needs Ray: pip install \"aeronet[ray]\"") from None
         self.ray = ray
         self._owns = not ray.is_initialized()
         if self._owns:
@@ -229,7 +231,9 @@ class RayExecutor(Executor):
             self.ray.shutdown()
 
 
-def make_executor(name: str = "local", address: str | None = None, workers: int | None = None) -> Executor:
+def make_executor(
+    name: str = "local", address: str | None = None, workers: int | None = None
+) -> Executor:
     """``serial``, ``local`` (process pool) or ``ray``."""
     if name == "serial":
         return Executor()

@@ -117,11 +117,18 @@ def write_report(scenario: Scenario, summary: Any, out: Path, city: Any) -> Path
             if fig.suffix in (".png", ".gif"):
                 lines.append(f"![{study.name}]({fig.relative_to(out).as_posix()})")
         if study.claims:
-            lines += ["", "| paper's claim | measured | verdict | likely reason |", "|---|---|---|---|"]
+            lines += [
+                "",
+                "| paper's claim | measured | verdict | likely reason |",
+                "|---|---|---|---|",
+            ]
             for c in study.claims:
                 lines.append(f"| {c.paper_claim} | {c.measured} | **{c.verdict}** | {c.reason} |")
         if study.csvs:
-            lines += ["", "Data: " + ", ".join(f"`{p.relative_to(out).as_posix()}`" for p in study.csvs)]
+            lines += [
+                "",
+                "Data: " + ", ".join(f"`{p.relative_to(out).as_posix()}`" for p in study.csvs),
+            ]
         lines.append("")
     t = summary.timings_s
     lines += ["## Timings", "", ", ".join(f"{k} {v:.0f} s" for k, v in t.items()), ""]

@@ -7,8 +7,8 @@ from typing import Any
 import torch
 from pydantic import Field
 
-from aeronet.core.kmeans import kmeans
 from aeronet.core.kinematics import clip_to_disc
+from aeronet.core.kmeans import kmeans
 from aeronet.interfaces import BuildContext, PluginParams
 from aeronet.planners.base import PlannerRNG
 
