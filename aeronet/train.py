@@ -222,3 +222,45 @@ def write_curve(rows: list[dict[str, float]], path: Path) -> None:
 def load_policy(path: str | Path, device: str | torch.device = "cpu") -> torch.jit.ScriptModule:
     """The exported TorchScript policy: ``obs (B, D) float32 -> raw action (B, 2)``."""
     return torch.jit.load(str(path), map_location=str(device))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m aeronet.train SCENARIO --out DIR``: train (or resume) a PPO policy alone.
+
+    Under ``torchrun --nproc_per_node N`` every rank trains on its own GPU through rsl-rl's
+    distributed mode (gradients averaged across ranks); rank 0 writes the files.
+    """
+    import argparse
+    import sys
+
+    from aeronet.config import load_scenario
+    from aeronet.errors import AeroNetError
+
+    ap = argparse.ArgumentParser(prog="python -m aeronet.train", description=main.__doc__)
+    ap.add_argument("scenario")
+    ap.add_argument("--out", required=True, help="folder for checkpoint.pt, policy.pt, curve")
+    ap.add_argument("--iterations", type=int, default=None)
+    ap.add_argument("--num-envs", type=int, default=None)
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    args = ap.parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario, args.overrides)
+
+        def show(row: dict[str, float]) -> None:
+            print(
+                f"it {row['iteration']}/{row['total']}  reward/slot {row['slot_reward']:.3f}  "
+                f"sum-rate {row['mean_sum_rate_mbps']:.1f} Mbps  ETA {row['eta_s']:.0f} s",
+                file=sys.stderr,
+                flush=True,
+            )
+
+        res = train_policy(scenario, args.out, args.iterations, args.num_envs, progress=show)
+    except AeroNetError as exc:
+        print(f"aeronet: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"trained {res.iterations} iterations in {res.wall_s:.0f} s -> {res.policy}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
