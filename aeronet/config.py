@@ -153,6 +153,16 @@ class EvalConfig(Strict):
     )
 
 
+class ObservationConfig(Strict):
+    """What the policy sees (eq. 13 by default)."""
+
+    frame: Literal["absolute", "relative"] = Field(
+        "absolute",
+        description="absolute: eq. (13), every position / area side in [0, 1]; relative: own "
+        "position absolute, the others' and the users' relative to it, in [-1, 1]",
+    )
+
+
 class StudySpec(Strict):
     """One study of the run (a figure): its type and parameters (checked by the study)."""
 
@@ -175,6 +185,7 @@ class Scenario(Strict):
     channel: ChannelConfig = Field(default_factory=ChannelConfig)
     allocation: AllocationConfig = Field(default_factory=AllocationConfig)
     reward: PluginSpec = _spec("paper")
+    observation: ObservationConfig = Field(default_factory=ObservationConfig)
     train: TrainConfig = Field(default_factory=TrainConfig)
     evaluation: EvalConfig = Field(default_factory=EvalConfig)
     studies: dict[str, StudySpec] = Field(default_factory=dict)

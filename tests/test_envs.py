@@ -120,3 +120,15 @@ def test_vecenv_under_inference_mode(paper_yaml):
             env.step(torch.zeros(2, 2))
     env.reset()  # outside inference mode: state tensors must still be writable
     env.step(torch.zeros(2, 2))
+
+
+def test_relative_observation_frame(paper_yaml):
+    env = aeronet.make_env(paper_yaml, overrides=[*SHORT, "observation.frame=relative"])
+    obs, _ = env.reset(seed=3)
+    absolute = aeronet.make_env(paper_yaml, overrides=SHORT)
+    obs_abs, _ = absolute.reset(seed=3)
+    o, a = obs["uav_0"], obs_abs["uav_0"]
+    assert env.observation_space("uav_0").low.min() == -1.0
+    np.testing.assert_allclose(o[:2], a[:2])  # own position stays absolute
+    np.testing.assert_allclose(o[2:], (a[2:].reshape(-1, 2) - a[:2]).ravel(), atol=1e-6)
+    parallel_api_test(env, num_cycles=5)

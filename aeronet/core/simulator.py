@@ -381,18 +381,26 @@ class Simulator:
         """Eq. (13), normalised by the area: ``(E, U, 2U + 2K)`` per UAV.
 
         Row u holds UAV u's position, then the other UAVs' (in index order), then every
-        user's, each coordinate divided by the area side so it lies in [0, 1].
+        user's, each coordinate divided by the area side so it lies in [0, 1]. With
+        ``observation.frame: relative`` the others' and the users' positions are taken
+        relative to UAV u (in [-1, 1]); the same information, easier for an MLP to use.
         """
         scale = torch.tensor(self.area_m, dtype=self.dtype, device=self.device)
         uav = self.uav_xy_m / scale  # (E,U,2)
-        users = (self.mob.user_xy_m / scale).reshape(self.num_envs, 1, -1)
+        users = (self.mob.user_xy_m / scale)[:, None]  # (E,1,K,2)
         u = self.num_uavs
+        relative = self.scenario.observation.frame == "relative"
+        if relative:
+            users = users - uav[:, :, None]  # (E,U,K,2)
+        users = users.expand(-1, u, -1, -1).reshape(self.num_envs, u, -1)
         if u == 1:
             return torch.cat([uav, users], -1)
         # Others of UAV i in index order: row i of the (U, U-1) table below.
         idx = torch.tensor([[j for j in range(u) if j != i] for i in range(u)], device=self.device)
-        others = uav[:, idx].reshape(self.num_envs, u, -1)
-        return torch.cat([uav, others, users.expand(-1, u, -1)], -1)
+        others = uav[:, idx]  # (E,U,U-1,2)
+        if relative:
+            others = others - uav[:, :, None]
+        return torch.cat([uav, others.reshape(self.num_envs, u, -1), users], -1)
 
     @property
     def obs_dim(self) -> int:

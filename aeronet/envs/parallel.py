@@ -46,7 +46,8 @@ class AeroNetParallelEnv(ParallelEnv):
         self.possible_agents = [f"uav_{i}" for i in range(self.sim.num_uavs)]
         self.agents: list[str] = []
         self._obs_dim = self.sim.obs_dim
-        self._obs_space = spaces.Box(0.0, 1.0, (self._obs_dim,), dtype=np.float32)
+        self._obs_low = -1.0 if scenario.observation.frame == "relative" else 0.0
+        self._obs_space = spaces.Box(self._obs_low, 1.0, (self._obs_dim,), dtype=np.float32)
         self._act_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
         self.state_space = spaces.Box(
             0.0, 1.0, (2 * self.sim.num_uavs + 2 * self.sim.num_users,), dtype=np.float32
@@ -105,7 +106,7 @@ class AeroNetParallelEnv(ParallelEnv):
 
     def _observations(self) -> dict[str, np.ndarray]:
         o = self.sim.observations()[0].detach().cpu().numpy().astype(np.float32)
-        return {a: np.clip(o[i], 0.0, 1.0) for i, a in enumerate(self.possible_agents)}
+        return {a: np.clip(o[i], self._obs_low, 1.0) for i, a in enumerate(self.possible_agents)}
 
     def state(self) -> np.ndarray:
         """The global state: every UAV's then every user's position, normalised to [0, 1]."""
