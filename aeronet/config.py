@@ -161,6 +161,11 @@ class ObservationConfig(Strict):
         description="absolute: eq. (13), every position / area side in [0, 1]; relative: own "
         "position absolute, the others' and the users' relative to it, in [-1, 1]",
     )
+    channel: bool = Field(
+        False,
+        description="append, per user, the last slot's LoS flag and large-scale gain to the "
+        "UAV (log10 beta mapped to [0, 1]): the CSI a base station has, beyond eq. (13)",
+    )
 
 
 class StudySpec(Strict):

@@ -132,3 +132,15 @@ def test_relative_observation_frame(paper_yaml):
     np.testing.assert_allclose(o[:2], a[:2])  # own position stays absolute
     np.testing.assert_allclose(o[2:], (a[2:].reshape(-1, 2) - a[:2]).ravel(), atol=1e-6)
     parallel_api_test(env, num_cycles=5)
+
+
+def test_channel_observation_features(paper_yaml):
+    sim = Simulator(load_scenario(paper_yaml, [*SHORT, "observation.channel=true"]), num_envs=2)
+    assert sim.obs_dim == 2 + 4 * 22
+    assert torch.equal(sim.observations()[..., 46:], torch.zeros(2, 1, 44))  # before slot 1
+    sim.step(torch.zeros(2, 1, 2))
+    feats = sim.observations()[..., 46:].reshape(2, 1, 22, 2)
+    assert torch.equal(feats[..., 0], sim.record.los.to(feats.dtype))
+    assert ((feats >= 0) & (feats <= 1)).all() and (feats[..., 1] > 0).all()
+    env = aeronet.make_env(paper_yaml, overrides=[*SHORT, "observation.channel=true"])
+    parallel_api_test(env, num_cycles=5)

@@ -393,18 +393,30 @@ class Simulator:
         if relative:
             users = users - uav[:, :, None]  # (E,U,K,2)
         users = users.expand(-1, u, -1, -1).reshape(self.num_envs, u, -1)
+        parts = [uav, users]
+        if self.scenario.observation.channel:
+            parts.append(self._channel_features())
         if u == 1:
-            return torch.cat([uav, users], -1)
+            return torch.cat(parts, -1)
         # Others of UAV i in index order: row i of the (U, U-1) table below.
         idx = torch.tensor([[j for j in range(u) if j != i] for i in range(u)], device=self.device)
         others = uav[:, idx]  # (E,U,U-1,2)
         if relative:
             others = others - uav[:, :, None]
-        return torch.cat([uav, others.reshape(self.num_envs, u, -1), users], -1)
+        return torch.cat([uav, others.reshape(self.num_envs, u, -1), *parts[1:]], -1)
+
+    def _channel_features(self) -> torch.Tensor:
+        """``(E, U, 2K)``: per user, LoS of the last slot and log10(beta) mapped from
+        [-16, -6] to [0, 1] (zeros before the first slot of an episode)."""
+        los = self.record.los.to(self.dtype)
+        gain = self.record.pathloss_gain.clamp(min=1e-30).log10()
+        gain = ((gain + 16.0) / 10.0).clamp(0.0, 1.0) * (self.slot > 0)[:, None, None]
+        return torch.stack([los, gain], -1).reshape(self.num_envs, self.num_uavs, -1)
 
     @property
     def obs_dim(self) -> int:
-        return 2 * self.num_uavs + 2 * self.num_users
+        extra = 2 * self.num_users if self.scenario.observation.channel else 0
+        return 2 * self.num_uavs + 2 * self.num_users + extra
 
     def metrics(self) -> dict[str, torch.Tensor]:
         """Per-environment metrics of the last slot, ``(E,)`` each."""
