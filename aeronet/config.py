@@ -124,8 +124,8 @@ class TrainConfig(Strict):
     hidden_dims: tuple[int, ...] = (128, 128)
     activation: Literal["elu", "relu", "tanh", "selu", "lrelu"] = "elu"
     init_noise_std: float = Field(0.6, gt=0)
-    learning_rate: float = Field(3e-4, gt=0)
-    gamma: float = Field(0.98, gt=0, le=1)
+    learning_rate: float = Field(1e-3, gt=0)
+    gamma: float = Field(0.95, gt=0, le=1)
     lam: float = Field(0.95, gt=0, le=1)
     num_learning_epochs: int = Field(4, ge=1)
     num_mini_batches: int = Field(4, ge=1)
