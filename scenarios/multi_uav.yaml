@@ -58,6 +58,7 @@ allocation:
 
 reward:
   name: paper
+  params: {scale: 0.05}
 
 train:
   num_envs: 128                 # x 3 UAVs = 384 policy rows

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from aeronet.config import load_scenario
@@ -45,3 +46,35 @@ def test_trained_policy_flies_as_a_planner(paper_yaml, tmp_path):
     ro = rollout(s, "ppo", seeds=[5, 6], planner_params={"policy_path": str(res.policy)})
     assert ro.arrays["uav_xy"].shape == (2, 10, 1, 2)
     assert summarize(ro)["episodes"] == 2
+
+
+@pytest.mark.slow
+def test_short_training_beats_the_untrained_policy(paper_yaml, tmp_path):
+    # A small world where position matters a lot: the UAV starts at a random spot, so a policy
+    # that learned to fly toward the users gains; the untrained one hovers where it starts.
+    s = load_scenario(
+        paper_yaml,
+        [
+            "world.horizon_slots=20",
+            "users.num_users=6",
+            "users.num_groups=1",
+            "users.group_size=3",
+            "uav.init=random",
+            "uav.altitude_m=60",
+            "allocation.allocator.name=equal",
+            "train.num_envs=64",
+            "train.num_steps_per_env=20",
+            "train.hidden_dims=[64, 64]",
+            "train.save_interval=100",
+        ],
+    )
+    untrained = train_policy(s, tmp_path / "untrained", iterations=0)
+    trained = train_policy(s, tmp_path / "trained", iterations=25)
+    seeds = range(500, 532)
+
+    def reward(policy):
+        ro = rollout(s, "ppo", seeds, planner_params={"policy_path": str(policy)})
+        return summarize(ro)["mean_reward"]
+
+    before, after = reward(untrained.policy), reward(trained.policy)
+    assert after > before + 0.05 * abs(before), (before, after)
