@@ -67,3 +67,15 @@ train:
 evaluation:
   num_seeds: 20
   num_envs: 20
+
+studies:
+  fig3:                         # trajectories of all three UAVs and the 60 users
+    type: trajectories
+    params: {planner: ppo, baseline: kmeans_hover, num_seeds: 4, gif: true, gif_fps: 10, tail_slots: 15}
+  fig5:                         # the allocators on the channels of the three cells
+    type: allocation_comparison
+    params:
+      fronthaul_bps: [500.0e6, 200.0e6]
+      allocators: [qos_heuristic, dual_ascent, exact]
+      trajectory_planner: centroid
+      num_seeds: 2

@@ -103,3 +103,27 @@ def test_cuda_request_on_a_cpu_machine_is_one_clear_error(paper):
         pytest.skip("this machine has CUDA")
     with pytest.raises(DeviceError, match="CUDA is not available"):
         Simulator(paper, num_envs=1, device="cuda")
+
+
+def test_multi_uav_cells_budgets_association_and_separation():
+    s = load_scenario(SCENARIOS[0].parent / "multi_uav.yaml", SHORT)
+    sim = Simulator(s, num_envs=3)
+    sep = s.uav.min_separation_m
+    for _ in range(8):
+        old = sim.uav_xy_m.clone()
+        d_old = torch.cdist(old, old)
+        sim.step(torch.randn((3, 3, 2)) * 20)
+        r = sim.record
+        serving = r.serving_uav  # (E,K): exactly one UAV per user
+        assert ((serving >= 0) & (serving < 3)).all()
+        for u in range(3):  # each UAV's own budgets over its own users
+            mine = (serving == u).to(r.bandwidth_hz.dtype)
+            assert (
+                (r.bandwidth_hz * mine).sum(-1) <= s.allocation.bandwidth_max_hz * (1 + 1e-5)
+            ).all()
+            assert ((r.power_w * mine).sum(-1) <= s.allocation.power_max_w * (1 + 1e-5)).all()
+            assert ((r.rate_bps * mine).sum(-1) <= s.allocation.fronthaul_bps * (1 + 1e-4)).all()
+        d = torch.cdist(sim.uav_xy_m, sim.uav_xy_m) + torch.eye(3) * 1e9
+        # Separation: never closer than min_separation_m unless they already were (and then
+        # not closer than before).
+        assert ((d >= sep - 1e-4) | (d >= d_old - 1e-4)).all()
