@@ -57,6 +57,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-studies", action="store_true", help="train and evaluate only")
     p.add_argument("--device", default=None, help="override the scenario's device (cpu, cuda, auto)")
     p.add_argument("--cache-dir", type=Path, default=None, help="policy cache folder")
+    p.add_argument(
+        "--executor",
+        choices=("serial", "local", "ray"),
+        default="local",
+        help="where the studies' evaluation cells run: serial (this process), local (a process "
+        "pool, one worker per core, one torch thread each; default) or ray; the numbers are "
+        "the same on each",
+    )
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDR",
+        help="--executor ray: the cluster to join (default: start a local Ray)",
+    )
     p.add_argument("--quiet", action="store_true", help="log to run.log only")
     return p
 
@@ -79,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
             cache_dir=args.cache_dir,
             echo=not args.quiet,
             overrides=list(args.overrides),
+            executor=args.executor,
+            ray_address=args.ray_address,
         )
         run(scenario, opts)
     except AeroNetError as exc:

@@ -64,8 +64,20 @@ reward:
     terminate_on_infeasible: false
     scale: 0.05                 # keeps returns near unit scale for PPO's value function
 
+# Budgets sized so that the whole job fits in ~15 minutes on a 2-core CPU (README, "The main job").
+train:
+  iterations: 150               # the main policy: 150 x 256 envs x 24 steps (~1.1 s/iteration here)
+  torch_threads: 1              # as fast as 2 here, and 2 threads slow down ~50x on a busy machine
+
+evaluation:                     # the planner comparison
+  seed_start: 10000             # held-out seeds 10000..10099 (training never sees them)
+  num_seeds: 100
+  num_envs: 100
+
 # The paper's figures (Section V), run by the pipeline after training (aeronet.experiments.studies).
-# `--quick` cuts every grid to its first 2 values, 2 seeds and 20-slot episodes.
+# Every policy is trained first (cached by config), then the evaluation cells run on --executor.
+# `--quick` cuts every grid to its first 2 values, 2 seeds and 20-slot episodes, and skips the
+# fine-tuning (the quick main / base policy is reused).
 studies:
   fig3:                         # user/UAV trajectories over 120 s, buildings, join/leave; GIF
     type: trajectories
@@ -77,7 +89,8 @@ studies:
       speeds_mps: [5.0, 10.0, 20.0, 30.0, 40.0]
       planners: [ppo, greedy]
       num_seeds: 8
-      train_iterations: 40      # PPO iterations per cell (small budget, cached)
+      finetune: true            # each cell fine-tunes the main policy (same observation size)
+      train_iterations: 8       # ... for this many PPO iterations (25 cells)
   fig5:                         # allocators on identical channels, C_f = 500 and 200 Mbps
     type: allocation_comparison
     params:
@@ -85,9 +98,9 @@ studies:
       allocators: [qos_heuristic, dual_ascent, exact]
       trajectory_planner: centroid
       num_seeds: 4
-  fig6:                         # throughput vs time per altitude, K = 20
-    type: altitude_timeseries
-    params: {altitudes_m: [60.0, 100.0, 150.0, 200.0, 300.0], num_users: 20, planner: ppo, num_seeds: 8, train_iterations: 40}
-  fig7:                         # throughput vs time per K, H = 100 m
+  fig6:                         # throughput vs time per altitude, K = 20: one K = 20 policy from
+    type: altitude_timeseries   # scratch at H = 100 m (= Fig. 7's K = 20), fine-tuned per altitude
+    params: {altitudes_m: [60.0, 100.0, 150.0, 200.0, 300.0], num_users: 20, planner: ppo, num_seeds: 8, train_iterations: 40, finetune_iterations: 8}
+  fig7:                         # throughput vs time per K, H = 100 m; one policy per K from scratch
     type: users_timeseries
     params: {num_users: [20, 30, 40, 50], altitude_m: 100.0, planner: ppo, num_seeds: 8, train_iterations: 40}

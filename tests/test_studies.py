@@ -8,6 +8,7 @@ are skipped while the simulator's plugins are not importable.
 from __future__ import annotations
 
 import importlib.util
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -19,6 +20,7 @@ from shapely.geometry import box
 
 from aeronet.config import Scenario, StudySpec, with_overrides
 from aeronet.experiments import fig3, fig4, fig5, fig6, plotting
+from aeronet.experiments.executor import Executor, LocalExecutor
 from aeronet.experiments.studies import (
     STUDY_TYPES,
     StudyContext,
@@ -253,10 +255,12 @@ def paper() -> Scenario:
 def stub_policy_for(tmp_path: Path):
     """``policy_for`` that trains nothing: a scripted Linear(obs_dim, 2) per observation size."""
     calls: list[tuple[int, int | None]] = []
+    parents: list[Path | None] = []
 
-    def policy_for(sc: Scenario, iterations: int | None) -> Path:
+    def policy_for(sc: Scenario, iterations: int | None, init_from: Path | None = None) -> Path:
         dim = 2 * sc.uav.count + 2 * sc.users.num_users
         calls.append((dim, iterations))
+        parents.append(init_from)
         path = tmp_path / "policies" / f"linear{dim}.pt"
         if not path.exists():
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -266,6 +270,7 @@ def stub_policy_for(tmp_path: Path):
         return path
 
     policy_for.calls = calls  # type: ignore[attr-defined]
+    policy_for.parents = parents  # type: ignore[attr-defined]
     return policy_for
 
 
@@ -297,8 +302,125 @@ def test_study_quick(paper, stub_policy_for, tmp_path, name, type_, params, n_cl
     _check_result(res, name, tmp_path, n_claims)
     if name == "fig3":
         assert (tmp_path / "figures" / "fig3.gif").read_bytes()[:3] == b"GIF"
-    if name in ("fig4", "fig6", "fig7"):  # one policy per swept value, on the capped budget
-        assert len(stub_policy_for.calls) >= 2 and all(it == 2 for _, it in stub_policy_for.calls)
+    # quick runs skip fine-tuning: fig4 reuses the main policy, fig6 the K = 20 base policy;
+    # fig7 trains each K from scratch (the capped budget); K = 20 -> 42 inputs, K = 22 -> 46
+    expected = {"fig4": [(46, None)], "fig6": [(42, 2)], "fig7": [(42, 2), (62, 2)]}
+    if name in expected:
+        assert stub_policy_for.calls == expected[name]
+        assert not any(stub_policy_for.parents)
+        assert (tmp_path / "studies" / f"{name}.cells.jsonl").is_file()
+
+
+@needs_sim
+def test_finetuned_cells_start_from_their_parent(paper, stub_policy_for, tmp_path) -> None:
+    """Full mode (tiny grids): fig4 fine-tunes the main policy per cell, fig6 fine-tunes one
+    K-user policy trained from scratch per altitude; every policy before any cell runs."""
+    sc = with_overrides(paper, ["world.horizon_slots=4"])
+    ctx = _ctx(tmp_path, sc, policy_for=stub_policy_for)
+    grid = {
+        "altitudes_m": [100.0, 150.0],
+        "speeds_mps": [10.0],
+        "num_seeds": 1,
+        "planners": ["ppo", "centroid"],
+        "train_iterations": 3,
+        "train_num_envs": 16,
+    }
+    res = run_study("fig4", StudySpec(type="altitude_speed_grid", params=grid), ctx)
+    main = tmp_path / "policies" / "linear46.pt"
+    assert stub_policy_for.calls == [(46, None), (46, 3), (46, 3)]
+    assert stub_policy_for.parents == [None, main, main]
+    assert res.summary["ppo_train_iterations_per_cell"] == 3
+    assert "fine-tuned for 3 PPO iterations" in res.claims[0].reason
+    rows = plotting.read_csv(tmp_path / "studies" / "fig4_grid.csv")
+    assert [(r["altitude_m"], r["planner"]) for r in rows] == [
+        ("100", "ppo"),
+        ("100", "centroid"),
+        ("150", "ppo"),
+        ("150", "centroid"),
+    ]
+    stub_policy_for.calls.clear()
+    stub_policy_for.parents.clear()
+    sweep = {
+        "altitudes_m": [60.0, 200.0],
+        "num_seeds": 2,
+        "train_iterations": 5,
+        "finetune_iterations": 4,
+    }
+    res = run_study("fig6", StudySpec(type="altitude_timeseries", params=sweep), ctx)
+    base = tmp_path / "policies" / "linear42.pt"
+    assert stub_policy_for.calls == [(42, 5), (42, 4), (42, 4)]
+    assert stub_policy_for.parents == [None, base, base]
+    assert "fine-tuned for 4 iterations" in res.claims[0].reason
+
+
+# ----------------------------------------------------------------------------------------
+# The executor seam: identical tables on every executor, resumable studies
+# ----------------------------------------------------------------------------------------
+class RecordingExecutor(Executor):
+    """The serial executor, remembering which cells it was asked to compute."""
+
+    def __init__(self) -> None:
+        self.ran: list[dict] = []
+
+    def submit_all(self, cells, on_result) -> None:
+        self.ran.extend(c.key for c in cells)
+        super().submit_all(cells, on_result)
+
+
+def _tables(out: Path) -> dict[str, str]:
+    return {p.name: p.read_text() for p in sorted((out / "studies").glob("*.csv"))}
+
+
+QUICK_EXEC = [
+    ("fig4", "altitude_speed_grid", {"planners": ["ppo", "centroid"], "num_seeds": 2}),
+    ("fig6", "altitude_timeseries", {"num_seeds": 2}),
+]
+
+
+@needs_sim
+@pytest.mark.parametrize(("name", "type_", "params"), QUICK_EXEC)
+def test_serial_and_local_executors_write_identical_tables(
+    paper, stub_policy_for, tmp_path, name, type_, params
+) -> None:
+    spec = StudySpec(type=type_, params=params)
+    tables = {}
+    for label, executor in (("serial", Executor()), ("local", LocalExecutor(workers=2))):
+        out = tmp_path / label
+        ctx = _ctx(out, paper, quick=True, policy_for=stub_policy_for, executor=executor)
+        run_study(name, spec, ctx)
+        tables[label] = _tables(out)
+        cells = (out / "studies" / f"{name}.cells.jsonl").read_text().splitlines()
+        assert len(cells) == {"fig4": 8, "fig6": 4}[name]  # 2x2 cells x 2 planners; 2 H x 2 seeds
+    assert tables["serial"] and tables["serial"] == tables["local"]
+
+
+@needs_sim
+def test_interrupted_study_computes_only_the_missing_cells(
+    paper, stub_policy_for, tmp_path
+) -> None:
+    spec = StudySpec(type="altitude_timeseries", params={"num_seeds": 2})
+    first = RecordingExecutor()
+    run_study(
+        "fig6", spec, _ctx(tmp_path, paper, quick=True, policy_for=stub_policy_for, executor=first)
+    )
+    assert len(first.ran) == 4
+    before = _tables(tmp_path)
+    store = tmp_path / "studies" / "fig6.cells.jsonl"
+    lines = store.read_text().splitlines()
+    kept = [lines[0], lines[2]]  # "interrupted": two cells lost, the last line cut mid-write
+    store.write_text("\n".join(kept) + "\n" + lines[3][: len(lines[3]) // 2])
+    rerun = RecordingExecutor()
+    run_study(
+        "fig6", spec, _ctx(tmp_path, paper, quick=True, policy_for=stub_policy_for, executor=rerun)
+    )
+    lost = [json.loads(lines[i])["key"] for i in (1, 3)]
+    assert rerun.ran == lost
+    assert _tables(tmp_path) == before  # the same tables from cached and recomputed cells
+    again = RecordingExecutor()
+    run_study(
+        "fig6", spec, _ctx(tmp_path, paper, quick=True, policy_for=stub_policy_for, executor=again)
+    )
+    assert again.ran == []
 
 
 @needs_sim

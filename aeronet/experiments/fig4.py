@@ -1,10 +1,12 @@
 """Fig. 4: mean throughput over a grid of UAV altitude H x maximum speed v_max.
 
 Each cell ``(H, v_max)`` is the scenario with ``uav.altitude_m=H, uav.speed_max_mps=v_max``.
-The ``ppo`` planner of a cell is **one policy per cell**, trained for that exact config on a small
-budget (``train_iterations``, through the pipeline's ``policy_for``, which caches); baselines
-(default ``greedy``) need no training. Every planner of every cell is evaluated on the same
-held-out seeds; throughput = mean sum rate over slots and seeds [Mbps].
+The ``ppo`` planner of a cell is **one policy per cell**: by default the run's main policy
+fine-tuned for that exact config on a small budget (``train_iterations``; ``finetune: false``
+trains each from scratch instead), through the pipeline's ``policy_for``, which caches; every
+policy is trained before any cell is evaluated. Baselines (default ``greedy``) need no
+training. Every (cell, planner) is one executor cell holding all the held-out seeds (the same
+for every planner); throughput = mean sum rate over slots and seeds [Mbps].
 
 Claims: "non-monotone in H, best near H = 150 m" (the H-curve, averaged over v_max, has an
 interior maximum at the grid value nearest 150 m) and "gains from v_max saturate, best v_max
@@ -52,7 +54,15 @@ class AltitudeSpeedGridStudy:
         )
         num_seeds: int = Field(8, ge=1, le=10_000)
         planners: tuple[str, ...] = Field(("ppo", "greedy"), min_length=1)
-        train_iterations: int = Field(40, ge=1, description="PPO budget per cell [iterations]")
+        train_iterations: int = Field(
+            12, ge=1, description="PPO budget per cell [iterations]: fine-tune or from scratch"
+        )
+        finetune: bool = Field(
+            True, description="warm-start each cell's policy from the run's main policy"
+        )
+        train_num_envs: int | None = Field(
+            None, ge=1, description="train.num_envs of the cells' policies (None: the run's)"
+        )
 
     @staticmethod
     def check(params: Params, scenario: Scenario) -> None:
@@ -62,57 +72,60 @@ class AltitudeSpeedGridStudy:
                 raise ValueError(f"{key} must be strictly increasing, got {list(vals)}")
 
     def run(self, ctx: StudyContext, params: Params, name: str = "fig4") -> StudyResult:
-        from aeronet.experiments.evaluate import rollout, summarize
-
         hs, vs = ctx.grid(params.altitudes_m), ctx.grid(params.speeds_mps)
         seeds = ctx.seeds(params.num_seeds)
-        iters = ctx.iterations(params.train_iterations)
-        mean = {p: np.full((len(hs), len(vs)), np.nan) for p in params.planners}
-        std = {p: np.full((len(hs), len(vs)), np.nan) for p in params.planners}
-        rows: list[dict[str, Any]] = []
-        cells = list(itertools.product(range(len(hs)), range(len(vs))))
-        for i, j in ctx.progress(cells, desc=f"{name} cells", total=len(cells)):
-            variant = ctx.variant([f"uav.altitude_m={hs[i]}", f"uav.speed_max_mps={vs[j]}"])
-            evaluated = ctx.eval_scenario(variant)
+        grid = list(itertools.product(range(len(hs)), range(len(vs))))
+        variants = {
+            (i, j): ctx.variant(
+                [f"uav.altitude_m={hs[i]}", f"uav.speed_max_mps={vs[j]}"], params.train_num_envs
+            )
+            for i, j in grid
+        }
+        how, iters = self.train_cells(ctx, params, name, variants)
+        # every (cell, planner) on every seed: one executor cell each, in this order
+        cells = []
+        for (i, j), variant in variants.items():
             for p in params.planners:
-                spec, pparams = ctx.planner(p, variant, iters)
-                ro = rollout(
-                    evaluated, spec, seeds, ctx.num_envs(len(seeds)), pparams, device=ctx.device
-                )
-                s = summarize(ro)
-                per_seed = per_seed_throughput_mbps(ro.arrays)
-                mean[p][i, j], std[p][i, j] = s["mean_sum_rate_mbps"], float(per_seed.std())
-                rows.append(
-                    {
-                        "altitude_m": hs[i],
-                        "speed_max_mps": vs[j],
-                        "planner": p,
-                        "mean_sum_rate_mbps": s["mean_sum_rate_mbps"],
-                        "std_over_seeds_mbps": std[p][i, j],
-                        "qos_satisfaction": s["qos_satisfaction"],
-                        "jain": s["jain"],
-                        "infeasible_share": s["infeasible_share"],
-                        "mean_reward": s["mean_reward"],
-                        "train_iterations": iters if p == "ppo" else "",
-                        "num_seeds": len(seeds),
-                    }
-                )
+                spec, pparams = ctx.planner_spec(p), how[i, j] if p == "ppo" else {}
+                key = {"altitude_m": hs[i], "speed_max_mps": vs[j], "planner": p}
+                cells.append(ctx.cell(name, key, variant, spec, pparams, seeds))
+        results = ctx.run_cells(name, cells)
+        mean = {p: np.full((len(hs), len(vs)), np.nan) for p in params.planners}
+        rows: list[dict[str, Any]] = []
+        for res in results:
+            k, s = res["key"], res["summary"]
+            i, j = hs.index(k["altitude_m"]), vs.index(k["speed_max_mps"])
+            mean[k["planner"]][i, j] = s["mean_sum_rate_mbps"]
+            rows.append(
+                {
+                    "altitude_m": hs[i],
+                    "speed_max_mps": vs[j],
+                    "planner": k["planner"],
+                    "mean_sum_rate_mbps": s["mean_sum_rate_mbps"],
+                    # temporal std of the seed-averaged curve (a cell holds all seeds)
+                    "std_over_slots_mbps": float(np.std(res["series"]["sum_rate_mbps"])),
+                    "qos_satisfaction": s["qos_satisfaction"],
+                    "jain": s["jain"],
+                    "infeasible_share": s["infeasible_share"],
+                    "mean_reward": s["mean_reward"],
+                    "train_iterations": iters if k["planner"] == "ppo" else "",
+                    "num_seeds": len(seeds),
+                }
+            )
+        for i, j in grid:
             ctx.log(
                 f"{name}: H={hs[i]:g} m v={vs[j]:g} m/s: "
                 + ", ".join(f"{p} {mean[p][i, j]:.1f} Mbps" for p in params.planners)
             )
         csvs = [plotting.write_csv(ctx.tables / f"{name}_grid.csv", rows)]
+        ppo_how = self.describe(ctx, params, iters)
         note = (
             f"{ctx.scenario.name}: {len(seeds)} held-out seeds x "
             f"{ctx.eval_scenario(ctx.scenario).world.horizon_slots} slots per cell"
-            + (
-                f"; ppo = one policy per cell, {iters} PPO iterations each"
-                if "ppo" in params.planners
-                else ""
-            )
+            + (f"; ppo = {ppo_how}" if "ppo" in params.planners else "")
         )
         figs = plot_grid(hs, vs, mean, ctx.out_dir, name, note=note)
-        claims = grid_claims(hs, vs, mean, params.planners, ctx)
+        claims = grid_claims(hs, vs, mean, params.planners, ctx, ppo_how)
         summary: dict[str, float] = {}
         for p in params.planners:
             i, j = np.unravel_index(np.nanargmax(mean[p]), mean[p].shape)
@@ -124,7 +137,47 @@ class AltitudeSpeedGridStudy:
                     f"{p}_grid_mean_sum_rate_mbps": float(np.nanmean(mean[p])),
                 }
             )
+        if "ppo" in params.planners:
+            summary["ppo_train_iterations_per_cell"] = float(iters or 0)
+            summary["ppo_finetuned"] = float(params.finetune)
         return StudyResult(name, figs, csvs, claims, summary)
+
+    @staticmethod
+    def train_cells(
+        ctx: StudyContext,
+        params: Params,
+        name: str,
+        variants: dict[tuple[int, int], Scenario],
+    ) -> tuple[dict[tuple[int, int], dict[str, Any]], int | None]:
+        """Train (or reuse) every cell's ``ppo`` policy in this process, before any cell is
+        evaluated: ``({cell: planner_params}, iterations per cell)``. Fine-tuned from the run's
+        main policy (H and v_max do not change the observation), or from scratch; a quick run
+        reuses the main policy as is."""
+        if "ppo" not in params.planners:
+            return {}, None
+        if ctx.quick and params.finetune:  # smoke runs: the main (quick) policy everywhere
+            path = ctx.policy(ctx.scenario)
+            return {c: {"policy_path": str(path)} for c in variants}, 0
+        iters = ctx.iterations(params.train_iterations)
+        parent = ctx.policy(ctx.scenario) if params.finetune else None
+        how = {}
+        for n, (c, variant) in enumerate(variants.items(), 1):
+            ctx.log(f"{name}: ppo policy {n}/{len(variants)} ({iters} iterations)")
+            how[c] = {"policy_path": str(ctx.policy(variant, iters, init_from=parent))}
+        return how, iters
+
+    @staticmethod
+    def describe(ctx: StudyContext, params: Params, iters: int | None) -> str:
+        """How the grid's ``ppo`` planner was obtained (figure note and claim reason)."""
+        if not params.finetune:
+            return f"one policy per cell, trained from scratch for {iters} PPO iterations"
+        if not iters:
+            return "the run's main policy in every cell (quick run: no fine-tuning)"
+        return (
+            f"one policy per cell, the run's main policy (H = {ctx.scenario.uav.altitude_m:g} m, "
+            f"v_max = {ctx.scenario.uav.speed_max_mps:g} m/s) fine-tuned for {iters} PPO "
+            "iterations"
+        )
 
 
 def per_seed_throughput_mbps(arrays: dict[str, np.ndarray]) -> np.ndarray:
@@ -166,8 +219,10 @@ def grid_claims(
     mean: dict[str, np.ndarray],
     planners: tuple[str, ...],
     ctx: StudyContext,
+    ppo_how: str = "",
 ) -> list[Claim]:
-    """The verdicts follow the first planner (the paper's scheme); the others are reported."""
+    """The verdicts follow the first planner (the paper's scheme); the others are reported.
+    ``ppo_how``: how the grid's ppo policies were obtained (quoted in the first reason)."""
     h_shape = {p: altitude_shape(hs, np.nanmean(mean[p], 1)) for p in planners}
     v_shape = {p: speed_shape(vs, np.nanmean(mean[p], 0)) for p in planners}
     main = planners[0]
@@ -190,7 +245,8 @@ def grid_claims(
                 ctx,
                 ("fewer than 3 altitudes: no interior maximum possible; " if short_h else "")
                 + f"verdict on {main}; the best H depends on the city's building heights "
-                "(the paper says so too) and the per-cell PPO budget is small",
+                "(the paper says so too)"
+                + (f"; ppo = {ppo_how}" if ppo_how and "ppo" in planners else ""),
             ),
         ),
         Claim(

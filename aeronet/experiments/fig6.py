@@ -1,9 +1,13 @@
 """Fig. 6: mean throughput vs time for several UAV altitudes (K = 20), and the machinery shared
 with Fig. 7 (:mod:`.fig7`): a sweep of one scenario key, a throughput time series per value.
 
-For each swept value the scenario variant gets its own ``ppo`` policy (``policy_for(variant,
-train_iterations)``: the observation size depends on K, the best policy on H), then every value
-is evaluated on the same held-out seeds. The curve is the sum rate per slot averaged over seeds
+For each swept value the scenario variant gets its own ``ppo`` policy, all trained before any
+evaluation: Fig. 6 trains one K-user policy from scratch (``train_iterations``, at the
+scenario's altitude: the same config, hence the same cached policy, as Fig. 7's point of that K)
+and fine-tunes it for ``finetune_iterations`` at each altitude (H does not change the
+observation); Fig. 7 trains each K from scratch (the observation has 2K user coordinates).
+Every value is then evaluated on the same held-out seeds, one executor cell per value and seed
+(each episode's own series is needed for its within-episode std). The curve is the sum rate per slot averaged over seeds
 [Mbps]. "After convergence" is the last ``1 - settle_fraction`` of the episode (default: the
 second half); there we measure each episode's temporal std and coefficient of variation
 (CV = std / mean), averaged over seeds, and the mean throughput.
@@ -57,7 +61,12 @@ class TimeseriesParams(StudyParams):
 
     num_seeds: int = Field(8, ge=1, le=10_000)
     planner: str = "ppo"
-    train_iterations: int = Field(40, ge=1, description="PPO budget per swept value [iterations]")
+    train_iterations: int = Field(
+        40, ge=1, description="PPO budget of a policy trained from scratch [iterations]"
+    )
+    train_num_envs: int | None = Field(
+        None, ge=1, description="train.num_envs of the sweep's policies (None: the run's)"
+    )
     settle_fraction: float = Field(0.5, ge=0, lt=1, description="share of the episode ignored")
     smooth_slots: int = Field(
         10, ge=1, le=1000, description="moving-average window of the plotted curves (figure only)"
@@ -96,39 +105,36 @@ def run_sweep(
     name: str,
     key: str,
     values: list[float],
-    fixed: list[str],
+    variants: list[Scenario],
+    planner_params: list[dict[str, Any]],
     params: TimeseriesParams,
 ) -> Sweep:
-    """Evaluate ``params.planner`` for every ``key=value`` (plus the ``fixed`` overrides)."""
-    from aeronet.experiments.evaluate import rollout
-
+    """Evaluate ``params.planner`` on every ``variants[i]`` (``key = values[i]``) with
+    ``planner_params[i]`` (policies already trained): one executor cell per value and seed, so
+    that each episode's own time series (and its within-episode std) is kept."""
     seeds = ctx.seeds(params.num_seeds)
-    iters = ctx.iterations(params.train_iterations)
+    spec = ctx.planner_spec(params.planner)
+    cells = [
+        ctx.cell(name, {"value": v, "seed": s}, variant, spec, pp, [s])
+        for v, variant, pp in zip(values, variants, planner_params)
+        for s in seeds
+    ]
+    results = ctx.run_cells(name, cells)
     series, stats = [], []
-    dt = ctx.scenario.world.dt_s
-    for v in ctx.progress(values, desc=f"{name} {key}", total=len(values)):
-        variant = ctx.variant([*fixed, f"{key}={v}"])
-        spec, pparams = ctx.planner(params.planner, variant, iters)
-        ro = rollout(
-            ctx.eval_scenario(variant),
-            spec,
-            seeds,
-            ctx.num_envs(len(seeds)),
-            pparams,
-            device=ctx.device,
-        )
-        total = ro.arrays["rate_bps"].astype(np.float64).sum(-1) / 1e6  # (S,N)
-        total = np.where(ro.arrays["alive"].astype(bool), total, np.nan)
+    for i, v in enumerate(values):
+        rows = results[i * len(seeds) : (i + 1) * len(seeds)]
+        total = np.asarray([r["series"]["sum_rate_mbps"] for r in rows], float)  # (S,N)
+        infeasible = 1.0 - np.asarray([r["series"]["feasible"] for r in rows], float)
         series.append(total)
         stats.append(series_stats(total, params.settle_fraction))
-        infeasible = np.where(ro.arrays["alive"], ~ro.arrays["feasible"].astype(bool), np.nan)
-        late = settled(infeasible, params.settle_fraction)
-        stats[-1]["infeasible_share"] = float(np.nanmean(late))
+        stats[-1]["infeasible_share"] = float(
+            np.nanmean(settled(infeasible, params.settle_fraction))
+        )
         ctx.log(
             f"{name}: {key}={v:g}: mean {stats[-1]['mean_mbps']:.1f} Mbps, "
             f"std {stats[-1]['std_within_mbps']:.2f} Mbps, CV {stats[-1]['cv_within']:.3f}"
         )
-    return Sweep(key, list(values), series, dt, params.settle_fraction, stats)
+    return Sweep(key, list(values), series, ctx.scenario.world.dt_s, params.settle_fraction, stats)
 
 
 def sweep_rows(sweep: Sweep, column: str) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
@@ -254,6 +260,13 @@ class AltitudeTimeseriesStudy:
             (60.0, 100.0, 150.0, 200.0, 300.0), min_length=1
         )
         num_users: int = Field(20, ge=1, description="K (groups as in the scenario)")
+        finetune_iterations: int | None = Field(
+            10,
+            ge=1,
+            description="ppo: every altitude fine-tunes one K-user policy trained from scratch "
+            "(train_iterations) at the scenario's altitude for this many iterations; None: "
+            "every altitude from scratch",
+        )
 
     @staticmethod
     def check(params: Params, scenario: Scenario) -> None:
@@ -267,13 +280,18 @@ class AltitudeTimeseriesStudy:
 
     def run(self, ctx: StudyContext, params: Params, name: str = "fig6") -> StudyResult:
         fixed = [f"users.num_users={params.num_users}"]
-        sweep = run_sweep(ctx, name, "uav.altitude_m", ctx.grid(params.altitudes_m), fixed, params)
+        values = ctx.grid(params.altitudes_m)
+        variants = [
+            ctx.variant([*fixed, f"uav.altitude_m={v}"], params.train_num_envs) for v in values
+        ]
+        pparams, how = self.policies(ctx, params, name, variants, fixed)
+        sweep = run_sweep(ctx, name, "uav.altitude_m", values, variants, pparams, params)
         slots, rows = sweep_rows(sweep, "altitude_m")
         csvs = [
             plotting.write_csv(ctx.tables / f"{name}_timeseries.csv", slots),
             plotting.write_csv(ctx.tables / f"{name}_summary.csv", rows),
         ]
-        note = sweep_note(ctx, params, f"K = {params.num_users}")
+        note = sweep_note(ctx, params, f"K = {params.num_users}", how)
         figs = plot_timeseries(
             sweep,
             "H",
@@ -299,7 +317,45 @@ class AltitudeTimeseriesStudy:
             ),
             height_loss_claim(sweep, ctx),
         ]
+        if how:
+            claims[0].reason += f"; ppo = {how}"
         return StudyResult(name, figs, csvs, claims, sweep_summary(sweep, "H"))
+
+    @staticmethod
+    def policies(
+        ctx: StudyContext,
+        params: Params,
+        name: str,
+        variants: list[Scenario],
+        fixed: list[str],
+    ) -> tuple[list[dict[str, Any]], str]:
+        """Each altitude's planner params (policies trained here, before any cell runs) and
+        how the ``ppo`` policies were obtained ("" for a baseline planner)."""
+        if params.planner != "ppo":
+            return [{} for _ in variants], ""
+        scratch = ctx.iterations(params.train_iterations)
+        if params.finetune_iterations is None:
+            paths = [ctx.policy(v, params.train_iterations) for v in variants]
+            return [{"policy_path": str(p)} for p in paths], (
+                f"one policy per altitude, trained from scratch for {scratch} PPO iterations"
+            )
+        ctx.log(f"{name}: ppo base policy for K = {params.num_users} ({scratch} iterations)")
+        base = ctx.policy(ctx.variant(fixed, params.train_num_envs), params.train_iterations)
+        where = f"K = {params.num_users}, H = {ctx.scenario.uav.altitude_m:g} m"
+        if ctx.quick:  # smoke runs: the base policy at every altitude
+            return [{"policy_path": str(base)} for _ in variants], (
+                f"one policy ({where}, {scratch} iterations from scratch) at every altitude "
+                "(quick run: no fine-tuning)"
+            )
+        tune = ctx.iterations(params.finetune_iterations)
+        out = []
+        for n, variant in enumerate(variants, 1):
+            ctx.log(f"{name}: ppo fine-tune {n}/{len(variants)} ({tune} iterations)")
+            out.append({"policy_path": str(ctx.policy(variant, tune, init_from=base))})
+        return out, (
+            f"one policy per altitude: a policy trained from scratch ({where}, {scratch} PPO "
+            f"iterations) fine-tuned for {tune} iterations at each altitude"
+        )
 
 
 def height_loss_claim(sweep: Sweep, ctx: StudyContext) -> Claim:
@@ -321,16 +377,12 @@ def height_loss_claim(sweep: Sweep, ctx: StudyContext) -> Claim:
     )
 
 
-def sweep_note(ctx: StudyContext, params: TimeseriesParams, what: str) -> str:
+def sweep_note(ctx: StudyContext, params: TimeseriesParams, what: str, how: str = "") -> str:
+    """The figure's footnote: the sweep's fixed values, planner, seeds and how ppo was trained."""
     n_seeds = ctx.num_seeds(params.num_seeds)
-    budget = (
-        f"; ppo: one policy per value, {ctx.iterations(params.train_iterations)} iterations"
-        if params.planner == "ppo"
-        else ""
-    )
     return (
         f"{ctx.scenario.name}: {what}, planner '{params.planner}', "
-        f"mean of {n_seeds} held-out seeds{budget}"
+        f"mean of {n_seeds} held-out seeds" + (f"; ppo = {how}" if how else "")
     )
 
 

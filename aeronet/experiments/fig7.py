@@ -2,7 +2,9 @@
 
 The same sweep as Fig. 6 (:func:`aeronet.experiments.fig6.run_sweep`) over ``users.num_users``:
 the scenario's groups are kept (3 groups of 4 in the paper scenario), the extra users are
-individuals. Each K has its own ``ppo`` policy (the observation has 2K user coordinates).
+individuals. Each K has its own ``ppo`` policy trained from scratch (the observation has 2K user
+coordinates, so no policy can be warm-started from another K), all trained before the
+evaluation cells (one per K and seed) run; the K of Fig. 6 shares its policy with Fig. 6's base.
 
 Claim "smaller K is smoother": Spearman rank correlation of K with the within-episode
 coefficient of variation (std / mean) of the throughput after convergence; CV rather than std
@@ -51,13 +53,27 @@ class UsersTimeseriesStudy:
     def run(self, ctx: StudyContext, params: Params, name: str = "fig7") -> StudyResult:
         fixed = [f"uav.altitude_m={params.altitude_m}"]
         values = ctx.grid(params.num_users)
-        sweep = run_sweep(ctx, name, "users.num_users", values, fixed, params)
+        variants = [
+            ctx.variant([*fixed, f"users.num_users={k}"], params.train_num_envs) for k in values
+        ]
+        pparams: list[dict[str, Any]] = []
+        for n, variant in enumerate(variants, 1):  # every policy before any evaluation
+            if params.planner == "ppo":
+                ctx.log(f"{name}: ppo policy {n}/{len(variants)} (K = {values[n - 1]})")
+            pparams.append(ctx.planner(params.planner, variant, params.train_iterations)[1])
+        how = (
+            f"one policy per K, trained from scratch for "
+            f"{ctx.iterations(params.train_iterations)} PPO iterations"
+            if params.planner == "ppo"
+            else ""
+        )
+        sweep = run_sweep(ctx, name, "users.num_users", values, variants, pparams, params)
         slots, rows = sweep_rows(sweep, "num_users")
         csvs = [
             plotting.write_csv(ctx.tables / f"{name}_timeseries.csv", slots),
             plotting.write_csv(ctx.tables / f"{name}_summary.csv", rows),
         ]
-        note = sweep_note(ctx, params, f"H = {params.altitude_m:g} m")
+        note = sweep_note(ctx, params, f"H = {params.altitude_m:g} m", how)
         figs = plot_timeseries(
             sweep,
             "number of users K",
@@ -82,6 +98,8 @@ class UsersTimeseriesStudy:
                 also="std_within_mbps",
             ),
         ]
+        if how:
+            claims[0].reason += f"; ppo = {how}"
         return StudyResult(name, figs, csvs, claims, sweep_summary(sweep, "K"))
 
 

@@ -85,6 +85,9 @@ class RunOptions:
     echo: bool = True
     # The user's --set overrides, re-applied after --quick's so that the user's win.
     overrides: list[str] = field(default_factory=list)
+    # Where the studies' evaluation cells run: serial, local (a process pool) or ray.
+    executor: str = "serial"
+    ray_address: str | None = None  # executor "ray": a cluster address (None: a local Ray)
 
 
 @dataclass
@@ -233,24 +236,33 @@ def run(scenario: Scenario, opts: RunOptions) -> RunSummary:
     # -- stage 3: studies ----------------------------------------------------------------
     names = list(scenario.studies) if opts.studies is None else list(opts.studies)
     if names:
+        from aeronet.experiments.executor import make_executor
         from aeronet.experiments.studies import StudyContext, run_study
 
+        executor = make_executor(opts.executor, opts.ray_address)
         ctx = StudyContext(
             scenario=scenario,
             out_dir=out,
             quick=opts.quick,
-            policy_for=lambda sc, it=None, init_from=None: main_policy()
-            if init_from is None and training_key(sc, it) == training_key(scenario)
-            else cache.policy_for(sc, it, init_from=init_from),
+            policy_for=lambda sc, it=None, init_from=None: (
+                main_policy()
+                if init_from is None and training_key(sc, it) == training_key(scenario)
+                else cache.policy_for(sc, it, init_from=init_from)
+            ),
             log=log,
             progress=progress_bar,
             device=opts.device,
+            executor=executor,
         )
-        for name in names:
-            t = time.time()
-            log(f"stage 3: study {name} ({scenario.studies[name].type})")
-            summary.studies.append(run_study(name, scenario.studies[name], ctx))
-            summary.timings_s[f"study_{name}"] = time.time() - t
+        log(f"studies: evaluation cells on executor {executor.name!r}")
+        try:
+            for name in names:
+                t = time.time()
+                log(f"stage 3: study {name} ({scenario.studies[name].type})")
+                summary.studies.append(run_study(name, scenario.studies[name], ctx))
+                summary.timings_s[f"study_{name}"] = time.time() - t
+        finally:
+            executor.close()
 
     summary.timings_s["total"] = time.time() - t0
     from aeronet.experiments.report import write_report

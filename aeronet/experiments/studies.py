@@ -13,6 +13,14 @@ Every study writes ``out_dir/figures/<name>.png`` and ``.pdf`` and ``out_dir/stu
 and returns :class:`Claim` s: the paper's statement, what this run measured (numbers computed
 by the code) and a verdict. Study modules import the simulator lazily, inside ``run``, so that
 validating a scenario stays cheap and works before every plugin is importable.
+
+Evaluation work goes through the executor seam (:mod:`aeronet.experiments.executor`): a study
+trains its policies first, in this process (``ctx.policy_for``), then builds pure, picklable
+:class:`~aeronet.experiments.executor.Cell` s (a resolved scenario, a planner with its
+``policy_path``, seeds) and runs them with :meth:`StudyContext.run_cells` on ``ctx.executor``
+(serial, a local process pool or Ray: the same numbers whichever). Finished cells are appended
+to ``studies/<name>.cells.jsonl`` as they arrive, so a rerun into the same run folder computes
+only the missing ones. Cells run on the CPU with one torch thread each.
 """
 
 from __future__ import annotations
@@ -26,6 +34,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from aeronet.config import PluginSpec, Scenario, StudySpec, with_overrides
+from aeronet.experiments.executor import Cell, Executor, ResultStore
 
 #: Quick mode (CI smoke runs): grids cut to their first values, few seeds, short episodes.
 QUICK_GRID = 2
@@ -66,20 +75,25 @@ class StudyContext:
         scenario: the run's scenario (studies derive variants with ``with_overrides``).
         out_dir: the run folder; figures go to ``figures/``, tables to ``studies/``.
         quick: tiny budgets (first values of each grid, <= 2 seeds, 20-slot episodes).
-        policy_for: ``(scenario variant, iterations or None) -> policy.pt`` for that exact
-            config (the pipeline trains or reuses a cache). Needed only by ``ppo`` planners.
+        policy_for: ``(scenario variant, iterations or None, init_from=None) -> policy.pt``
+            for that exact config (the pipeline trains or reuses a cache); ``init_from``, a
+            parent ``policy.pt`` with the same observation size, warm-starts a fine-tune.
+            Needed only by ``ppo`` planners.
         log: one-line progress messages.
         progress: a tqdm-like wrapper ``progress(iterable, desc=..., total=...)``.
-        device: torch device for rollouts (None: the scenario's).
+        device: torch device for in-process rollouts (None: the scenario's); cells always
+            run on the CPU.
+        executor: where cells run (default serial, in this process).
     """
 
     scenario: Scenario
     out_dir: Path
     quick: bool = False
-    policy_for: Callable[[Scenario, int | None], Path] | None = None
+    policy_for: Callable[..., Path] | None = None
     log: Callable[[str], None] = print
     progress: Callable[..., Iterable[Any]] = _no_progress
     device: str | None = None
+    executor: Executor = field(default_factory=Executor)
 
     # -- budgets -------------------------------------------------------------------------
     def grid(self, values: Sequence[Any]) -> list[Any]:
@@ -101,9 +115,12 @@ class StudyContext:
             return None
         return min(n, QUICK_TRAIN_ITERATIONS) if self.quick else n
 
-    def variant(self, overrides: Sequence[str] = ()) -> Scenario:
-        """The scenario with ``overrides`` (what a policy is trained for)."""
-        return with_overrides(self.scenario, list(overrides)) if overrides else self.scenario
+    def variant(self, overrides: Sequence[str] = (), train_num_envs: int | None = None) -> Scenario:
+        """The scenario with ``overrides`` (what a policy is trained for); ``train_num_envs``
+        sets ``train.num_envs`` of its policy (ignored in quick mode, which keeps its own)."""
+        extra = [f"train.num_envs={train_num_envs}"] if train_num_envs and not self.quick else []
+        overrides = [*overrides, *extra]
+        return with_overrides(self.scenario, overrides) if overrides else self.scenario
 
     def eval_scenario(self, variant: Scenario) -> Scenario:
         """``variant`` as evaluated: the horizon cut to :data:`QUICK_HORIZON` in quick mode."""
@@ -112,26 +129,111 @@ class StudyContext:
         return variant
 
     # -- planners ------------------------------------------------------------------------
-    def planner(
-        self, name: str, variant: Scenario, iterations: int | None = None
-    ) -> tuple[PluginSpec, dict[str, Any]]:
-        """``(spec, planner_params)`` for :func:`rollout`: the scenario's own spec of that
-        planner if it lists one (its params apply), and for ``ppo`` the policy trained for
-        ``variant`` with ``iterations`` (None: the run's main budget)."""
-        spec = next(
-            (p for p in self.scenario.evaluation.planners if p.name == name), PluginSpec(name=name)
-        )
-        if name != "ppo":
-            return spec, {}
-        if "policy_path" in spec.params and variant is self.scenario and iterations is None:
-            return spec, {}  # the scenario names its own policy file for the base config
+    def policy(
+        self, variant: Scenario, iterations: int | None = None, init_from: Path | None = None
+    ) -> Path:
+        """``policy.pt`` trained for ``variant`` with ``iterations`` (capped in quick mode;
+        None: the run's main budget), fine-tuned from ``init_from`` if given."""
         if self.policy_for is None:
             raise ValueError(
                 "planner 'ppo' needs a trained policy but this study context has no policy_for; "
                 "pass policy_for=... or choose a baseline planner (greedy, centroid, ...)"
             )
-        path = self.policy_for(variant, self.iterations(iterations))
+        it = self.iterations(iterations)
+        if init_from is None:
+            return self.policy_for(variant, it)
+        return self.policy_for(variant, it, init_from=init_from)
+
+    def planner_spec(self, name: str) -> PluginSpec:
+        """The scenario's own spec of planner ``name`` if it lists one, else a bare spec."""
+        return next(
+            (p for p in self.scenario.evaluation.planners if p.name == name), PluginSpec(name=name)
+        )
+
+    def planner(
+        self,
+        name: str,
+        variant: Scenario,
+        iterations: int | None = None,
+        init_from: Path | None = None,
+    ) -> tuple[PluginSpec, dict[str, Any]]:
+        """``(spec, planner_params)`` for :func:`rollout`: the scenario's own spec of that
+        planner if it lists one (its params apply), and for ``ppo`` the policy trained for
+        ``variant`` with ``iterations`` (None: the run's main budget), warm-started from
+        ``init_from`` if given."""
+        spec = self.planner_spec(name)
+        if name != "ppo":
+            return spec, {}
+        if (
+            "policy_path" in spec.params
+            and variant is self.scenario
+            and iterations is None
+            and init_from is None
+        ):
+            return spec, {}  # the scenario names its own policy file for the base config
+        path = self.policy(variant, iterations, init_from)
         return spec, {"policy_path": str(path)}
+
+    # -- cells ---------------------------------------------------------------------------
+    def cell(
+        self,
+        study: str,
+        key: dict[str, Any],
+        variant: Scenario,
+        spec: PluginSpec,
+        planner_params: dict[str, Any],
+        seeds: Sequence[int],
+    ) -> Cell:
+        """A cell evaluating ``spec`` on ``variant`` as evaluated (:meth:`eval_scenario`)."""
+        return Cell(
+            study=study,
+            key=key,
+            scenario=self.eval_scenario(variant).to_dict(),
+            planner=spec.model_dump(mode="json"),
+            seeds=tuple(int(s) for s in seeds),
+            planner_params=dict(planner_params),
+        )
+
+    def cell_store(self, name: str) -> ResultStore:
+        """``studies/<name>.cells.jsonl``: the finished cells of study ``name``."""
+        return ResultStore(self.tables / f"{name}.cells.jsonl")
+
+    def run_cells(self, name: str, cells: Sequence[Cell]) -> list[dict[str, Any]]:
+        """Run ``cells`` on :attr:`executor` (results in the cells' order), skipping those
+        already in :meth:`cell_store`, logging each as it finishes; a failed cell raises
+        :class:`~aeronet.experiments.executor.CellError` after the finished ones are saved."""
+        import torch
+
+        store = self.cell_store(name)
+        _end_with_newline(store.path)
+        ids = {c.cell_id for c in cells}
+        cached = len(ids & set(store.load()))
+        todo = len(ids) - cached
+        self.log(
+            f"{name}: {len(cells)} cells on executor {self.executor.name!r}"
+            + (f" ({cached} already done in {store.path.name})" if cached else "")
+        )
+        t0, count = time.perf_counter(), [0]
+
+        def on_result(row: dict[str, Any]) -> None:
+            count[0] += 1
+            dt = time.perf_counter() - t0
+            eta = dt / count[0] * (todo - count[0])
+            if "error" in row:
+                self.log(f"{name}: cell {row['key']} FAILED: {row['error']}")
+                return
+            s = row["summary"]
+            self.log(
+                f"{name}: cell {count[0]}/{todo} {_fmt_key(row['key'])}: "
+                f"{s['mean_sum_rate_mbps']:.1f} Mbps, QoS {s['qos_satisfaction']:.3f} "
+                f"[{dt:.0f} s, ETA {eta:.0f} s]"
+            )
+
+        threads = torch.get_num_threads()  # a serial cell sets 1 thread in this process
+        try:
+            return self.executor.map(cells, store=store, on_result=on_result)
+        finally:
+            torch.set_num_threads(threads)
 
     def num_envs(self, num_seeds: int) -> int:
         return max(1, min(num_seeds, self.scenario.evaluation.num_envs))
@@ -175,6 +277,20 @@ class StudyResult:
     csvs: list[Path] = field(default_factory=list)
     claims: list[Claim] = field(default_factory=list)
     summary: dict[str, float] = field(default_factory=dict)
+
+
+def _end_with_newline(path: Path) -> None:
+    """Close a line cut by an interruption, so that the next appended row is a line of its own
+    (the store skips the cut one)."""
+    if path.is_file() and path.stat().st_size:
+        with path.open("rb+") as f:
+            f.seek(-1, 2)
+            if f.read(1) != b"\n":
+                f.write(b"\n")
+
+
+def _fmt_key(key: dict[str, Any]) -> str:
+    return " ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in key.items())
 
 
 def verdict_of(full: bool, some: bool) -> Verdict:
@@ -291,12 +407,13 @@ def run_standalone(
     *,
     name: str | None = None,
     quick: bool = False,
-    policy_for: Callable[[Scenario, int | None], Path] | None = None,
+    policy_for: Callable[..., Path] | None = None,
     device: str | None = None,
     log: Callable[[str], None] = print,
+    executor: Executor | None = None,
     **params: Any,
 ) -> StudyResult:
-    """Run one study outside a pipeline (tqdm progress, printed log)."""
+    """Run one study outside a pipeline (tqdm progress, printed log, serial by default)."""
     from aeronet.config import load_scenario
 
     sc = load_scenario(scenario)
@@ -308,6 +425,7 @@ def run_standalone(
         log=log,
         progress=_tqdm_progress,
         device=device,
+        executor=executor or Executor(),
     )
     spec = StudySpec(type=type_name, params=params)
     return run_study(name or type_name, spec, ctx)
