@@ -61,4 +61,12 @@ allocation:
   fronthaul_bps: 500.0e6
 
 reward:
-  name: paper
+  name: paper                   # eq. (14), rates in Mbps
+  params:
+    epsilon_mbps: 0.01
+    qos_weight: 1.0             # lambda, per Mbps of shortfall below R_min
+    fronthaul_weight: 1.0       # eta, per Mbps above C_f
+    action_weight: 0.001        # mu, per m^2 of displacement
+    penalty_form: shortfall     # or "literal": [R_min + s_k - R_k]^+
+    terminate_on_infeasible: false
+    scale: 0.05                 # keeps returns near unit scale for PPO's value function
