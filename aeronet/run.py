@@ -55,7 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="run only this study (repeatable); skips the planner comparison",
     )
     p.add_argument("--no-studies", action="store_true", help="train and evaluate only")
-    p.add_argument("--device", default=None, help="override the scenario's device (cpu, cuda, auto)")
+    p.add_argument(
+        "--device", default=None, help="override the scenario's device (cpu, cuda, auto)"
+    )
     p.add_argument("--cache-dir", type=Path, default=None, help="policy cache folder")
     p.add_argument(
         "--executor",

@@ -69,7 +69,12 @@ def progress_bar(iterable: Iterable | None = None, desc: str = "", total: int | 
         return iterable
     # disable=None: bars only on a terminal; logs and CI get the per-stage lines instead.
     return tqdm(
-        iterable, desc=desc, total=total, file=sys.stderr, leave=False, dynamic_ncols=True,
+        iterable,
+        desc=desc,
+        total=total,
+        file=sys.stderr,
+        leave=False,
+        dynamic_ncols=True,
         disable=None,
     )
 
@@ -150,7 +155,9 @@ def run(scenario: Scenario, opts: RunOptions) -> RunSummary:
         unknown = [s for s in opts.studies if s not in scenario.studies]
         if unknown:
             known = ", ".join(scenario.studies) or "(none declared)"
-            raise ConfigError(f"--study {', '.join(unknown)}: not in the scenario; declared: {known}")
+            raise ConfigError(
+                f"--study {', '.join(unknown)}: not in the scenario; declared: {known}"
+            )
     out = opts.out_dir
     resuming = prepare_run_dir(out, scenario)
     log = RunLog(out / "run.log", echo=opts.echo)
@@ -202,7 +209,9 @@ def run(scenario: Scenario, opts: RunOptions) -> RunSummary:
         return policy_path
 
     # -- stage 1: the PPO planner ---------------------------------------------------------
-    wants_ppo = opts.evaluate and any(_planner_needs_policy(p) for p in scenario.evaluation.planners)
+    wants_ppo = opts.evaluate and any(
+        _planner_needs_policy(p) for p in scenario.evaluation.planners
+    )
     if wants_ppo:
         log(f"stage 1: PPO policy (key {training_key(scenario)})")
         main_policy()
@@ -218,7 +227,11 @@ def run(scenario: Scenario, opts: RunOptions) -> RunSummary:
             n_slots = scenario.world.horizon_slots * -(-len(seeds) // min(ev.num_envs, len(seeds)))
             bar = progress_bar(total=n_slots, desc=f"eval {spec.name}")
             ro = rollout(
-                scenario, spec, seeds, num_envs=ev.num_envs, planner_params=params,
+                scenario,
+                spec,
+                seeds,
+                num_envs=ev.num_envs,
+                planner_params=params,
                 on_slot=lambda _n, b=bar: b.update(1),
             )
             bar.close()
@@ -274,10 +287,16 @@ def run(scenario: Scenario, opts: RunOptions) -> RunSummary:
 
 
 def _write_planner_table(rows: dict[str, dict[str, float]], path: Path) -> None:
-    keys = ["mean_reward", "mean_return", "mean_sum_rate_mbps", "jain", "qos_satisfaction",
-            "infeasible_share", "episodes"]
+    keys = [
+        "mean_reward",
+        "mean_return",
+        "mean_sum_rate_mbps",
+        "jain",
+        "qos_satisfaction",
+        "infeasible_share",
+        "episodes",
+    ]
     lines = ["planner," + ",".join(keys)]
     for name, r in rows.items():
         lines.append(name + "," + ",".join(f"{r[k]:.6g}" for k in keys))
     path.write_text("\n".join(lines) + "\n")
-
