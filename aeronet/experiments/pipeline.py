@@ -151,6 +151,9 @@ def run(scenario: Scenario, opts: RunOptions) -> RunSummary:
     if opts.device is not None:
         scenario = with_overrides(scenario, [f"device={opts.device}"])
     resolve_device(scenario.device)  # fail before anything is written
+    # Every stage runs with the scenario's thread count, whether or not training ran (a cache
+    # hit skips it); on 2 cores extra threads only add contention.
+    torch.set_num_threads(scenario.train.torch_threads)
     if opts.studies:
         unknown = [s for s in opts.studies if s not in scenario.studies]
         if unknown:
