@@ -64,7 +64,7 @@ reward:
     terminate_on_infeasible: false
     scale: 0.05                 # keeps returns near unit scale for PPO's value function
 
-# Budgets sized so that the whole job fits in ~15 minutes on a 2-core CPU (README, "The main job").
+# Budgets sized so that the whole job fits in ~15 minutes on a 2-core CPU (measured: README).
 train:
   iterations: 150               # the main policy: 150 x 256 envs x 24 steps (~1.1 s/iteration here)
   torch_threads: 1              # as fast as 2 here, and 2 threads slow down ~50x on a busy machine
@@ -100,7 +100,7 @@ studies:
       num_seeds: 4
   fig6:                         # throughput vs time per altitude, K = 20: one K = 20 policy from
     type: altitude_timeseries   # scratch at H = 100 m (= Fig. 7's K = 20), fine-tuned per altitude
-    params: {altitudes_m: [60.0, 100.0, 150.0, 200.0, 300.0], num_users: 20, planner: ppo, num_seeds: 8, train_iterations: 40, finetune_iterations: 8}
+    params: {altitudes_m: [60.0, 100.0, 150.0, 200.0, 300.0], num_users: 20, planner: ppo, num_seeds: 8, train_iterations: 60, finetune_iterations: 8}
   fig7:                         # throughput vs time per K, H = 100 m; one policy per K from scratch
     type: users_timeseries
-    params: {num_users: [20, 30, 40, 50], altitude_m: 100.0, planner: ppo, num_seeds: 8, train_iterations: 40}
+    params: {num_users: [20, 30, 40, 50], altitude_m: 100.0, planner: ppo, num_seeds: 8, train_iterations: 60}

@@ -55,7 +55,7 @@ class AltitudeSpeedGridStudy:
         num_seeds: int = Field(8, ge=1, le=10_000)
         planners: tuple[str, ...] = Field(("ppo", "greedy"), min_length=1)
         train_iterations: int = Field(
-            12, ge=1, description="PPO budget per cell [iterations]: fine-tune or from scratch"
+            8, ge=1, description="PPO budget per cell [iterations]: fine-tune or from scratch"
         )
         finetune: bool = Field(
             True, description="warm-start each cell's policy from the run's main policy"

@@ -62,7 +62,7 @@ class TimeseriesParams(StudyParams):
     num_seeds: int = Field(8, ge=1, le=10_000)
     planner: str = "ppo"
     train_iterations: int = Field(
-        40, ge=1, description="PPO budget of a policy trained from scratch [iterations]"
+        60, ge=1, description="PPO budget of a policy trained from scratch [iterations]"
     )
     train_num_envs: int | None = Field(
         None, ge=1, description="train.num_envs of the sweep's policies (None: the run's)"
@@ -261,7 +261,7 @@ class AltitudeTimeseriesStudy:
         )
         num_users: int = Field(20, ge=1, description="K (groups as in the scenario)")
         finetune_iterations: int | None = Field(
-            10,
+            8,
             ge=1,
             description="ppo: every altitude fine-tunes one K-user policy trained from scratch "
             "(train_iterations) at the scenario's altitude for this many iterations; None: "
