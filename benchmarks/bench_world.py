@@ -18,26 +18,13 @@ import torch
 
 from aeronet.config import load_scenario
 from aeronet.core.simulator import Simulator
-from aeronet.mobility.motion import move
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def world_step(sim: Simulator, disp: torch.Tensor) -> None:
     """One slot of every environment without the allocator."""
-    new, _ = move(
-        sim.uav_xy_m,
-        disp,
-        sim.area_m,
-        sim.city,
-        sim.rng,
-        stream="uav.move",
-        min_height_m=sim.scenario.uav.altitude_m,
-    )
-    sim.uav_xy_m.copy_(new)
-    sim._assign_mobility(
-        sim.mobility.step(sim.mob, sim.rng), torch.ones_like(sim.slot, dtype=torch.bool)
-    )
+    sim.move_world(disp)
     uav = torch.cat(
         [sim.uav_xy_m, torch.full_like(sim.uav_xy_m[..., :1], sim.scenario.uav.altitude_m)], -1
     )

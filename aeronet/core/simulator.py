@@ -266,6 +266,22 @@ class Simulator:
     # -- one slot --------------------------------------------------------------------------
     def step(self, displacement_m: torch.Tensor) -> StepResult:
         """Advance every environment one slot. ``displacement_m (E,U,2)`` metres (clipped)."""
+        moved = self.move_world(displacement_m)
+        radio = self.radio(self.uav_xy_m, self.mob.user_xy_m, self.rng)
+        outcome = self.outcome(radio, moved)
+        reward = self.reward_model(outcome)
+        self._record(radio, reward, moved)
+        self.slot.add_(1)
+        terminated = self.reward_model.terminates(outcome)
+        truncated = (self.slot >= self.horizon) & ~terminated
+        self.rng.advance()
+        return StepResult(reward=reward, terminated=terminated, truncated=truncated)
+
+    def move_world(self, displacement_m: torch.Tensor) -> torch.Tensor:
+        """Steps 1-2 of a slot: move the UAVs (clipped, motion rules, separation) and the users.
+
+        Returns the UAV displacement actually made ``(E,U,2)``. Does not advance the RNG.
+        """
         wanted = clip_to_disc(displacement_m.to(self.device, self.dtype), self.step_max_m)
         old = self.uav_xy_m.clone()
         new, _ = move(
@@ -282,15 +298,7 @@ class Simulator:
         self._assign_mobility(
             self.mobility.step(self.mob, self.rng), torch.ones_like(self.slot, dtype=torch.bool)
         )
-        radio = self.radio(self.uav_xy_m, self.mob.user_xy_m, self.rng)
-        outcome = self.outcome(radio, new - old)
-        reward = self.reward_model(outcome)
-        self._record(radio, reward, new - old)
-        self.slot.add_(1)
-        terminated = self.reward_model.terminates(outcome)
-        truncated = (self.slot >= self.horizon) & ~terminated
-        self.rng.advance()
-        return StepResult(reward=reward, terminated=terminated, truncated=truncated)
+        return new - old
 
     def _enforce_separation(self, old: torch.Tensor, new: torch.Tensor) -> torch.Tensor:
         """Revert moves that bring two UAVs closer than ``min_separation_m`` (and closer than
