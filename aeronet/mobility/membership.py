@@ -26,6 +26,22 @@ from aeronet.errors import RegistryError
 from aeronet.interfaces import BuildContext, PluginParams
 
 
+def _beyond(
+    group: torch.Tensor, offset_m: torch.Tensor, radius_m: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(E,K)`` members farther than ``radius_m`` from their RP, and the squared offsets."""
+    dist2 = offset_m[..., 0] * offset_m[..., 0] + offset_m[..., 1] * offset_m[..., 1]
+    return (group >= 0) & (dist2 > radius_m * radius_m), dist2
+
+
+def _pull_back(
+    offset_m: torch.Tensor, mask: torch.Tensor, dist2: torch.Tensor, radius_m: float
+) -> torch.Tensor:
+    """Offsets ``(E,K,2)`` of the users in ``mask`` scaled back onto the ``radius_m`` circle."""
+    scale = torch.where(mask, radius_m / torch.sqrt(dist2.clamp(min=1e-30)), 1.0)
+    return offset_m * scale[..., None]
+
+
 @runtime_checkable
 class MembershipRule(Protocol):
     """When members leave their group and individuals join one."""
@@ -97,13 +113,10 @@ class DistanceProbabilistic:
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         radius = self.params.radius_m
         coin = rng.uniform("membership.leave", (group.shape[1],), offset_m.dtype)
-        dist2 = offset_m[..., 0] * offset_m[..., 0] + offset_m[..., 1] * offset_m[..., 1]
-        beyond = (group >= 0) & (dist2 > radius * radius)
+        beyond, dist2 = _beyond(group, offset_m, radius)
         left = beyond & (coin < self.params.p_leave)
-        pulled = beyond & ~left
-        scale = torch.where(pulled, radius / torch.sqrt(dist2.clamp(min=1e-30)), 1.0)
         group = torch.where(left, torch.full_like(group, -1), group)
-        return group, offset_m * scale[..., None], left
+        return group, _pull_back(offset_m, beyond & ~left, dist2, radius), left
 
     def attach(
         self,
@@ -146,10 +159,8 @@ class FixedMembership:
         radius = self.params.radius_m
         if radius is None:
             return group, offset_m, left
-        dist2 = offset_m[..., 0] * offset_m[..., 0] + offset_m[..., 1] * offset_m[..., 1]
-        beyond = (group >= 0) & (dist2 > radius * radius)
-        scale = torch.where(beyond, radius / torch.sqrt(dist2.clamp(min=1e-30)), 1.0)
-        return group, offset_m * scale[..., None], left
+        beyond, dist2 = _beyond(group, offset_m, radius)
+        return group, _pull_back(offset_m, beyond, dist2, radius), left
 
     def attach(
         self,
