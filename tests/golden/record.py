@@ -1,0 +1,80 @@
+"""Record the golden traces that ``tests/test_golden_trace.py`` compares against.
+
+Run from the repository root, only when a change of the simulator's numbers is intended (and
+say so in the commit): ``python tests/golden/record.py``. Each case is a scenario plus
+overrides, stepped with seeded pseudo-random displacements; every persistent tensor of every
+slot is kept.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+
+# name -> (scenario file, overrides, num_envs, slots)
+CASES: dict[str, tuple[str, tuple[str, ...], int, int]] = {
+    "paper": ("scenarios/paper.yaml", (), 3, 25),
+    "paper_mean": ("scenarios/paper.yaml", ("channel.csi=mean",), 2, 15),
+    "paper_exact": ("scenarios/paper.yaml", ("allocation.allocator.name=exact",), 2, 15),
+    "multi_uav": ("scenarios/multi_uav.yaml", (), 2, 15),
+}
+
+
+def run_case(scenario: str, overrides: tuple[str, ...], num_envs: int, slots: int) -> dict:
+    """Step ``num_envs`` worlds for ``slots`` slots; return ``{field: (T, ...) array}``."""
+    from aeronet.core.simulator import Simulator
+
+    torch.manual_seed(0)
+    sim = Simulator.from_scenario(ROOT / scenario, num_envs=num_envs, overrides=overrides)
+    gen = torch.Generator().manual_seed(1234)
+    out: dict[str, list[np.ndarray]] = {}
+
+    def keep(name: str, x: torch.Tensor) -> None:
+        out.setdefault(name, []).append(x.detach().cpu().numpy().copy())
+
+    keep("uav_xy_m", sim.uav_xy_m)
+    keep("user_xy_m", sim.mob.user_xy_m)
+    keep("observation", sim.observations())
+    for _ in range(slots):
+        step = (torch.rand((num_envs, sim.num_uavs, 2), generator=gen) * 2 - 1) * sim.step_max_m
+        res = sim.step(step.to(sim.dtype))
+        keep("uav_xy_m", sim.uav_xy_m)
+        keep("user_xy_m", sim.mob.user_xy_m)
+        keep("user_group", sim.mob.user_group)
+        keep("observation", sim.observations())
+        keep("terminated", res.terminated)
+        keep("truncated", res.truncated)
+        for f in (
+            "los",
+            "pathloss_gain",
+            "fading_power",
+            "serving_uav",
+            "bandwidth_hz",
+            "power_w",
+            "slack_bps",
+            "rate_bps",
+            "feasible",
+            "reward",
+            "displacement_m",
+        ):
+            keep(f, getattr(sim.record, f))
+    return {k: np.stack(v) for k, v in out.items()}
+
+
+def main() -> int:
+    for name, (scenario, overrides, e, t) in CASES.items():
+        arrays = run_case(scenario, overrides, e, t)
+        np.savez_compressed(HERE / f"{name}.npz", **arrays)
+        print(f"{name}: {len(arrays)} fields, {t} slots x {e} envs")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(ROOT))
+    raise SystemExit(main())
