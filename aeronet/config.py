@@ -19,8 +19,9 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from aeronet.errors import ConfigError, RegistryError
+from aeronet.errors import ConfigError, PluginParamsError, RegistryError
 from aeronet.registry import registry
+from aeronet.validation import format_errors
 
 
 class Strict(BaseModel):
@@ -169,10 +170,15 @@ class ObservationConfig(Strict):
 
 
 class StudySpec(Strict):
-    """One study of the run (a figure): its type and parameters (checked by the study)."""
+    """One study of the run (a figure): its type (a ``study`` plugin) and its parameters."""
 
     type: str
     params: dict[str, Any] = Field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        """The registry name (``registry("study")``) of the study type."""
+        return self.type
 
 
 class Scenario(Strict):
@@ -221,8 +227,7 @@ class Scenario(Strict):
 
     def params_of(self, spec: PluginSpec, kind: str) -> BaseModel:
         """The validated ``Params`` instance of ``spec`` (a plugin of ``kind``)."""
-        cls = registry(kind).get(spec.name)
-        return cls.Params.model_validate(spec.params)
+        return registry(kind).params(spec)
 
     def to_dict(self) -> dict[str, Any]:
         return self.model_dump(mode="json")
@@ -239,84 +244,19 @@ class Scenario(Strict):
 # ----------------------------------------------------------------------------------------
 # Errors that name the key and the allowed values
 # ----------------------------------------------------------------------------------------
-def _model_at(model: type[BaseModel], loc: tuple[Any, ...]) -> type[BaseModel] | None:
-    """The nested model class found by walking ``loc`` from ``model`` (None if not a model)."""
-    current: Any = model
-    for part in loc:
-        if not (isinstance(current, type) and issubclass(current, BaseModel)):
-            return None
-        if isinstance(part, int):
-            continue
-        field = current.model_fields.get(part)
-        if field is None:
-            return None
-        ann = field.annotation
-        # unwrap Optional / tuple[...] / dict[str, X]
-        args = getattr(ann, "__args__", None)
-        if isinstance(ann, type) and issubclass(ann, BaseModel):
-            current = ann
-        elif args:
-            inner = [a for a in args if isinstance(a, type) and issubclass(a, BaseModel)]
-            current = inner[0] if inner else ann
-        else:
-            current = ann
-    return current if isinstance(current, type) and issubclass(current, BaseModel) else None
-
-
-def _format_errors(exc: ValidationError, model: type[BaseModel], prefix: str = "") -> list[str]:
-    lines = []
-    for err in exc.errors():
-        loc = tuple(err["loc"])
-        path = ".".join(str(p) if not isinstance(p, int) else f"[{p}]" for p in loc)
-        path = (prefix + "." + path if prefix else path).replace(".[", "[")
-        if err["type"] == "extra_forbidden":
-            parent = _model_at(model, loc[:-1])
-            known = ", ".join(sorted(parent.model_fields)) if parent else "?"
-            lines.append(f"{path}: unknown key {loc[-1]!r}; known keys: {known}")
-        else:
-            got = err.get("input")
-            got_s = "" if isinstance(got, dict) else f" (got {got!r})"
-            lines.append(f"{path}: {err['msg']}{got_s}")
-    return lines
-
-
 def _check_plugins(scenario: Scenario) -> list[str]:
+    """Every plugin (and study) resolved and validated by its registry, with its
+    ``check_scenario`` hook; one line per problem, prefixed with where the spec is."""
+    specs: list[tuple[str, str, Any]] = list(scenario.plugin_specs())
+    specs += [(f"studies.{name}", "study", study) for name, study in scenario.studies.items()]
     lines = []
-    for loc, kind, spec in scenario.plugin_specs():
+    for loc, kind, spec in specs:
         try:
-            cls = registry(kind).get(spec.name)
+            registry(kind).resolve(spec, scenario)
         except RegistryError as exc:
-            lines.append(f"{loc}.name: {exc}")
-            continue
-        try:
-            params = cls.Params.model_validate(spec.params)
-        except ValidationError as exc:
-            lines += _format_errors(exc, cls.Params, prefix=f"{loc}.params")
-            continue
-        check = getattr(cls, "check_scenario", None)
-        if check is not None:
-            try:
-                check(params, scenario)
-            except ValueError as exc:
-                lines.append(f"{loc}.params: {exc}")
-    return lines
-
-
-def _check_studies(scenario: Scenario) -> list[str]:
-    if not scenario.studies:
-        return []
-    try:
-        from aeronet.experiments.studies import validate_study
-    except ImportError:  # experiments not installed in a minimal build
-        return []
-    lines = []
-    for name, study in scenario.studies.items():
-        try:
-            validate_study(study, scenario)
-        except ValidationError as exc:
-            lines += _format_errors(exc, BaseModel, prefix=f"studies.{name}.params")
-        except (ValueError, RegistryError) as exc:
-            lines.append(f"studies.{name}: {exc}")
+            lines.append(f"{loc}.{'type' if kind == 'study' else 'name'}: {exc}")
+        except PluginParamsError as exc:
+            lines += [f"{loc}.{line}" for line in exc.lines]
     return lines
 
 
@@ -327,8 +267,8 @@ def validate_scenario(data: Mapping[str, Any], source: str = "scenario") -> Scen
     try:
         scenario = Scenario.model_validate(dict(data))
     except ValidationError as exc:
-        raise ConfigError(f"{source}: " + "\n  ".join(_format_errors(exc, Scenario))) from None
-    lines = _check_plugins(scenario) + _check_studies(scenario)
+        raise ConfigError(f"{source}: " + "\n  ".join(format_errors(exc, Scenario))) from None
+    lines = _check_plugins(scenario)
     if lines:
         raise ConfigError(f"{source}: " + "\n  ".join(lines))
     return scenario

@@ -17,3 +17,15 @@ class RegistryError(AeroNetError, LookupError):
 
 class DeviceError(AeroNetError, RuntimeError):
     """The requested device is not available here."""
+
+
+class PluginParamsError(ConfigError):
+    """A plugin's ``params`` failed its ``Params`` model (or its ``check_scenario`` hook).
+
+    Attributes:
+        lines: one message per problem, each naming its key (``params.radius_m: ...``).
+    """
+
+    def __init__(self, lines: list[str], head: str = "") -> None:
+        self.lines = list(lines)
+        super().__init__((head + ": " if head else "") + "; ".join(self.lines))

@@ -14,12 +14,17 @@ requested entry point is loaded.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import metadata
 from typing import Any
 
-from aeronet.errors import RegistryError
+from pydantic import BaseModel, ValidationError
+
+from aeronet.errors import PluginParamsError, RegistryError
+from aeronet.validation import format_errors
 
 #: Every plugin kind. ``agent`` is accepted as the user's word for ``planner``.
 KINDS: tuple[str, ...] = (
@@ -32,6 +37,7 @@ KINDS: tuple[str, ...] = (
     "allocator",
     "planner",
     "reward",
+    "study",
 )
 KIND_ALIASES: dict[str, str] = {"agent": "planner"}
 
@@ -65,6 +71,8 @@ class Registry:
 
     def __init__(self, kind: str) -> None:
         self.kind = kind
+        #: how messages name one entry: "allocator plugin", "study type"
+        self.noun = "study type" if kind == "study" else f"{kind} plugin"
         self.group = f"aeronet.{kind}"
         self._entries: dict[str, _Entry] = {}
         self._entry_points_scanned = False
@@ -138,8 +146,76 @@ class Registry:
         entry = self._entries.get(name)
         if entry is None:
             known = ", ".join(self.names()) or "(none)"
-            raise RegistryError(f"unknown {self.kind} plugin {name!r}; known: {known}")
+            raise RegistryError(f"unknown {self.noun} {name!r}; known: {known}")
         return entry
+
+    # -- building -----------------------------------------------------------------------
+    def params(
+        self,
+        spec: Any,
+        scenario: Any = None,
+        **overrides: Any,
+    ) -> BaseModel:
+        """The validated ``Params`` of ``spec`` (see :meth:`build`), without building it."""
+        return self.resolve(spec, scenario, **overrides)[1]
+
+    def resolve(
+        self,
+        spec: Any,
+        scenario: Any = None,
+        **overrides: Any,
+    ) -> tuple[type, BaseModel]:
+        """``(class, validated Params)`` of ``spec``.
+
+        Args:
+            spec: a plugin name, or anything with ``name`` and ``params`` (a mapping or an
+                already validated ``Params``), e.g. :class:`aeronet.config.PluginSpec`.
+            scenario: if given, the class's ``check_scenario(params, scenario)`` hook runs too
+                (cross-field checks at load time; a ``ValueError`` becomes one error line).
+            overrides: params that replace the spec's (e.g. ``policy_path=`` of ``ppo``).
+
+        Raises:
+            RegistryError: unknown name, or the plugin has no ``Params``.
+            PluginParamsError: one line per bad key, unknown keys with the known ones.
+        """
+        name, raw = (spec, {}) if isinstance(spec, str) else (spec.name, spec.params)
+        cls = self.get(name)
+        model = getattr(cls, "Params", None)
+        if not (isinstance(model, type) and issubclass(model, BaseModel)):
+            raise RegistryError(f"{self.noun} {name!r} has no pydantic Params class")
+        if isinstance(raw, model) and not overrides:
+            params = raw
+        else:
+            if not isinstance(raw, (BaseModel, Mapping)) and raw is not None:
+                raise PluginParamsError([f"params must be a mapping, got {raw!r}"])
+            data = raw.model_dump() if isinstance(raw, BaseModel) else dict(raw or {})
+            try:
+                params = model.model_validate({**data, **overrides})
+            except ValidationError as exc:
+                raise PluginParamsError(
+                    format_errors(exc, model, prefix="params"), head=f"{self.noun} {name!r}"
+                ) from None
+        check = getattr(cls, "check_scenario", None)
+        if check is not None and scenario is not None:
+            try:
+                check(params, scenario)
+            except ValueError as exc:
+                raise PluginParamsError([f"params: {exc}"], head=f"{self.noun} {name!r}") from None
+        return cls, params
+
+    def build(self, spec: Any, *args: Any, scenario: Any = None, **overrides: Any) -> Any:
+        """Resolve, validate and construct ``spec``: ``cls(params, *args)``.
+
+        The one way every plugin is built (``args`` is usually the :class:`BuildContext`;
+        planners add the simulator). The instance carries its typed ``Params`` as ``.params``
+        (set here if the constructor did not). Errors as :meth:`resolve`.
+        """
+        cls, params = self.resolve(spec, scenario, **overrides)
+        obj = cls(params, *args)
+        if getattr(obj, "params", None) is not params:
+            with contextlib.suppress(AttributeError):  # a slotted/frozen plugin keeps its own
+                obj.params = params
+        return obj
 
     def origin(self, name: str) -> str:
         return self._entry(name).origin
@@ -218,6 +294,13 @@ _BUILTINS: dict[str, dict[str, str]] = {
     },
     "reward": {
         "paper": "aeronet.envs.reward:PaperReward",
+    },
+    "study": {
+        "trajectories": "aeronet.experiments.fig3:TrajectoryStudy",
+        "altitude_speed_grid": "aeronet.experiments.fig4:AltitudeSpeedGridStudy",
+        "allocation_comparison": "aeronet.experiments.fig5:AllocationStudy",
+        "altitude_timeseries": "aeronet.experiments.fig6:AltitudeTimeseriesStudy",
+        "users_timeseries": "aeronet.experiments.fig7:UsersTimeseriesStudy",
     },
 }
 for _kind, _items in _BUILTINS.items():

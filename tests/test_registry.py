@@ -113,3 +113,29 @@ def test_runtime_registration_and_unregister():
     finally:
         r.unregister("tmp_reward_for_test")
     assert "tmp_reward_for_test" not in r.names()
+
+
+def test_build_resolves_validates_constructs_and_keeps_typed_params():
+    from aeronet.config import PluginSpec
+    from aeronet.errors import PluginParamsError
+    from aeronet.testing.fixtures import standard_context
+
+    ctx = standard_context()
+    rule = registry("membership").build(PluginSpec(name="fixed", params={"radius_m": 5.0}), ctx)
+    assert type(rule).__name__ == "FixedMembership"
+    assert isinstance(rule.params, rule.Params) and rule.params.radius_m == 5.0
+    # a bare name builds with the defaults; keyword overrides replace the spec's params
+    assert registry("allocator").build("equal", ctx).params == registry("allocator").params("equal")
+    rule = registry("membership").build("fixed", ctx, radius_m=None)
+    assert rule.params.radius_m is None
+    with pytest.raises(PluginParamsError, match=r"params.radius: unknown key 'radius'"):
+        registry("membership").build(PluginSpec(name="fixed", params={"radius": 1.0}), ctx)
+    with pytest.raises(RegistryError, match="unknown study type 'nope'"):
+        registry("study").build("nope")
+
+
+def test_studies_are_a_plugin_kind():
+    from aeronet.config import StudySpec
+
+    study = registry("study").build(StudySpec(type="trajectories", params={"num_seeds": 3}))
+    assert study.params.num_seeds == 3

@@ -22,10 +22,10 @@ from aeronet.config import Scenario, StudySpec, with_overrides
 from aeronet.experiments import fig3, fig4, fig5, fig6, plotting
 from aeronet.experiments.executor import Executor, LocalExecutor
 from aeronet.experiments.studies import (
-    STUDY_TYPES,
     StudyContext,
     StudyResult,
     run_study,
+    study_types,
     validate_study,
 )
 from aeronet.interfaces import Building
@@ -56,7 +56,7 @@ def _ctx(tmp_path: Path, scenario: Scenario | None = None, **kw) -> StudyContext
 def test_unknown_type_lists_known_types() -> None:
     with pytest.raises(ValueError, match="unknown study type 'nope'") as exc:
         validate_study(StudySpec(type="nope"), Scenario())
-    for name in STUDY_TYPES:
+    for name in study_types():
         assert name in str(exc.value)
 
 
@@ -100,8 +100,8 @@ def test_defaults_validate_and_validation_stays_light() -> None:
     code = (
         "import sys\n"
         "from aeronet.config import Scenario, StudySpec\n"
-        "from aeronet.experiments.studies import STUDY_TYPES, validate_study\n"
-        "for t in STUDY_TYPES: validate_study(StudySpec(type=t), Scenario())\n"
+        "from aeronet.experiments.studies import study_types, validate_study\n"
+        "for t in study_types(): validate_study(StudySpec(type=t), Scenario())\n"
         "heavy = [m for m in ('matplotlib', 'aeronet.core.simulator') if m in sys.modules]\n"
         "assert not heavy, heavy\n"
     )

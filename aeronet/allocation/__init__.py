@@ -1,6 +1,7 @@
 """Per-slot bandwidth/power allocators of problem P2 (SPEC.md section 4).
 
-Built-ins (registered by name in :mod:`aeronet.registry`, imported lazily):
+Built-ins (registered by name in :mod:`aeronet.registry`, imported only when asked for; build one
+with ``registry("allocator").build("exact", ctx)``):
 
 - ``qos_heuristic`` -- :class:`aeronet.allocation.qos_heuristic.QoSHeuristic`, Algorithm 1;
 - ``dual_ascent`` -- :class:`aeronet.allocation.dual_ascent.DualAscent`, the Lagrangian benchmark;
@@ -8,29 +9,8 @@ Built-ins (registered by name in :mod:`aeronet.registry`, imported lazily):
 - ``equal`` -- :class:`aeronet.allocation.equal.EqualAllocator`, equal split;
 - ``proportional_fair`` -- :class:`aeronet.allocation.proportional_fair.ProportionalFair`.
 
-Shared math (rates, the SNR-price map, the fronthaul cap, the constraint checker) lives in
-:mod:`aeronet.allocation.common`. Nothing heavy is imported here.
+Shared math (the SNR-price map, the fronthaul cap, the constraint checker, the helpers every
+allocator uses: ``normalize``, ``cap_rates``, ``slack_and_feasible``, ``finish``) lives in
+:mod:`aeronet.allocation.common`; the rate itself in :mod:`aeronet.channel.rate`. Nothing is
+imported here.
 """
-
-from __future__ import annotations
-
-import importlib
-from typing import Any
-
-_LAZY = {
-    "QoSHeuristic": "aeronet.allocation.qos_heuristic",
-    "DualAscent": "aeronet.allocation.dual_ascent",
-    "ExactAllocator": "aeronet.allocation.exact",
-    "EqualAllocator": "aeronet.allocation.equal",
-    "ProportionalFair": "aeronet.allocation.proportional_fair",
-    "check_allocation": "aeronet.allocation.common",
-}
-
-__all__ = sorted(_LAZY)
-
-
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'aeronet.allocation' has no attribute {name!r}")
-    return getattr(importlib.import_module(module), name)

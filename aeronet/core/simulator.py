@@ -64,9 +64,9 @@ def resolve_device(name: str) -> torch.device:
 
 
 def build_plugin(kind: str, spec: PluginSpec, ctx: BuildContext) -> Any:
-    """Instantiate the plugin ``spec`` of ``kind`` with validated params."""
-    cls = registry(kind).get(spec.name)
-    return cls(cls.Params.model_validate(spec.params), ctx)
+    """Instantiate the plugin ``spec`` of ``kind`` with validated params (its registry's
+    :meth:`~aeronet.registry.Registry.build`)."""
+    return registry(kind).build(spec, ctx)
 
 
 def build_city(scenario: Scenario, device: torch.device, dtype: torch.dtype) -> CityGeometry:

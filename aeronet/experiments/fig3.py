@@ -22,6 +22,7 @@ from aeronet.config import Scenario
 from aeronet.experiments import plotting
 from aeronet.experiments.studies import (
     Claim,
+    Study,
     StudyContext,
     StudyParams,
     StudyResult,
@@ -35,7 +36,7 @@ from aeronet.experiments.studies import (
 TRACK_GAIN = 0.10
 
 
-class TrajectoryStudy:
+class TrajectoryStudy(Study):
     """Type ``trajectories``."""
 
     class Params(StudyParams):
@@ -50,7 +51,7 @@ class TrajectoryStudy:
         tail_slots: int = Field(15, ge=1, le=1000, description="trail length in the GIF [slots]")
 
     @staticmethod
-    def check(params: Params, scenario: Scenario) -> None:
+    def check_scenario(params: Params, scenario: Scenario) -> None:
         check_planners([params.planner, params.baseline])
 
     def run(self, ctx: StudyContext, params: Params, name: str = "fig3") -> StudyResult:

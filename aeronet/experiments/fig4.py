@@ -26,6 +26,7 @@ from aeronet.config import Scenario
 from aeronet.experiments import plotting
 from aeronet.experiments.studies import (
     Claim,
+    Study,
     StudyContext,
     StudyParams,
     StudyResult,
@@ -42,7 +43,7 @@ PAPER_BEST_V_MPS = (20.0, 30.0)
 SATURATION_RATIO = 0.5
 
 
-class AltitudeSpeedGridStudy:
+class AltitudeSpeedGridStudy(Study):
     """Type ``altitude_speed_grid``."""
 
     class Params(StudyParams):
@@ -65,7 +66,7 @@ class AltitudeSpeedGridStudy:
         )
 
     @staticmethod
-    def check(params: Params, scenario: Scenario) -> None:
+    def check_scenario(params: Params, scenario: Scenario) -> None:
         check_planners(params.planners)
         for key, vals in (("altitudes_m", params.altitudes_m), ("speeds_mps", params.speeds_mps)):
             if len(set(vals)) != len(vals) or list(vals) != sorted(vals):

@@ -25,6 +25,7 @@ from aeronet.config import Scenario
 from aeronet.experiments import plotting
 from aeronet.experiments.studies import (
     Claim,
+    Study,
     StudyContext,
     StudyParams,
     StudyResult,
@@ -42,7 +43,7 @@ POOR_GAP = 0.10
 QOS_TOL = 1e-4
 
 
-class AllocationStudy:
+class AllocationStudy(Study):
     """Type ``allocation_comparison``: allocators on identical per-slot channels."""
 
     class Params(StudyParams):
@@ -57,7 +58,7 @@ class AllocationStudy:
         train_iterations: int | None = Field(None, ge=1, description="ppo trajectory budget")
 
     @staticmethod
-    def check(params: Params, scenario: Scenario) -> None:
+    def check_scenario(params: Params, scenario: Scenario) -> None:
         from aeronet.registry import registry
 
         check_planners([params.trajectory_planner])
@@ -134,12 +135,7 @@ def build_allocators(scenario: Scenario, names: tuple[str, ...], build_ctx: Any)
     from aeronet.registry import registry
 
     own = scenario.allocation.allocator
-    out = {}
-    for n in names:
-        cls = registry("allocator").get(n)
-        params = cls.Params.model_validate(own.params if own.name == n else {})
-        out[n] = cls(params, build_ctx)
-    return out
+    return {n: registry("allocator").build(own if own.name == n else n, build_ctx) for n in names}
 
 
 def compare_allocators(

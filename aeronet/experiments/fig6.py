@@ -29,6 +29,7 @@ from aeronet.config import Scenario
 from aeronet.experiments import plotting
 from aeronet.experiments.studies import (
     Claim,
+    Study,
     StudyContext,
     StudyParams,
     StudyResult,
@@ -252,7 +253,7 @@ def trend_claim(
 # ----------------------------------------------------------------------------------------
 # Fig. 6
 # ----------------------------------------------------------------------------------------
-class AltitudeTimeseriesStudy:
+class AltitudeTimeseriesStudy(Study):
     """Type ``altitude_timeseries``."""
 
     class Params(TimeseriesParams):
@@ -269,7 +270,7 @@ class AltitudeTimeseriesStudy:
         )
 
     @staticmethod
-    def check(params: Params, scenario: Scenario) -> None:
+    def check_scenario(params: Params, scenario: Scenario) -> None:
         check_planners([params.planner])
         u = scenario.users
         if u.num_groups * u.group_size > params.num_users:

@@ -29,10 +29,16 @@ from aeronet.experiments.fig6 import (
     sweep_summary,
     trend_claim,
 )
-from aeronet.experiments.studies import StudyContext, StudyResult, check_planners, run_standalone
+from aeronet.experiments.studies import (
+    Study,
+    StudyContext,
+    StudyResult,
+    check_planners,
+    run_standalone,
+)
 
 
-class UsersTimeseriesStudy:
+class UsersTimeseriesStudy(Study):
     """Type ``users_timeseries``."""
 
     class Params(TimeseriesParams):
@@ -40,7 +46,7 @@ class UsersTimeseriesStudy:
         altitude_m: float = Field(100.0, gt=0, description="H [m]")
 
     @staticmethod
-    def check(params: Params, scenario: Scenario) -> None:
+    def check_scenario(params: Params, scenario: Scenario) -> None:
         check_planners([params.planner])
         u = scenario.users
         low = [k for k in params.num_users if k < u.num_groups * u.group_size]

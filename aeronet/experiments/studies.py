@@ -2,8 +2,9 @@
 
 A scenario's ``studies:`` section maps a name to ``{type, params}``. Each *type* is a class
 with a pydantic ``Params`` model (frozen, unknown keys rejected, bounds checked) and
-``run(ctx, params) -> StudyResult``. :func:`validate_study` is called by
-:mod:`aeronet.config` at load time, so a typo in a study fails before anything runs.
+``run(ctx, params) -> StudyResult``. Study types are plugins of kind ``study``
+(:mod:`aeronet.registry`): :mod:`aeronet.config` validates them at load time through the
+registry, so a typo in a study fails before anything runs.
 
 Types (one module each): ``trajectories`` (Fig. 3, :mod:`.fig3`), ``altitude_speed_grid``
 (Fig. 4, :mod:`.fig4`), ``allocation_comparison`` (Fig. 5, :mod:`.fig5`),
@@ -26,15 +27,17 @@ only the missing ones. Cells run on the CPU with one torch thread each.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict
 
 from aeronet.config import PluginSpec, Scenario, StudySpec, with_overrides
+from aeronet.errors import RegistryError
 from aeronet.experiments.executor import Cell, Executor, ResultStore
+from aeronet.registry import registry
 
 #: Quick mode (CI smoke runs): grids cut to their first values, few seeds, short episodes.
 QUICK_GRID = 2
@@ -310,89 +313,57 @@ def quick_reason(ctx: StudyContext, reason: str) -> str:
 
 
 # ----------------------------------------------------------------------------------------
-# The registry of study types (lazy: importing this module imports no study module)
+# Study types are plugins of kind "study" (aeronet.registry): built-ins by import string,
+# third parties by the entry-point group "aeronet.study" or register_study_type.
 # ----------------------------------------------------------------------------------------
-_BUILTIN_TYPES: dict[str, str] = {
-    "trajectories": "aeronet.experiments.fig3:TrajectoryStudy",
-    "altitude_speed_grid": "aeronet.experiments.fig4:AltitudeSpeedGridStudy",
-    "allocation_comparison": "aeronet.experiments.fig5:AllocationStudy",
-    "altitude_timeseries": "aeronet.experiments.fig6:AltitudeTimeseriesStudy",
-    "users_timeseries": "aeronet.experiments.fig7:UsersTimeseriesStudy",
-}
+class Study:
+    """Base of a study type: ``Params`` (a :class:`StudyParams`), built as ``cls(params)`` by
+    ``registry("study").build(spec)``; ``check_scenario(params, scenario)`` (optional) checks
+    the params against the scenario at load time; ``run(ctx, params, name)`` runs it."""
+
+    Params: type[StudyParams] = StudyParams
+
+    def __init__(self, params: StudyParams | None = None) -> None:
+        self.params = params if params is not None else self.Params()
+
+    def run(self, ctx: StudyContext, params: Any, name: str) -> StudyResult:
+        raise NotImplementedError
 
 
-class _StudyTypes(Mapping[str, type]):
-    """``name -> study class``; a built-in is imported on first access."""
-
-    def __init__(self, targets: dict[str, str]) -> None:
-        self._targets: dict[str, str | type] = dict(targets)
-
-    def __getitem__(self, name: str) -> type:
-        target = self._targets[name]
-        if isinstance(target, str):
-            import importlib
-
-            module, _, attr = target.partition(":")
-            target = getattr(importlib.import_module(module), attr)
-            self._targets[name] = target
-        return target
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._targets)
-
-    def __len__(self) -> int:
-        return len(self._targets)
-
-    def register(self, name: str, cls: type) -> type:
-        if name in self._targets:
-            raise ValueError(f"study type {name!r} is already registered")
-        self._targets[name] = cls
-        return cls
-
-
-#: Every study type by name.
-STUDY_TYPES = _StudyTypes(_BUILTIN_TYPES)
+def study_types() -> list[str]:
+    """Every study type by name (built-ins and plugins)."""
+    return registry("study").names()
 
 
 def register_study_type(name: str, cls: type) -> type:
-    """Add a study type (a class with ``Params`` and ``run(ctx, params)``)."""
-    return STUDY_TYPES.register(name, cls)
+    """Add a study type (a class with ``Params``, built as ``cls(params)``, and ``run``)."""
+    return registry("study").register(name, cls)
 
 
 def study_class(type_name: str) -> type:
-    if type_name not in STUDY_TYPES:
-        raise ValueError(
-            f"unknown study type {type_name!r}; known types: {', '.join(sorted(STUDY_TYPES))}"
-        )
-    return STUDY_TYPES[type_name]
+    """The class of study type ``type_name`` (ValueError listing the known types)."""
+    return registry("study").get(type_name)
 
 
 def validate_study(spec: StudySpec, scenario: Scenario | None = None) -> BaseModel:
     """The validated ``Params`` of ``spec``. ValueError for an unknown type (the known types
     listed), bad params (one clause per problem, unknown keys with the known ones) and a
     params/scenario mismatch (e.g. an unknown planner)."""
-    cls = study_class(spec.type)
     try:
-        params = cls.Params.model_validate(spec.params)
-    except ValidationError as exc:
-        # one line per problem, unknown keys with the known ones (config's own formatter)
-        from aeronet.config import _format_errors
-
-        lines = _format_errors(exc, cls.Params, prefix="params")
-        raise ValueError(f"study type {spec.type!r}: " + "; ".join(lines)) from None
-    check = getattr(cls, "check", None)
-    if check is not None and scenario is not None:
-        check(params, scenario)
-    return params
+        return registry("study").params(spec, scenario)
+    except RegistryError as exc:
+        raise ValueError(str(exc)) from None
 
 
 def run_study(name: str, spec: StudySpec, ctx: StudyContext) -> StudyResult:
     """Validate and run one study; the result's summary gains ``runtime_s``."""
-    params = validate_study(spec, ctx.scenario)
-    cls = study_class(spec.type)
+    try:
+        study = registry("study").build(spec, scenario=ctx.scenario)
+    except RegistryError as exc:
+        raise ValueError(str(exc)) from None
     ctx.log(f"study {name} ({spec.type}){' [quick]' if ctx.quick else ''}: start")
     t0 = time.perf_counter()
-    result = cls().run(ctx, params, name=name)
+    result = study.run(ctx, study.params, name=name)
     result.summary["runtime_s"] = time.perf_counter() - t0
     for c in result.claims:
         ctx.log(f"  {c.figure}: {c.paper_claim} -> {c.verdict} ({c.measured})")
@@ -433,8 +404,6 @@ def run_standalone(
 
 def check_planners(names: Iterable[str]) -> None:
     """ValueError naming the unknown planners (and the known ones)."""
-    from aeronet.registry import registry
-
     known = registry("planner").names()
     bad = [n for n in names if n not in known]
     if bad:

@@ -19,11 +19,12 @@ from __future__ import annotations
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import torch
-from pydantic import BaseModel, Field, ValidationError, model_validator
+from pydantic import BaseModel, Field, model_validator
 
 from aeronet.core.rng import BatchedRNG
 from aeronet.errors import RegistryError
 from aeronet.interfaces import BuildContext, PluginParams
+from aeronet.registry import registry
 
 
 def _beyond(
@@ -186,28 +187,13 @@ class MembershipSpec(PluginParams):
         self.validated()
         return self
 
-    def plugin_class(self) -> Any:
-        from aeronet.registry import registry
-
+    def validated(self) -> BaseModel:
+        """The plugin's validated ``Params`` (ValueError naming the bad keys otherwise)."""
         try:
-            return registry("membership").get(self.name)
+            return registry("membership").params(self)
         except RegistryError as exc:
             raise ValueError(str(exc)) from None
 
-    def validated(self) -> BaseModel:
-        """The plugin's validated ``Params`` (ValueError naming the bad keys otherwise)."""
-        cls = self.plugin_class()
-        try:
-            return cls.Params.model_validate(self.params)
-        except ValidationError as exc:
-            known = ", ".join(sorted(cls.Params.model_fields)) or "(none)"
-            msgs = "; ".join(
-                f"params.{'.'.join(map(str, e['loc']))}: {e['msg']}"
-                + (f" (known keys: {known})" if e["type"] == "extra_forbidden" else "")
-                for e in exc.errors()
-            )
-            raise ValueError(f"membership {self.name!r}: {msgs}") from None
-
     def build(self, ctx: BuildContext | None) -> MembershipRule:
-        """An instance of the plugin, ``cls(params, ctx)``."""
-        return self.plugin_class()(self.validated(), ctx)
+        """An instance of the plugin, built by its registry: ``cls(params, ctx)``."""
+        return registry("membership").build(self, ctx)

@@ -16,11 +16,7 @@ def make_planner(spec: PluginSpec | str, sim: Any, **params: Any) -> Any:
 
     Keyword ``params`` override the spec's params (e.g. ``policy_path=`` for ``ppo``).
     """
-    if isinstance(spec, str):
-        spec = PluginSpec(name=spec)
-    cls = registry("planner").get(spec.name)
-    p = cls.Params.model_validate({**spec.params, **params})
-    return cls(p, sim.ctx, sim)
+    return registry("planner").build(spec, sim.ctx, sim, **params)
 
 
 class PlannerRNG:

@@ -30,6 +30,7 @@ from aeronet.testing.membership import check_membership
 from aeronet.testing.misc import check_association, check_city, check_reward
 from aeronet.testing.mobility import check_mobility
 from aeronet.testing.planner import check_planner
+from aeronet.testing.study import check_study
 
 __all__ = [
     "CHECKS",
@@ -45,6 +46,7 @@ __all__ = [
     "check_planner",
     "check_plugin",
     "check_reward",
+    "check_study",
 ]
 
 #: The check of every plugin kind.
@@ -58,6 +60,7 @@ CHECKS: dict[str, Callable[..., CheckReport]] = {
     "allocator": check_allocator,
     "planner": check_planner,
     "reward": check_reward,
+    "study": check_study,
 }
 assert set(CHECKS) == set(KINDS), "every registry kind needs a contract check"
 
