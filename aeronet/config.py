@@ -20,6 +20,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from aeronet.errors import ConfigError, PluginParamsError, RegistryError
+from aeronet.interfaces import CsiMode
 from aeronet.registry import registry
 from aeronet.validation import format_errors
 
@@ -85,26 +86,28 @@ class UavConfig(Strict):
 
 
 class ChannelConfig(Strict):
+    """The radio link: LoS and channel plugins (path loss and fading constants are the channel
+    plugin's own ``params``), the noise and the CSI mode shared by all of them."""
+
     los: PluginSpec = _spec("geometric")
     model: PluginSpec = _spec("rician_rayleigh")
-    beta0_db: float = Field(-50.0, description="channel power gain at 1 m [dB]")
-    alpha_los: float = Field(2.2, gt=0, description="LoS path-loss exponent")
-    alpha_nlos: float = Field(3.5, gt=0, description="NLoS path-loss exponent")
-    kappa_db: float = Field(10.0, description="Rician K-factor of LoS links [dB]")
     noise_psd_dbm_per_hz: float = Field(-170.0, description="N0 [dBm/Hz]")
-    csi: Literal["instantaneous", "mean"] = "instantaneous"
+    csi: CsiMode = Field(
+        "instantaneous",
+        description="what the allocator and the rates see of the fading: instantaneous |g|^2 "
+        "or its mean 1",
+    )
 
     @property
     def noise_psd_w_per_hz(self) -> float:
         return 10.0 ** ((self.noise_psd_dbm_per_hz - 30.0) / 10.0)
 
-    @property
-    def beta0(self) -> float:
-        return 10.0 ** (self.beta0_db / 10.0)
 
-    @property
-    def kappa(self) -> float:
-        return 10.0 ** (self.kappa_db / 10.0)
+#: Keys that moved, old dotted path -> new one (an old key fails with a line naming the new).
+MOVED_KEYS: dict[str, str] = {
+    f"channel.{k}": f"channel.model.params.{k}"
+    for k in ("beta0_db", "alpha_los", "alpha_nlos", "kappa_db")
+}
 
 
 class AllocationConfig(Strict):
@@ -260,10 +263,28 @@ def _check_plugins(scenario: Scenario) -> list[str]:
     return lines
 
 
+def _moved_keys(data: Mapping[str, Any]) -> list[str]:
+    """One line per key of :data:`MOVED_KEYS` present in the raw mapping."""
+    lines = []
+    for old, new in MOVED_KEYS.items():
+        node: Any = data
+        for part in old.split("."):
+            node = node.get(part, _MISSING) if isinstance(node, Mapping) else _MISSING
+        if node is not _MISSING:
+            lines.append(f"{old} moved to {new} (a parameter of the channel plugin)")
+    return lines
+
+
+_MISSING = object()
+
+
 def validate_scenario(data: Mapping[str, Any], source: str = "scenario") -> Scenario:
     """Validate a raw mapping into a :class:`Scenario`, or raise one :class:`ConfigError`."""
     if not isinstance(data, Mapping):
         raise ConfigError(f"{source}: the top level must be a mapping, got {type(data).__name__}")
+    moved = _moved_keys(data)
+    if moved:
+        raise ConfigError(f"{source}: " + "\n  ".join(moved))
     try:
         scenario = Scenario.model_validate(dict(data))
     except ValidationError as exc:

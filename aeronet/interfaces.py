@@ -13,7 +13,7 @@ copies results into it (in place, so that rsl-rl's ``inference_mode`` rollouts w
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, ClassVar, Literal, Protocol, get_args, runtime_checkable
 
 import torch
 from pydantic import BaseModel, ConfigDict
@@ -57,7 +57,11 @@ class UserLayout:
 
 @dataclass(frozen=True)
 class WorldSpec:
-    """Scalars every plugin may need. Units in the names."""
+    """Scalars every plugin may need. Units in the names.
+
+    ``altitude_m`` is the UAVs' flight altitude H, ``user_height_m`` the ground users' antenna
+    height (``users.height_m``).
+    """
 
     area_m: tuple[float, float]
     dt_s: float
@@ -67,22 +71,14 @@ class WorldSpec:
     layout: UserLayout
     device: torch.device = field(default_factory=lambda: torch.device("cpu"))
     dtype: torch.dtype = torch.float32
+    user_height_m: float = 0.0
 
 
-@dataclass(frozen=True)
-class BuildContext:
-    """What a plugin constructor receives beside its params.
-
-    Attributes:
-        world: the scalars of the world.
-        city: the city's tensors (None while the city itself is being built).
-        scenario: the whole validated scenario (``aeronet.config.Scenario``), for anything else,
-            e.g. ``scenario.channel.kappa_db`` or ``scenario.allocation``.
-    """
-
-    world: WorldSpec
-    city: CityGeometry | None = None
-    scenario: Any = None
+#: How the allocator (and the delivered rates) see the small-scale fading (``channel.csi``):
+#: ``instantaneous`` uses ``|g_k|^2``, ``mean`` its mean ``E|g|^2 = 1``. The one place a mode is
+#: applied is :func:`aeronet.channel.rate.gain_hz_per_w`.
+CsiMode = Literal["instantaneous", "mean"]
+CSI_MODES: tuple[str, ...] = get_args(CsiMode)
 
 
 @dataclass(frozen=True)
@@ -98,6 +94,43 @@ class Budget:
     def slack_max_bps(self) -> float:
         """Largest allowed QoS slack, ``R_min / 10`` (SPEC.md section 4)."""
         return self.rate_min_bps / 10.0
+
+
+@dataclass(frozen=True)
+class RadioSpec:
+    """The radio scalars of the scenario that are not any one plugin's parameters.
+
+    Attributes:
+        noise_psd_w_per_hz: ``N0`` [W/Hz] (``channel.noise_psd_dbm_per_hz``).
+        csi: the CSI mode (``channel.csi``), one of :data:`CSI_MODES`.
+        budget: the per-cell radio budget (``allocation.*``).
+    """
+
+    noise_psd_w_per_hz: float
+    csi: CsiMode
+    budget: Budget
+
+    def __post_init__(self) -> None:
+        if self.csi not in CSI_MODES:
+            raise ValueError(f"csi must be one of {', '.join(CSI_MODES)}, got {self.csi!r}")
+
+
+@dataclass(frozen=True)
+class BuildContext:
+    """What a plugin constructor receives beside its params: typed values, no back door.
+
+    A plugin's own constants are its ``Params``; the context carries only what the scenario
+    shares between plugins.
+
+    Attributes:
+        world: the scalars of the world (area, slot, altitude, user layout, device, dtype).
+        city: the city's tensors (None while the city itself is being built).
+        radio: noise, CSI mode and radio budget (None where no radio is built, e.g. a city).
+    """
+
+    world: WorldSpec
+    city: CityGeometry | None = None
+    radio: RadioSpec | None = None
 
 
 # ----------------------------------------------------------------------------------------
@@ -198,7 +231,7 @@ class ChannelSample:
 
 @runtime_checkable
 class ChannelModel(Protocol):
-    """Path loss and fading (constants in ``ctx.scenario.channel``)."""
+    """Path loss and fading (its constants are its own ``Params``)."""
 
     Params: ClassVar[type[BaseModel]]
 

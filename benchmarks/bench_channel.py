@@ -46,7 +46,7 @@ def build(scenario: Scenario) -> tuple[BuildContext, CityGeometry]:
     layout = UserLayout(users.num_groups, users.group_size, users.num_individuals)
     world = WorldSpec(area, scenario.world.dt_s, scenario.world.horizon_slots,
                       scenario.uav.altitude_m, scenario.uav.count, layout)  # fmt: skip
-    return BuildContext(world=world, city=geo, scenario=scenario), geo
+    return BuildContext(world=world, city=geo), geo
 
 
 def free_users(
@@ -86,7 +86,9 @@ def main() -> None:
     scenario = Scenario.model_validate(yaml.safe_load(Path(args.scenario).read_text()))
     ctx, geo = build(scenario)
     los_model = GeometricLoS(GeometricLoS.Params(), ctx)
-    channel = RicianRayleighChannel(RicianRayleighChannel.Params(), ctx)
+    channel = RicianRayleighChannel(
+        RicianRayleighChannel.Params.model_validate(scenario.channel.model.params), ctx
+    )
     u, k = scenario.uav.count, scenario.users.num_users
     compiled = bool(geometry._FUSED["enabled"])
     if compiled:  # compile (or load from the on-disk cache) before timing

@@ -15,7 +15,7 @@ users:
   num_groups: 2
   group_size: 3
 uav: {altitude_m: 150.0, speed_max_mps: 25.0}
-channel: {kappa_db: 6.0}
+channel: {model: {name: rician_rayleigh, params: {kappa_db: 6.0}}}
 allocation:
   allocator: {name: exact}
   fronthaul_bps: 200.0e6

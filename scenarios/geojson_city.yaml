@@ -45,11 +45,9 @@ uav:
 
 channel:
   los: {name: geometric}        # exact prism LoS of Section II-C
-  model: {name: rician_rayleigh}
-  beta0_db: -50.0
-  alpha_los: 2.2
-  alpha_nlos: 3.5
-  kappa_db: 10.0
+  model:                        # path loss and fading of Section II-B: the plugin's params
+    name: rician_rayleigh
+    params: {beta0_db: -50.0, alpha_los: 2.2, alpha_nlos: 3.5, kappa_db: 10.0}
   noise_psd_dbm_per_hz: -170.0
   csi: instantaneous
 

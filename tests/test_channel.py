@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
 
 import pytest
 import torch
@@ -19,8 +18,7 @@ WORLD = WorldSpec((300.0, 300.0), 1.0, 10, 100.0, 1, UserLayout(0, 1, 4))
 
 def model(**channel: float) -> RicianRayleighChannel:
     consts = {"beta0_db": -50.0, "alpha_los": 2.2, "alpha_nlos": 3.5, "kappa_db": 10.0, **channel}
-    ctx = BuildContext(world=WORLD, scenario=SimpleNamespace(channel=SimpleNamespace(**consts)))
-    return RicianRayleighChannel(RicianRayleighChannel.Params(), ctx)
+    return RicianRayleighChannel(RicianRayleighChannel.Params(**consts), BuildContext(world=WORLD))
 
 
 def rng_for(num_envs: int, first_seed: int = 0) -> BatchedRNG:
@@ -83,7 +81,7 @@ def test_pathloss_hand_values() -> None:
     assert s.pathloss_gain.shape == s.fading_power.shape == (1, 1, 2)
 
 
-def test_defaults_without_scenario() -> None:
+def test_paper_defaults_are_the_params_defaults() -> None:
     m = RicianRayleighChannel(RicianRayleighChannel.Params(), BuildContext(world=WORLD))
     assert (m.beta0_db, m.alpha_los, m.alpha_nlos, m.kappa) == (
         -50.0,

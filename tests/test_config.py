@@ -22,7 +22,13 @@ def test_paper_scenario_holds_the_paper_constants(paper_yaml):
     assert (s.users.num_users, s.users.num_groups, s.users.group_size) == (22, 3, 4)
     assert s.users.num_individuals == 10
     assert s.uav.altitude_m == 100.0 and s.uav.speed_max_mps == 16.0
-    assert s.channel.noise_psd_dbm_per_hz == -170.0 and s.channel.beta0_db == -50.0
+    assert s.channel.noise_psd_dbm_per_hz == -170.0
+    assert s.channel.model.params == {
+        "beta0_db": -50.0,
+        "alpha_los": 2.2,
+        "alpha_nlos": 3.5,
+        "kappa_db": 10.0,
+    }
     a = s.allocation
     assert (a.rate_min_bps, a.power_max_w, a.bandwidth_max_hz, a.fronthaul_bps) == (
         1e6,
@@ -45,7 +51,22 @@ def test_config_is_frozen(paper_yaml):
 def test_unknown_key_names_it_and_the_known_ones(paper_yaml):
     msg = bad(paper_yaml, "channel.kapa_db=3")
     assert "channel.kapa_db" in msg and "unknown key" in msg
-    assert "kappa_db" in msg and "alpha_los" in msg  # the known keys are listed
+    assert "noise_psd_dbm_per_hz" in msg and "csi" in msg  # the known keys are listed
+    msg = bad(paper_yaml, "channel.model.params.kapa_db=3")
+    assert "channel.model.params.kapa_db: unknown key" in msg and "kappa_db" in msg
+
+
+@pytest.mark.parametrize("key", ["beta0_db", "alpha_los", "alpha_nlos", "kappa_db"])
+def test_moved_channel_key_says_where_it_went(paper_yaml, key):
+    msg = bad(paper_yaml, f"channel.{key}=3")
+    assert f"channel.{key} moved to channel.model.params.{key}" in msg
+    assert len(msg.splitlines()) == 1
+
+
+def test_rician_keys_are_rejected_by_another_channel_plugin(paper_yaml):
+    pytest.importorskip("aeronet_propagation_3gpp")
+    msg = bad(paper_yaml, "channel.model.name=tr36777_uma")
+    assert "channel.model.params.kappa_db: unknown key 'kappa_db'" in msg
 
 
 def test_unknown_top_level_key(paper_yaml):
@@ -95,9 +116,9 @@ def test_override_syntax_errors(paper_yaml):
 
 
 def test_override_goes_through_validation(paper_yaml):
-    s = load_scenario(paper_yaml, ["channel.kappa_db=6", "uav.altitude_m=150"])
-    assert s.channel.kappa_db == 6.0 and s.uav.altitude_m == 150.0
-    assert load_scenario(paper_yaml).channel.kappa_db == 10.0  # the file is untouched
+    s = load_scenario(paper_yaml, ["channel.model.params.kappa_db=6", "uav.altitude_m=150"])
+    assert s.channel.model.params["kappa_db"] == 6.0 and s.uav.altitude_m == 150.0
+    assert load_scenario(paper_yaml).channel.model.params["kappa_db"] == 10.0  # file untouched
 
 
 def test_missing_file_and_bad_yaml(tmp_path):

@@ -32,32 +32,31 @@ from pydantic import Field
 from aeronet.core.rng import BatchedRNG
 from aeronet.interfaces import BuildContext, ChannelSample, PluginParams
 
-#: Scenario defaults (``aeronet.config.ChannelConfig``), used when ``ctx.scenario`` is None.
-_DEFAULTS = {"beta0_db": -50.0, "alpha_los": 2.2, "alpha_nlos": 3.5, "kappa_db": 10.0}
-
 
 class RicianRayleighChannel:
     """``beta_0 / d^alpha`` path loss, Rician (LoS) / Rayleigh (NLoS) block fading per slot.
 
-    Constants come from ``ctx.scenario.channel`` (``beta0_db``, ``alpha_los``, ``alpha_nlos``,
-    ``kappa_db``), or the scenario defaults if the context has no scenario.
+    Every constant is a ``Params`` field (YAML ``channel.model.params``); the paper's values are
+    the defaults. The context is not read.
     """
 
     class Params(PluginParams):
+        beta0_db: float = Field(-50.0, description="channel power gain at 1 m [dB]")
+        alpha_los: float = Field(2.2, gt=0, description="LoS path-loss exponent")
+        alpha_nlos: float = Field(3.5, gt=0, description="NLoS path-loss exponent")
+        kappa_db: float = Field(10.0, description="Rician K-factor of LoS links [dB]")
         min_distance_m: float = Field(
             1.0, gt=0, description="3-D distance clamp [m] (the reference distance of beta_0)"
         )
 
     stream = "channel.fading"
 
-    def __init__(self, params: Params, ctx: BuildContext | None = None) -> None:
-        self.params = params
-        channel = getattr(getattr(ctx, "scenario", None), "channel", None)
-        consts = {k: float(getattr(channel, k, v)) for k, v in _DEFAULTS.items()}
-        self.beta0_db = consts["beta0_db"]
-        self.alpha_los = consts["alpha_los"]
-        self.alpha_nlos = consts["alpha_nlos"]
-        self.kappa = 10.0 ** (consts["kappa_db"] / 10.0)
+    def __init__(self, params: Params | None = None, ctx: BuildContext | None = None) -> None:
+        self.params = params = params if params is not None else self.Params()
+        self.beta0_db = float(params.beta0_db)
+        self.alpha_los = float(params.alpha_los)
+        self.alpha_nlos = float(params.alpha_nlos)
+        self.kappa = 10.0 ** (float(params.kappa_db) / 10.0)
         self._ln_beta0 = self.beta0_db / 10.0 * math.log(10.0)
 
     def pathloss_gain(self, distance_m: torch.Tensor, los: torch.Tensor) -> torch.Tensor:

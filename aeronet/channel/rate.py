@@ -8,9 +8,10 @@ jointly concave and homogeneous of degree 1 in ``(b_k, p_k)``. At ``b_k = 0`` th
 from __future__ import annotations
 
 import math
-from typing import Literal
 
 import torch
+
+from aeronet.interfaces import CSI_MODES, CsiMode
 
 _LN2 = math.log(2.0)
 
@@ -36,9 +37,12 @@ def gain_hz_per_w(
     pathloss_gain: torch.Tensor,
     fading_power: torch.Tensor,
     noise_psd_w_per_hz: float,
-    csi: Literal["instantaneous", "mean"] = "instantaneous",
+    csi: CsiMode = "instantaneous",
 ) -> torch.Tensor:
     """``a_k = beta_k |g_k|^2 / N0`` [Hz/W]; with ``csi="mean"`` ``|g|^2`` is its mean, 1.
+
+    The one place a CSI mode (:data:`aeronet.interfaces.CSI_MODES`) is applied: the simulator,
+    the planners' look-ahead and the studies all get the allocator's gain from here.
 
     Args:
         pathloss_gain: ``beta_k``, any shape.
@@ -50,5 +54,5 @@ def gain_hz_per_w(
     if csi == "mean":
         return pathloss_gain / noise_psd_w_per_hz
     if csi != "instantaneous":
-        raise ValueError(f"csi must be 'instantaneous' or 'mean', got {csi!r}")
+        raise ValueError(f"csi must be one of {', '.join(CSI_MODES)}, got {csi!r}")
     return pathloss_gain * fading_power / noise_psd_w_per_hz

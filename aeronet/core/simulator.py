@@ -23,6 +23,7 @@ from typing import Any
 
 import torch
 
+from aeronet.channel.rate import gain_hz_per_w
 from aeronet.city.geometry import CityGeometry
 from aeronet.config import PluginSpec, Scenario, load_scenario
 from aeronet.core.kinematics import clip_to_disc
@@ -34,7 +35,9 @@ from aeronet.interfaces import (
     Allocation,
     Budget,
     BuildContext,
+    CsiMode,
     MobilityState,
+    RadioSpec,
     SlotOutcome,
     UserLayout,
     WorldSpec,
@@ -71,11 +74,12 @@ def build_plugin(kind: str, spec: PluginSpec, ctx: BuildContext) -> Any:
 
 def build_city(scenario: Scenario, device: torch.device, dtype: torch.dtype) -> CityGeometry:
     world = world_spec(scenario, device, dtype)
-    source = build_plugin("city", scenario.city, BuildContext(world=world, scenario=scenario))
+    source = build_plugin("city", scenario.city, BuildContext(world=world))
     return CityGeometry.from_buildings(source.buildings(world.area_m), device=device, dtype=dtype)
 
 
 def world_spec(scenario: Scenario, device: torch.device, dtype: torch.dtype) -> WorldSpec:
+    """The typed world scalars of ``scenario`` that every plugin may read."""
     u = scenario.users
     return WorldSpec(
         area_m=tuple(scenario.world.area_m),
@@ -86,6 +90,29 @@ def world_spec(scenario: Scenario, device: torch.device, dtype: torch.dtype) -> 
         layout=UserLayout(u.num_groups, u.group_size, u.num_individuals),
         device=device,
         dtype=dtype,
+        user_height_m=u.height_m,
+    )
+
+
+def radio_spec(scenario: Scenario) -> RadioSpec:
+    """The typed radio scalars of ``scenario``: noise, CSI mode, budget."""
+    a = scenario.allocation
+    return RadioSpec(
+        noise_psd_w_per_hz=scenario.channel.noise_psd_w_per_hz,
+        csi=scenario.channel.csi,
+        budget=Budget(a.bandwidth_max_hz, a.power_max_w, a.rate_min_bps, a.fronthaul_bps),
+    )
+
+
+def build_context(
+    scenario: Scenario,
+    device: torch.device,
+    dtype: torch.dtype,
+    city: CityGeometry | None = None,
+) -> BuildContext:
+    """The :class:`BuildContext` plugins of ``scenario`` are built with."""
+    return BuildContext(
+        world=world_spec(scenario, device, dtype), city=city, radio=radio_spec(scenario)
     )
 
 
@@ -135,19 +162,19 @@ class Simulator:
         self.device = resolve_device(str(device) if device is not None else scenario.device)
         self.dtype = _DTYPES[scenario.dtype]
         self.seed = scenario.seed if seed is None else seed
-        self.world = world_spec(scenario, self.device, self.dtype)
         self.city = build_city(scenario, self.device, self.dtype)
-        ctx = BuildContext(world=self.world, city=self.city, scenario=scenario)
+        ctx = build_context(scenario, self.device, self.dtype, self.city)
         self.ctx = ctx
+        self.world: WorldSpec = ctx.world
+        self.radio_spec: RadioSpec = ctx.radio
         self.mobility = build_plugin("mobility", scenario.users.mobility, ctx)
         self.los_model = build_plugin("los", scenario.channel.los, ctx)
         self.channel = build_plugin("channel", scenario.channel.model, ctx)
         self.association = build_plugin("association", scenario.uav.association, ctx)
         self.allocator = build_plugin("allocator", scenario.allocation.allocator, ctx)
         self.reward_model = build_plugin("reward", scenario.reward, ctx)
-        a = scenario.allocation
-        self.budget = Budget(a.bandwidth_max_hz, a.power_max_w, a.rate_min_bps, a.fronthaul_bps)
-        self.noise_psd_w_per_hz = scenario.channel.noise_psd_w_per_hz
+        self.budget = self.radio_spec.budget
+        self.noise_psd_w_per_hz = self.radio_spec.noise_psd_w_per_hz
         self.rng = BatchedRNG(num_envs, self.device)
         self.env_ids = torch.arange(num_envs, dtype=torch.int64, device=self.device)
         self.episode_count = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
@@ -251,7 +278,7 @@ class Simulator:
 
     def _tall_at(self, xy_m: torch.Tensor) -> torch.Tensor:
         """``(E,M)`` bool: the point lies in a building with ``h >= H``."""
-        return points_blocked(xy_m, self.area_m, self.city, self.scenario.uav.altitude_m)
+        return points_blocked(xy_m, self.area_m, self.city, self.world.altitude_m)
 
     def _initial_uav_xy(self, user_xy_m: torch.Tensor) -> torch.Tensor:
         init = self.scenario.uav.init
@@ -291,7 +318,7 @@ class Simulator:
             self.city,
             self.rng,
             stream="uav.move",
-            min_height_m=self.scenario.uav.altitude_m,
+            min_height_m=self.world.altitude_m,
         )
         new = self._enforce_separation(old, new)
         self.uav_xy_m.copy_(new)
@@ -320,28 +347,31 @@ class Simulator:
         uav_xy_m: torch.Tensor,
         user_xy_m: torch.Tensor,
         rng: BatchedRNG,
-        mean_fading: bool = False,
+        csi: CsiMode | None = None,
     ) -> Radio:
         """LoS, gains, association and allocation for UAVs ``(E,U,2)`` and users ``(E,K,2)``.
 
-        With ``csi: mean`` (or ``mean_fading=True``, the planners' look-ahead) the allocator and
-        the rates use ``E|g|^2 = 1``; otherwise the instantaneous ``|g_k|^2``.
+        The allocator and the rates see the fading as the CSI mode says (``csi``, default the
+        scenario's ``channel.csi``; the planners' look-ahead passes ``"mean"``), through
+        :func:`aeronet.channel.rate.gain_hz_per_w`.
         """
         e, u, k = uav_xy_m.shape[0], uav_xy_m.shape[1], user_xy_m.shape[1]
         uav_xyz = torch.cat(
-            [uav_xy_m, torch.full_like(uav_xy_m[..., :1], self.scenario.uav.altitude_m)], -1
+            [uav_xy_m, torch.full_like(uav_xy_m[..., :1], self.world.altitude_m)], -1
         )
         user_xyz = torch.cat(
-            [user_xy_m, torch.full_like(user_xy_m[..., :1], self.scenario.users.height_m)], -1
+            [user_xy_m, torch.full_like(user_xy_m[..., :1], self.world.user_height_m)], -1
         )
         los = self.los_model.los(uav_xyz, user_xyz, rng)
         sample = self.channel.sample(uav_xyz, user_xyz, los, rng)
         serving = self.association.associate(sample.pathloss_gain, uav_xy_m, user_xy_m)
         served = torch.nn.functional.one_hot(serving, u).permute(0, 2, 1).bool()  # (E,U,K)
-        fading = sample.fading_power
-        if mean_fading or self.scenario.channel.csi == "mean":
-            fading = torch.ones_like(fading)
-        gain = sample.pathloss_gain * fading / self.noise_psd_w_per_hz
+        gain = gain_hz_per_w(
+            sample.pathloss_gain,
+            sample.fading_power,
+            self.noise_psd_w_per_hz,
+            self.radio_spec.csi if csi is None else csi,
+        )
         alloc = self.allocator.allocate(
             gain.reshape(e * u, k), served.reshape(e * u, k), self.budget
         )

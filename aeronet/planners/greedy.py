@@ -58,7 +58,7 @@ class Greedy:
         # Salted keys: a statistical LoS draw in the look-ahead must not peek at the world's.
         self.rng.key.copy_(splitmix64(sim.rng.key ^ 0x6EED).repeat_interleave(u * c))
         self.rng.counter.copy_(sim.rng.counter.repeat_interleave(u * c))
-        radio = sim.radio(cand.reshape(rows, u, 2), users, self.rng, mean_fading=True)
+        radio = sim.radio(cand.reshape(rows, u, 2), users, self.rng, csi="mean")
         disp = cand.reshape(rows, u, 2) - base.repeat_interleave(u * c, 0)
         score = sim.reward_model(sim.outcome(radio, disp)).sum(-1).reshape(e, u, c)
         # A candidate that flies into a tall building is not reachable: rule it out.

@@ -36,8 +36,7 @@ def _links(
     uav_xy = free_points(ctx, num_envs, u, seed=seed)
     user_xy = free_points(ctx, num_envs, num_users, seed=seed + 1)
     user_xy[:, 0] = uav_xy[:, 0]
-    user_h = float(getattr(getattr(ctx.scenario, "users", None), "height_m", 0.0) or 0.0)
-    return with_height(uav_xy, ctx.world.altitude_m), with_height(user_xy, user_h)
+    return with_height(uav_xy, ctx.world.altitude_m), with_height(user_xy, ctx.world.user_height_m)
 
 
 def _los_mask(shape: tuple[int, ...], device: torch.device, seed: int) -> torch.Tensor:

@@ -17,7 +17,7 @@ from shapely.geometry import Polygon, box
 from aeronet.city.geometry import CityGeometry
 from aeronet.config import Scenario
 from aeronet.core.rng import BatchedRNG
-from aeronet.interfaces import Budget, BuildContext, Building, UserLayout, WorldSpec
+from aeronet.interfaces import Budget, BuildContext, Building, RadioSpec, UserLayout, WorldSpec
 
 #: Side lengths of the standard area [m].
 AREA_M: tuple[float, float] = (200.0, 160.0)
@@ -107,20 +107,27 @@ def standard_context(
         layout=layout,
         device=torch.device(device),
         dtype=dtype,
+        user_height_m=scenario.users.height_m,
+    )
+    a = scenario.allocation
+    radio = RadioSpec(
+        noise_psd_w_per_hz=scenario.channel.noise_psd_w_per_hz,
+        csi=scenario.channel.csi,
+        budget=Budget(a.bandwidth_max_hz, a.power_max_w, a.rate_min_bps, a.fronthaul_bps),
     )
     city = (
         CityGeometry.from_buildings(standard_buildings(), device=device, dtype=dtype)
         if with_city
         else None
     )
-    return BuildContext(world=world, city=city, scenario=scenario)
+    return BuildContext(world=world, city=city, radio=radio)
 
 
 def standard_budget(ctx: BuildContext | None = None) -> Budget:
-    """The scenario's radio budget (paper values: 20 MHz, 2 W, 1 Mbit/s, 500 Mbit/s)."""
-    a = (
-        ctx.scenario if ctx is not None and ctx.scenario is not None else standard_scenario()
-    ).allocation
+    """The context's radio budget (paper values: 20 MHz, 2 W, 1 Mbit/s, 500 Mbit/s)."""
+    if ctx is not None and ctx.radio is not None:
+        return ctx.radio.budget
+    a = standard_scenario().allocation
     return Budget(a.bandwidth_max_hz, a.power_max_w, a.rate_min_bps, a.fronthaul_bps)
 
 

@@ -88,7 +88,7 @@ def test_random_waypoint_params_are_checked():
 
 def test_random_waypoint_without_buildings():
     ctx = standard_context()
-    ctx = BuildContext(world=ctx.world, city=None, scenario=ctx.scenario)
+    ctx = BuildContext(world=ctx.world, city=None, radio=ctx.radio)
     states = _trajectory(RandomWaypoint(RandomWaypoint.Params(), ctx), ctx, 20)
     assert torch.isfinite(states[-1].user_xy_m).all()
 

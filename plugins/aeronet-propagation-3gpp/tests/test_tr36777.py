@@ -7,6 +7,7 @@ import math
 
 import pytest
 import torch
+from pydantic import ValidationError
 
 pytest.importorskip(
     "aeronet_propagation_3gpp",
@@ -174,9 +175,14 @@ def test_shadowing_statistics_and_gain():
     assert bool((out.fading_power == 1).all())
 
 
-def test_scenario_kappa_and_ignored_beta0():
-    ctx = standard_context()  # channel.kappa_db = 10 dB, beta0 = -50 dB: beta0 is not used
-    model = Tr36777UmiChannel(Tr36777UmiChannel.Params(k_factor_db="scenario"), ctx)
+def test_k_factor_is_own_param_and_rician_keys_are_rejected():
+    ctx = standard_context()
+    with pytest.raises(ValidationError, match="k_factor_db: 'scenario' is gone"):
+        Tr36777UmiChannel.Params(k_factor_db="scenario")
+    for key in ("kappa_db", "beta0_db", "alpha_los", "alpha_nlos"):
+        with pytest.raises(ValidationError, match=key):
+            Tr36777UmiChannel.Params.model_validate({key: 1.0})
+    model = Tr36777UmiChannel(Tr36777UmiChannel.Params(k_factor_db=10.0), ctx)
     assert model.k_factor == pytest.approx(10.0)
     uav = torch.tensor([[[0.0, 0.0, 100.0]]], dtype=F64)
     user = torch.tensor([[[0.0, 0.0, 0.0]]], dtype=F64)
@@ -192,4 +198,4 @@ def test_los_contract(cls):
 @pytest.mark.parametrize("cls", [Tr36777UmaChannel, Tr36777UmiChannel])
 def test_channel_contract(cls):
     check_channel(cls)
-    check_channel(cls, {"fc_ghz": 3.5, "shadow_std_los_db": 0.0, "k_factor_db": "scenario"})
+    check_channel(cls, {"fc_ghz": 3.5, "shadow_std_los_db": 0.0, "k_factor_db": 10.0})

@@ -6,9 +6,10 @@ spatial correlation), gives ``pathloss_gain = 10^(-(PL_dB + X)/10)``; the small-
 ``|g|^2`` is Rician with K-factor ``k_factor_db`` on LoS links and Rayleigh on NLoS links,
 normalised so that ``E|g|^2 = 1``, redrawn every slot.
 
-**This plugin ignores the scenario's** ``channel.beta0_db``, ``alpha_los`` and ``alpha_nlos``:
-the TR formulas fix the gain at every distance. ``channel.kappa_db`` is used only with
-``k_factor_db: scenario``. The noise PSD and the rate formula stay the scenario's.
+The TR formulas fix the gain at every distance, so this plugin has no ``beta0_db``,
+``alpha_los``, ``alpha_nlos`` or ``kappa_db`` (those are ``rician_rayleigh``'s parameters; giving
+them here is an unknown-key error). Its K-factor is ``k_factor_db``. The noise PSD, the CSI mode
+and the rate formula stay the scenario's.
 
 The Rician K-factor: TR 36.777's aerial K-factor tables could not be verified from this
 workspace, so the default is 9 dB, the mean K of TR 38.901 Table 7.5-6 for UMa LoS
@@ -20,10 +21,10 @@ and the value is a parameter.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar
 
 import torch
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from aeronet.core.rng import BatchedRNG
 from aeronet.interfaces import BuildContext, ChannelSample, PluginParams
@@ -71,11 +72,20 @@ class Tr36777ChannelParams(PluginParams):
     shadow_std_nlos_db: float | None = Field(
         None, ge=0, description="NLoS shadowing std [dB]; null: Table B-2's"
     )
-    k_factor_db: float | Literal["scenario"] = Field(
-        9.0,
-        description="Rician K of LoS links [dB] (9: TR 38.901 Table 7.5-6); 'scenario': channel.kappa_db",
+    k_factor_db: float = Field(
+        9.0, description="Rician K of LoS links [dB] (9: TR 38.901 Table 7.5-6)"
     )
     fading: bool = Field(True, description="small-scale fading; false: |g|^2 = 1")
+
+    @field_validator("k_factor_db", mode="before")
+    @classmethod
+    def _no_scenario_k(cls, v: Any) -> Any:
+        if v == "scenario":
+            raise ValueError(
+                "k_factor_db: 'scenario' is gone (the scenario has no channel.kappa_db any "
+                "more: it is a parameter of the rician_rayleigh channel); give the K-factor in dB"
+            )
+        return v
 
 
 class _Tr36777Channel:
@@ -90,13 +100,7 @@ class _Tr36777Channel:
         self, params: Tr36777ChannelParams | None = None, ctx: BuildContext | None = None
     ) -> None:
         self.params = params or self.Params()
-        k_db: Any = self.params.k_factor_db
-        if k_db == "scenario":
-            scenario = getattr(ctx, "scenario", None)
-            if scenario is None:
-                raise ValueError("k_factor_db: scenario needs a scenario in the build context")
-            k_db = scenario.channel.kappa_db
-        self.k_factor = 10.0 ** (float(k_db) / 10.0)
+        self.k_factor = 10.0 ** (float(self.params.k_factor_db) / 10.0)
 
     def pathloss_db(
         self, uav_xyz_m: torch.Tensor, user_xyz_m: torch.Tensor, los: torch.Tensor
