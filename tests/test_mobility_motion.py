@@ -1,4 +1,4 @@
-"""The shared motion rule ``aeronet.mobility.motion.move``: hand cases and properties."""
+"""The shared motion rule ``aeronet.core.motion.move``: hand cases and properties."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ from hypothesis import strategies as st
 from shapely.geometry import LineString, Polygon, box
 
 from aeronet.city.geometry import CityGeometry
+from aeronet.core.motion import move, obstacles, points_blocked, reflect
 from aeronet.core.rng import BatchedRNG
 from aeronet.interfaces import Building
-from aeronet.mobility.motion import move, obstacles, points_blocked, reflect
 
 AREA = (100.0, 80.0)
 

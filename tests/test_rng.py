@@ -55,3 +55,21 @@ def test_uniform_and_normal_moments():
 def test_stream_ids_are_stable():
     assert stream_id("mobility.rp_step") == stream_id("mobility.rp_step")
     assert stream_id("a") != stream_id("b")
+
+
+def test_fork_is_salted_repeated_and_leaves_the_parent_alone() -> None:
+    from aeronet.core.rng import salted
+
+    rng = BatchedRNG(3)
+    rng.reseed(torch.tensor([5, 6, 7]))
+    rng.advance()
+    key, counter = rng.key.clone(), rng.counter.clone()
+    child = rng.fork(0x6EED, repeats=4)
+    assert child.num_envs == 12
+    assert torch.equal(child.key, salted(key, 0x6EED).repeat_interleave(4))
+    assert torch.equal(child.counter, counter.repeat_interleave(4))
+    assert torch.equal(rng.key, key) and torch.equal(rng.counter, counter)
+    # rows of one environment draw alike, and never what the parent draws
+    u = child.uniform("los", (5,)).reshape(3, 4, 5)
+    assert torch.equal(u[:, 0], u[:, 3])
+    assert not torch.equal(u[:, 0], rng.uniform("los", (5,)))

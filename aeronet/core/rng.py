@@ -23,15 +23,17 @@ import torch
 _MASK64 = (1 << 64) - 1
 
 
-def _s64(value: int) -> int:
-    """An unsigned 64-bit constant as the signed int64 torch stores."""
+def signed64(value: int) -> int:
+    """An unsigned 64-bit constant (any Python int, wrapped) as the signed int64 torch stores."""
     value &= _MASK64
     return value - (1 << 64) if value >= (1 << 63) else value
 
 
-_GOLDEN = _s64(0x9E3779B97F4A7C15)
-_M1 = _s64(0xBF58476D1CE4E5B9)
-_M2 = _s64(0x94D049BB133111EB)
+_s64 = signed64  # the old private name, kept for code written against it
+
+_GOLDEN = signed64(0x9E3779B97F4A7C15)
+_M1 = signed64(0xBF58476D1CE4E5B9)
+_M2 = signed64(0x94D049BB133111EB)
 
 
 def _shr(x: torch.Tensor, s: int) -> torch.Tensor:
@@ -47,11 +49,17 @@ def splitmix64(x: torch.Tensor) -> torch.Tensor:
     return z ^ _shr(z, 31)
 
 
+def salted(seeds: torch.Tensor, salt: int) -> torch.Tensor:
+    """``(E,)`` int64 seeds hashed with ``salt``: a family of seeds disjoint from ``seeds`` for
+    each salt (e.g. a planner's own stream keyed from the world's episode seeds)."""
+    return splitmix64(seeds ^ signed64(salt))
+
+
 def mix_int(*values: int) -> int:
     """Hash Python integers to one int64 with the same SplitMix64 (host side)."""
     acc = 0
     for v in values:
-        acc = int(splitmix64(torch.tensor([_s64(acc ^ _s64(v))], dtype=torch.int64))[0])
+        acc = int(splitmix64(torch.tensor([signed64(acc ^ signed64(v))], dtype=torch.int64))[0])
     return acc
 
 
@@ -81,7 +89,7 @@ class BatchedRNG:
 
     def reseed(self, episode_seed: torch.Tensor, mask: torch.Tensor | None = None) -> None:
         """Re-key the environments in ``mask`` (all if None) from ``episode_seed`` ``(E,)`` int64."""
-        new_key = splitmix64(episode_seed.to(self.device, torch.int64) ^ _s64(0xA5A5F00D))
+        new_key = salted(episode_seed.to(self.device, torch.int64), 0xA5A5F00D)
         if mask is None:
             self.key.copy_(new_key)
             self.counter.zero_()
@@ -92,6 +100,19 @@ class BatchedRNG:
     def advance(self) -> None:
         """Move every environment to its next slot."""
         self.counter.add_(1)
+
+    def fork(self, salt: int, repeats: int = 1) -> BatchedRNG:
+        """A new generator of ``E * repeats`` rows: row ``i * repeats + j`` has environment
+        ``i``'s counter and its key hashed with ``salt``.
+
+        Its draws never coincide with this generator's (a look-ahead that draws statistical
+        LoS must not peek at the world's draw), and they are reproducible per environment and
+        slot. This generator is not changed.
+        """
+        out = BatchedRNG(self.num_envs * repeats, self.device)
+        out.key.copy_(salted(self.key, salt).repeat_interleave(repeats))
+        out.counter.copy_(self.counter.repeat_interleave(repeats))
+        return out
 
     def bits(self, stream: str, shape: tuple[int, ...], index: int = 0) -> torch.Tensor:
         """Raw int64 hashes ``(E, *shape)`` for ``stream`` at the current slot."""

@@ -28,7 +28,8 @@ from aeronet.city.geometry import CityGeometry
 from aeronet.config import PluginSpec, Scenario, load_scenario
 from aeronet.core.kinematics import clip_to_disc
 from aeronet.core.kmeans import kmeans
-from aeronet.core.rng import BatchedRNG, _s64, splitmix64
+from aeronet.core.motion import move, points_blocked
+from aeronet.core.rng import BatchedRNG, salted, splitmix64
 from aeronet.core.state import SlotRecord
 from aeronet.errors import DeviceError
 from aeronet.interfaces import (
@@ -42,7 +43,6 @@ from aeronet.interfaces import (
     UserLayout,
     WorldSpec,
 )
-from aeronet.mobility.motion import move, points_blocked
 from aeronet.registry import registry
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -229,7 +229,7 @@ class Simulator:
     # -- episode control -------------------------------------------------------------------
     def derive_seeds(self) -> torch.Tensor:
         """Training episode seeds ``(E,)``: a hash of (simulator seed, env id, episode count)."""
-        base = splitmix64(self.env_ids ^ _s64(self.seed * 0x9E3779B1 + 0x5EED))
+        base = salted(self.env_ids, self.seed * 0x9E3779B1 + 0x5EED)
         return splitmix64(base + self.episode_count * 0x632BE59BD9B4E019)
 
     def reset(self, mask: torch.Tensor | None = None, seeds: torch.Tensor | None = None) -> None:

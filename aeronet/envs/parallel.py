@@ -118,7 +118,7 @@ class AeroNetParallelEnv(ParallelEnv):
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
             return None
-        from aeronet.experiments.render import render_frame
+        from aeronet.render import render_frame
 
         return render_frame(self.sim, env_index=0)
 

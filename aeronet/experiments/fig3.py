@@ -222,7 +222,7 @@ def _user_segments(
 ) -> tuple[np.ndarray, list[str]]:
     """Segments ``(M, 2, 2)`` of every user between consecutive slots from ``start``, with the
     colour of the group the user is in at the segment's end."""
-    from aeronet.experiments.render import group_colour
+    from aeronet.render import group_colour
 
     a, b = user_xy[start - 1 : -1], user_xy[start:]  # (n,K,2)
     segs = np.stack([a, b], 2).reshape(-1, 2, 2)
@@ -244,7 +244,7 @@ def plot_trajectories(
     from matplotlib.collections import LineCollection
     from matplotlib.lines import Line2D
 
-    from aeronet.experiments.render import INDIVIDUAL_COLOUR, draw_city, group_colour
+    from aeronet.render import INDIVIDUAL_COLOUR, draw_city, group_colour
 
     plt = plotting.pyplot()
     uav, users, group, rp = trace["uav_xy"], trace["user_xy"], trace["group"], trace["rp_xy"]
@@ -325,7 +325,7 @@ def animate(
     from matplotlib.collections import LineCollection
     from PIL import Image
 
-    from aeronet.experiments.render import draw_city, group_colour
+    from aeronet.render import draw_city, group_colour
 
     plt = plotting.pyplot()
     uav, users, group, rp = trace["uav_xy"], trace["user_xy"], trace["group"], trace["rp_xy"]

@@ -13,7 +13,7 @@ resampled deviation if any); the membership rule draws its own coins.
 2. **Leave** (:meth:`MembershipRule.detach` on the proposed offsets): members beyond ``d_g``
    leave with ``p_leave`` (and take the individual step ``w`` this slot), the others have their
    offset projected back onto the ``d_g`` circle.
-3. **Move**, RPs and users in one :func:`~aeronet.mobility.motion.move` call (reflection at the
+3. **Move**, RPs and users in one :func:`~aeronet.core.motion.move` call (reflection at the
    walls, rejection by buildings, retries). RPs are movers like any other (SPEC 2 lists them):
    buildings block them, so a group's centre walks the streets instead of crossing blocks its
    members would have to walk around. Individuals move by ``w`` (eq. (3)); members move from
@@ -41,10 +41,10 @@ import torch
 from pydantic import Field
 
 from aeronet.city.geometry import CityGeometry
+from aeronet.core.motion import move, points_blocked, reflect
 from aeronet.core.rng import BatchedRNG
 from aeronet.interfaces import BuildContext, MobilityState, PluginParams, UserLayout
 from aeronet.mobility.membership import MembershipSpec
-from aeronet.mobility.motion import move, points_blocked, reflect
 
 #: Placement candidates per entity and round at reset, and the most rounds before giving up.
 _CANDIDATES = 16

@@ -7,7 +7,7 @@ from typing import Any
 import torch
 
 from aeronet.config import PluginSpec
-from aeronet.core.rng import BatchedRNG, _s64, splitmix64
+from aeronet.core.rng import BatchedRNG, salted
 from aeronet.registry import registry
 
 
@@ -30,7 +30,7 @@ class PlannerRNG:
         self.reset(torch.ones(sim.num_envs, dtype=torch.bool, device=sim.device))
 
     def reset(self, mask: torch.Tensor) -> None:
-        seeds = splitmix64(self.sim.episode_seed ^ _s64(self.salt))
+        seeds = salted(self.sim.episode_seed, self.salt)
         self.rng.reseed(seeds, mask)
 
     def uniform(self, stream: str, shape: tuple[int, ...]) -> torch.Tensor:

@@ -15,7 +15,6 @@ from typing import Any
 import torch
 from pydantic import Field
 
-from aeronet.core.rng import BatchedRNG, splitmix64
 from aeronet.interfaces import BuildContext, PluginParams
 
 
@@ -35,8 +34,6 @@ class Greedy:
         offsets = [torch.zeros(1, 2, dtype=sim.dtype)]
         offsets += [unit * f * sim.step_max_m for f in params.step_fractions]
         self.offsets = torch.cat(offsets, 0).to(sim.device)  # (C,2)
-        c, u = self.offsets.shape[0], sim.num_uavs
-        self.rng = BatchedRNG(sim.num_envs * u * c, sim.device)
 
     def reset(self, mask: torch.Tensor) -> None:
         pass
@@ -55,17 +52,16 @@ class Greedy:
         cand = torch.minimum(torch.maximum(cand, torch.zeros_like(area)), area)
         rows = e * u * c
         users = sim.mob.user_xy_m[:, None, None].expand(e, u, c, k, 2).reshape(rows, k, 2)
-        # Salted keys: a statistical LoS draw in the look-ahead must not peek at the world's.
-        self.rng.key.copy_(splitmix64(sim.rng.key ^ 0x6EED).repeat_interleave(u * c))
-        self.rng.counter.copy_(sim.rng.counter.repeat_interleave(u * c))
-        radio = sim.radio(cand.reshape(rows, u, 2), users, self.rng, csi="mean")
+        # A salted fork: a statistical LoS draw in the look-ahead must not peek at the world's.
+        rng = sim.rng.fork(0x6EED, repeats=u * c)
+        radio = sim.radio(cand.reshape(rows, u, 2), users, rng, csi="mean")
         disp = cand.reshape(rows, u, 2) - base.repeat_interleave(u * c, 0)
         score = sim.reward_model(sim.outcome(radio, disp)).sum(-1).reshape(e, u, c)
         # A candidate that flies into a tall building is not reachable: rule it out.
         blocked = sim.city.segment_blocked(
             base.repeat_interleave(c, 1).reshape(e, u * c, 2),
             (base[:, :, None] + self.offsets[None, None]).reshape(e, u * c, 2),
-            sim.scenario.uav.altitude_m,
+            sim.world.altitude_m,
         ).reshape(e, u, c)
         score = torch.where(blocked, torch.full_like(score, -float("inf")), score)
         best = score.argmax(-1)  # (E,U)

@@ -18,7 +18,7 @@ Choices stated:
 - Edges (Camp, Boleng & Davies 2002): within ``edge_margin_m`` of the border the mean
   heading points to the area's centre, which turns users away before they hit the wall. Any
   remaining wall hit is reflected by the shared motion rule
-  (:func:`aeronet.mobility.motion.move`), which also rejects moves into buildings (retrying
+  (:func:`aeronet.core.motion.move`), which also rejects moves into buildings (retrying
   new directions with shorter steps). The heading then follows the path actually taken
   (reversed if the user could not move at all), so the process does not push into the wall.
 - ``mean_direction_rad: null`` gives every user its own mean heading, uniform at reset.
@@ -35,9 +35,9 @@ import math
 import torch
 from pydantic import Field, model_validator
 
+from aeronet.core.motion import move
 from aeronet.core.rng import BatchedRNG
 from aeronet.interfaces import BuildContext, MobilityState, PluginParams
-from aeronet.mobility.motion import move
 from aeronet_mobility_extra.sampling import free_grid, pick_free
 
 _START_CANDIDATES = 16

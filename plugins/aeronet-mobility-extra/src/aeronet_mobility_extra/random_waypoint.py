@@ -6,7 +6,7 @@ seconds; repeat. In a city a straight path may cross a building, so a destinatio
 from ``waypoint_candidates`` uniform candidates, preferring the first one that is both free
 and reachable in a straight line (no building on the segment), then the first free one, then
 a spot of a fixed raster of free cell centres. If the path still turns out blocked on the way
-(the shared motion rule :func:`aeronet.mobility.motion.move` deflected or stopped the user),
+(the shared motion rule :func:`aeronet.core.motion.move` deflected or stopped the user),
 the user picks a new destination at once.
 
 Choices stated:
@@ -28,9 +28,9 @@ from __future__ import annotations
 import torch
 from pydantic import Field, model_validator
 
+from aeronet.core.motion import move
 from aeronet.core.rng import BatchedRNG
 from aeronet.interfaces import BuildContext, MobilityState, PluginParams
-from aeronet.mobility.motion import move
 from aeronet_mobility_extra.sampling import free_grid, pick_free
 
 

@@ -1,7 +1,7 @@
 """Batched draws of free spots: uniform points outside every building, optionally reachable.
 
 Shared by both models (initial positions) and by the random waypoint model (destinations).
-Points are checked with :func:`aeronet.mobility.motion.points_blocked` (every building blocks a
+Points are checked with :func:`aeronet.core.motion.points_blocked` (every building blocks a
 ground user) and paths with :meth:`CityGeometry.segment_blocked`; both only on the rows that
 need a draw, so a slot in which nobody picks a destination costs only the RNG draws.
 """
@@ -13,7 +13,7 @@ import math
 import torch
 
 from aeronet.city.geometry import CityGeometry
-from aeronet.mobility.motion import points_blocked
+from aeronet.core.motion import points_blocked
 
 #: Cells along the longer side of the fallback raster of free cell centres.
 _GRID_CELLS = 64
