@@ -130,3 +130,15 @@ def test_gain_hz_per_w() -> None:
         gain_hz_per_w(beta, g2, 0.0)
     with pytest.raises(ValueError):
         gain_hz_per_w(beta, g2, n0, csi="perfect")  # type: ignore[arg-type]
+
+
+def test_one_rate_function_everywhere() -> None:
+    """The allocators' ``rate`` is the channel's ``rate_bps`` (not a copy), and it is exact 0
+    at b = 0 even where ``a p / b`` would overflow (SI gains of a near user)."""
+    from aeronet.allocation import common
+
+    assert common.rate is rate_bps
+    b = torch.tensor([0.0, 1e6], dtype=torch.float64)
+    r = rate_bps(b, torch.tensor([2.0, 2.0], dtype=torch.float64), torch.tensor([1e14, 1e14]))
+    assert r[0].item() == 0.0 and torch.isfinite(r).all()
+    assert r[1].item() == pytest.approx(1e6 * math.log2(1 + 2e8))

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import torch
 
+from aeronet.channel.rate import rate_bps
 from aeronet.interfaces import Allocation, Budget
 
 LN2 = math.log(2.0)
@@ -106,9 +107,9 @@ def finish(
 # ----------------------------------------------------------------------------------------
 # Rates and the SNR-price map
 # ----------------------------------------------------------------------------------------
-def rate(b: torch.Tensor, p: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-    """``b log2(1 + a p / b)`` in any consistent units; 0 where ``b = 0``."""
-    return b * torch.log1p(a * p / b.clamp_min(TINY)) / LN2
+#: ``rate(b, p, a) = b log2(1 + a p / b)`` in any consistent units, 0 where ``b = 0``: the one
+#: rate function of AeroNet (:func:`aeronet.channel.rate.rate_bps`), under its short name.
+rate = rate_bps
 
 
 def power_for_rate(b: torch.Tensor, r: torch.Tensor, a: torch.Tensor) -> torch.Tensor:

@@ -3,6 +3,10 @@
 ``R_k = b_k log2(1 + a_k p_k / b_k)`` with ``a_k = beta_k |g_k|^2 / N0`` [Hz/W]: the rate is
 jointly concave and homogeneous of degree 1 in ``(b_k, p_k)``. At ``b_k = 0`` the rate is 0
 (its limit), computed without a 0/0.
+
+The one rate function: the simulator's gain (:func:`gain_hz_per_w`), every allocator
+(:mod:`aeronet.allocation.common` re-exports :func:`rate_bps` as ``rate``, used in normalised
+units, which the formula does not care about) and the tests all use these two functions.
 """
 
 from __future__ import annotations
@@ -14,12 +18,21 @@ import torch
 from aeronet.interfaces import CSI_MODES, CsiMode
 
 _LN2 = math.log(2.0)
+#: Bandwidths below this are divided as if they were this (b = 0 gives rate 0, not 0/0).
+_B_TINY = 1e-300
+#: Above any finite log1p (float64: 710): only an infinite ``a p / b`` is clamped (so ``0 * log`` stays 0).
+_LOG_MAX = 1e4
 
 
 def rate_bps(
     bandwidth_hz: torch.Tensor, power_w: torch.Tensor, gain_hz_per_w: torch.Tensor
 ) -> torch.Tensor:
-    """``b log2(1 + a p / b)`` [bit/s] elementwise (broadcasting); 0 where ``b <= 0``, no NaN.
+    """``b log2(1 + a p / b)`` [bit/s] elementwise (broadcasting); 0 where ``b = 0``, no NaN.
+
+    Any consistent units (SI, or the allocators' normalised ones). Hot in the allocators'
+    loops, so three elementwise passes and no ``where``: the division uses
+    ``max(b, 1e-300)`` and an infinite quotient is clamped, so ``b = 0`` gives exactly 0 (and a
+    finite gradient). ``b < 0`` is not a bandwidth (the result is then not a rate).
 
     Args:
         bandwidth_hz: ``b >= 0`` [Hz].
@@ -27,10 +40,8 @@ def rate_bps(
         gain_hz_per_w: ``a = beta |g|^2 / N0`` [Hz/W].
     """
     b = torch.as_tensor(bandwidth_hz)
-    on = b > 0
-    safe_b = torch.where(on, b, torch.ones_like(b))  # keeps the gradient finite at b = 0 too
-    r = safe_b * torch.log1p(gain_hz_per_w * power_w / safe_b) / _LN2
-    return torch.where(on, r, torch.zeros_like(r))
+    q = gain_hz_per_w * power_w / b.clamp_min(_B_TINY)
+    return b * torch.log1p(q).clamp_max(_LOG_MAX) / _LN2
 
 
 def gain_hz_per_w(

@@ -109,6 +109,7 @@ def record_channels(
     """
     import torch
 
+    from aeronet.channel.rate import gain_hz_per_w
     from aeronet.core.simulator import Simulator
     from aeronet.planners.base import make_planner
 
@@ -116,14 +117,19 @@ def record_channels(
     sim.reset(seeds=torch.tensor(seeds, dtype=torch.int64, device=sim.device))
     agent = make_planner(planner, sim, **planner_params)
     agent.reset(torch.ones(len(seeds), dtype=torch.bool, device=sim.device))
-    mean_csi = scenario.channel.csi == "mean"
     gains, actives = [], []
     with torch.no_grad():
         for _ in range(sim.horizon):
             sim.step(agent.act())
             r = sim.record
-            fading = torch.ones_like(r.fading_power) if mean_csi else r.fading_power
-            gains.append((r.pathloss_gain.double() * fading.double()) / sim.noise_psd_w_per_hz)
+            gains.append(
+                gain_hz_per_w(
+                    r.pathloss_gain.double(),
+                    r.fading_power.double(),
+                    sim.noise_psd_w_per_hz,
+                    sim.radio_spec.csi,
+                )
+            )
             served = torch.nn.functional.one_hot(r.serving_uav, sim.num_uavs).permute(0, 2, 1)
             actives.append(served.bool())
     return torch.stack(gains, 1), torch.stack(actives, 1), sim.ctx
