@@ -184,8 +184,9 @@ class StudySpec(Strict):
         return self.type
 
 
-class Scenario(Strict):
-    """A whole validated scenario. Frozen: derive variants with :func:`with_overrides`."""
+class WorldScenario(Strict):
+    """The world: everything the simulator reads (area, city, users, UAVs, channel,
+    allocation, reward, observation), and nothing a run reads. Frozen."""
 
     name: str = "scenario"
     description: str = ""
@@ -200,9 +201,6 @@ class Scenario(Strict):
     allocation: AllocationConfig = Field(default_factory=AllocationConfig)
     reward: PluginSpec = _spec("paper")
     observation: ObservationConfig = Field(default_factory=ObservationConfig)
-    train: TrainConfig = Field(default_factory=TrainConfig)
-    evaluation: EvalConfig = Field(default_factory=EvalConfig)
-    studies: dict[str, StudySpec] = Field(default_factory=dict)
 
     @field_validator("device")
     @classmethod
@@ -211,9 +209,9 @@ class Scenario(Strict):
             return v
         raise ValueError(f"device must be 'cpu', 'cuda', 'cuda:N' or 'auto', got {v!r}")
 
-    def plugin_specs(self) -> list[tuple[str, str, PluginSpec]]:
-        """Every plugin named in the scenario: (location, kind, spec)."""
-        specs = [
+    def world_plugin_specs(self) -> list[tuple[str, str, PluginSpec]]:
+        """Every plugin the simulator builds: (location, kind, spec)."""
+        return [
             ("city", "city", self.city),
             ("users.mobility", "mobility", self.users.mobility),
             ("uav.association", "association", self.uav.association),
@@ -222,11 +220,6 @@ class Scenario(Strict):
             ("allocation.allocator", "allocator", self.allocation.allocator),
             ("reward", "reward", self.reward),
         ]
-        specs += [
-            (f"evaluation.planners[{i}]", "planner", p)
-            for i, p in enumerate(self.evaluation.planners)
-        ]
-        return specs
 
     def params_of(self, spec: PluginSpec, kind: str) -> BaseModel:
         """The validated ``Params`` instance of ``spec`` (a plugin of ``kind``)."""
@@ -242,6 +235,45 @@ class Scenario(Strict):
             data = {k: data[k] for k in sections}
         blob = json.dumps(data, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
+
+    def world_scenario(self) -> WorldScenario:
+        """The world part alone (itself if it is one already)."""
+        if type(self) is WorldScenario:
+            return self
+        return WorldScenario.model_validate(
+            {k: getattr(self, k) for k in WorldScenario.model_fields}
+        )
+
+
+class RunConfig(Strict):
+    """What a run reads besides the world: training, evaluation and the studies."""
+
+    train: TrainConfig = Field(default_factory=TrainConfig)
+    evaluation: EvalConfig = Field(default_factory=EvalConfig)
+    studies: dict[str, StudySpec] = Field(default_factory=dict)
+
+
+class Scenario(WorldScenario):
+    """A whole validated scenario file: the world (:class:`WorldScenario`, what the simulator
+    reads) plus the run (:class:`RunConfig`: ``train``, ``evaluation``, ``studies``), in one flat
+    YAML mapping. Frozen: derive variants with :func:`with_overrides`."""
+
+    train: TrainConfig = Field(default_factory=TrainConfig)
+    evaluation: EvalConfig = Field(default_factory=EvalConfig)
+    studies: dict[str, StudySpec] = Field(default_factory=dict)
+
+    def run_config(self) -> RunConfig:
+        """The run part alone."""
+        return RunConfig(train=self.train, evaluation=self.evaluation, studies=self.studies)
+
+    def plugin_specs(self) -> list[tuple[str, str, PluginSpec]]:
+        """Every plugin named in the scenario: (location, kind, spec)."""
+        specs = self.world_plugin_specs()
+        specs += [
+            (f"evaluation.planners[{i}]", "planner", p)
+            for i, p in enumerate(self.evaluation.planners)
+        ]
+        return specs
 
 
 # ----------------------------------------------------------------------------------------

@@ -144,3 +144,17 @@ def test_raw_yaml_round_trip(paper_yaml):
     data = read_yaml(paper_yaml)
     s = load_scenario(data)
     assert load_scenario(s.to_dict()) == s
+
+
+def test_scenario_splits_into_world_and_run(paper_yaml):
+    from aeronet.config import RunConfig, WorldScenario
+
+    s = load_scenario(paper_yaml)
+    world, run = s.world_scenario(), s.run_config()
+    assert type(world) is WorldScenario and isinstance(run, RunConfig)
+    assert set(WorldScenario.model_fields) | set(RunConfig.model_fields) == set(s.model_fields)
+    assert not set(WorldScenario.model_fields) & set(RunConfig.model_fields)
+    assert {"train", "evaluation", "studies"} == set(RunConfig.model_fields)
+    assert world.channel == s.channel and run.train == s.train
+    assert world.world_scenario() is world
+    assert "train" not in world.to_dict()

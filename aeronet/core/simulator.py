@@ -25,7 +25,7 @@ import torch
 
 from aeronet.channel.rate import gain_hz_per_w
 from aeronet.city.geometry import CityGeometry
-from aeronet.config import PluginSpec, Scenario, load_scenario
+from aeronet.config import PluginSpec, Scenario, WorldScenario, load_scenario
 from aeronet.core.kinematics import clip_to_disc
 from aeronet.core.kmeans import kmeans
 from aeronet.core.motion import move, points_blocked
@@ -72,13 +72,13 @@ def build_plugin(kind: str, spec: PluginSpec, ctx: BuildContext) -> Any:
     return registry(kind).build(spec, ctx)
 
 
-def build_city(scenario: Scenario, device: torch.device, dtype: torch.dtype) -> CityGeometry:
+def build_city(scenario: WorldScenario, device: torch.device, dtype: torch.dtype) -> CityGeometry:
     world = world_spec(scenario, device, dtype)
     source = build_plugin("city", scenario.city, BuildContext(world=world))
     return CityGeometry.from_buildings(source.buildings(world.area_m), device=device, dtype=dtype)
 
 
-def world_spec(scenario: Scenario, device: torch.device, dtype: torch.dtype) -> WorldSpec:
+def world_spec(scenario: WorldScenario, device: torch.device, dtype: torch.dtype) -> WorldSpec:
     """The typed world scalars of ``scenario`` that every plugin may read."""
     u = scenario.users
     return WorldSpec(
@@ -94,7 +94,7 @@ def world_spec(scenario: Scenario, device: torch.device, dtype: torch.dtype) -> 
     )
 
 
-def radio_spec(scenario: Scenario) -> RadioSpec:
+def radio_spec(scenario: WorldScenario) -> RadioSpec:
     """The typed radio scalars of ``scenario``: noise, CSI mode, budget."""
     a = scenario.allocation
     return RadioSpec(
@@ -105,7 +105,7 @@ def radio_spec(scenario: Scenario) -> RadioSpec:
 
 
 def build_context(
-    scenario: Scenario,
+    scenario: WorldScenario,
     device: torch.device,
     dtype: torch.dtype,
     city: CityGeometry | None = None,
@@ -138,7 +138,7 @@ class StepResult:
 
 
 class Simulator:
-    """E batched worlds of one scenario.
+    """E batched worlds of one scenario's world part (:class:`~aeronet.config.WorldScenario`).
 
     Attributes:
         uav_xy_m: ``(E, U, 2)`` UAV positions (altitude ``scenario.uav.altitude_m``).
@@ -150,14 +150,17 @@ class Simulator:
 
     def __init__(
         self,
-        scenario: Scenario,
+        scenario: WorldScenario,
         num_envs: int = 1,
         device: str | torch.device | None = None,
         seed: int | None = None,
     ) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self.scenario = scenario
+        # The simulator reads the world part only (a whole Scenario's train/evaluation/studies
+        # are the run's business).
+        scenario = scenario.world_scenario()
+        self.scenario: WorldScenario = scenario
         self.num_envs = num_envs
         self.device = resolve_device(str(device) if device is not None else scenario.device)
         self.dtype = _DTYPES[scenario.dtype]
