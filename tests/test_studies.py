@@ -19,7 +19,7 @@ import torch
 from shapely.geometry import box
 
 from aeronet.config import Scenario, StudySpec, with_overrides
-from aeronet.experiments import fig3, fig4, fig5, fig6, plotting
+from aeronet.experiments import fig3, fig4, fig5, fig6, plotting, timeseries
 from aeronet.experiments.executor import Executor, LocalExecutor
 from aeronet.experiments.studies import (
     StudyContext,
@@ -214,18 +214,18 @@ def test_allocation_summary_claims_and_figure(tmp_path: Path) -> None:
 def test_timeseries_stats_trend_and_figure(tmp_path: Path) -> None:
     rng = np.random.default_rng(1)
     series = [100 + amp * rng.standard_normal((3, 40)) for amp in (8.0, 4.0, 2.0)]
-    stats = [fig6.series_stats(s, 0.5) for s in series]
+    stats = [timeseries.series_stats(s, 0.5) for s in series]
     assert stats[0]["window_slots"] == 20
     assert stats[0]["std_within_mbps"] > stats[2]["std_within_mbps"]
-    sweep = fig6.Sweep("uav.altitude_m", [60.0, 150.0, 300.0], series, 1.0, 0.5, stats)
-    claim = fig6.trend_claim("Fig. 6", "x", sweep, "std_within_mbps", -1, "H", _ctx(tmp_path))
+    sweep = timeseries.Sweep("uav.altitude_m", [60.0, 150.0, 300.0], series, 1.0, 0.5, stats)
+    claim = timeseries.trend_claim("Fig. 6", "x", sweep, "std_within_mbps", -1, "H", _ctx(tmp_path))
     assert claim.verdict == "reproduced" and "rho = -1.00" in claim.measured
     assert fig6.height_loss_claim(sweep, _ctx(tmp_path)).verdict in (
         "reproduced",
         "partly",
         "not reproduced",
     )
-    paths = fig6.plot_timeseries(
+    paths = timeseries.plot_timeseries(
         sweep, "H", " m", "std_within_mbps", "std [Mbps]", tmp_path, "f6", "t"
     )
     assert all(p.exists() for p in paths)

@@ -26,7 +26,6 @@ from aeronet.config import Scenario
 from aeronet.experiments import plotting
 from aeronet.experiments.studies import (
     Claim,
-    Study,
     StudyContext,
     StudyParams,
     StudyResult,
@@ -35,6 +34,7 @@ from aeronet.experiments.studies import (
     run_standalone,
     verdict_of,
 )
+from aeronet.experiments.sweep import SweepPlan, SweepPoint, SweepStudy, Table
 
 #: The paper's best altitude and speed range (Section V), compared against, never used to tune.
 PAPER_BEST_H_M = 150.0
@@ -43,7 +43,7 @@ PAPER_BEST_V_MPS = (20.0, 30.0)
 SATURATION_RATIO = 0.5
 
 
-class AltitudeSpeedGridStudy(Study):
+class AltitudeSpeedGridStudy(SweepStudy):
     """Type ``altitude_speed_grid``."""
 
     class Params(StudyParams):
@@ -72,9 +72,9 @@ class AltitudeSpeedGridStudy(Study):
             if len(set(vals)) != len(vals) or list(vals) != sorted(vals):
                 raise ValueError(f"{key} must be strictly increasing, got {list(vals)}")
 
-    def run(self, ctx: StudyContext, params: Params, name: str = "fig4") -> StudyResult:
+    # -- sweep -> cells (default: one per grid point and planner, all seeds) -> table -> ...
+    def sweep(self, ctx: StudyContext, params: Params, name: str) -> SweepPlan:
         hs, vs = ctx.grid(params.altitudes_m), ctx.grid(params.speeds_mps)
-        seeds = ctx.seeds(params.num_seeds)
         grid = list(itertools.product(range(len(hs)), range(len(vs))))
         variants = {
             (i, j): ctx.variant(
@@ -83,14 +83,32 @@ class AltitudeSpeedGridStudy(Study):
             for i, j in grid
         }
         how, iters = self.train_cells(ctx, params, name, variants)
-        # every (cell, planner) on every seed: one executor cell each, in this order
-        cells = []
-        for (i, j), variant in variants.items():
-            for p in params.planners:
-                spec, pparams = ctx.planner_spec(p), how[i, j] if p == "ppo" else {}
-                key = {"altitude_m": hs[i], "speed_max_mps": vs[j], "planner": p}
-                cells.append(ctx.cell(name, key, variant, spec, pparams, seeds))
-        results = ctx.run_cells(name, cells)
+        points = [
+            SweepPoint(
+                {"altitude_m": hs[i], "speed_max_mps": vs[j], "planner": p},
+                variant,
+                p,
+                how[i, j] if p == "ppo" else {},
+            )
+            for (i, j), variant in variants.items()
+            for p in params.planners
+        ]
+        return SweepPlan(
+            points,
+            ctx.seeds(params.num_seeds),
+            self.describe(ctx, params, iters),
+            {"hs": hs, "vs": vs, "iters": iters},
+        )
+
+    def table(
+        self,
+        ctx: StudyContext,
+        params: Params,
+        name: str,
+        plan: SweepPlan,
+        results: list[dict[str, Any]],
+    ) -> Table:
+        hs, vs, iters = plan.extra["hs"], plan.extra["vs"], plan.extra["iters"]
         mean = {p: np.full((len(hs), len(vs)), np.nan) for p in params.planners}
         rows: list[dict[str, Any]] = []
         for res in results:
@@ -110,23 +128,36 @@ class AltitudeSpeedGridStudy(Study):
                     "infeasible_share": s["infeasible_share"],
                     "mean_reward": s["mean_reward"],
                     "train_iterations": iters if k["planner"] == "ppo" else "",
-                    "num_seeds": len(seeds),
+                    "num_seeds": len(plan.seeds),
                 }
             )
-        for i, j in grid:
+        for i, j in itertools.product(range(len(hs)), range(len(vs))):
             ctx.log(
                 f"{name}: H={hs[i]:g} m v={vs[j]:g} m/s: "
                 + ", ".join(f"{p} {mean[p][i, j]:.1f} Mbps" for p in params.planners)
             )
-        csvs = [plotting.write_csv(ctx.tables / f"{name}_grid.csv", rows)]
-        ppo_how = self.describe(ctx, params, iters)
+        return Table(mean, {"grid": rows})
+
+    def figure(
+        self, ctx: StudyContext, params: Params, name: str, plan: SweepPlan, table: Table
+    ) -> list[Path]:
         note = (
-            f"{ctx.scenario.name}: {len(seeds)} held-out seeds x "
+            f"{ctx.scenario.name}: {len(plan.seeds)} held-out seeds x "
             f"{ctx.eval_scenario(ctx.scenario).world.horizon_slots} slots per cell"
-            + (f"; ppo = {ppo_how}" if "ppo" in params.planners else "")
+            + (f"; ppo = {plan.how}" if "ppo" in params.planners else "")
         )
-        figs = plot_grid(hs, vs, mean, ctx.out_dir, name, note=note)
-        claims = grid_claims(hs, vs, mean, params.planners, ctx, ppo_how)
+        return plot_grid(plan.extra["hs"], plan.extra["vs"], table.data, ctx.out_dir, name, note)
+
+    def claims(
+        self, ctx: StudyContext, params: Params, name: str, plan: SweepPlan, table: Table
+    ) -> list[Claim]:
+        hs, vs = plan.extra["hs"], plan.extra["vs"]
+        return grid_claims(hs, vs, table.data, params.planners, ctx, plan.how)
+
+    def summary(
+        self, ctx: StudyContext, params: Params, plan: SweepPlan, table: Table
+    ) -> dict[str, float]:
+        hs, vs, mean = plan.extra["hs"], plan.extra["vs"], table.data
         summary: dict[str, float] = {}
         for p in params.planners:
             i, j = np.unravel_index(np.nanargmax(mean[p]), mean[p].shape)
@@ -139,9 +170,9 @@ class AltitudeSpeedGridStudy(Study):
                 }
             )
         if "ppo" in params.planners:
-            summary["ppo_train_iterations_per_cell"] = float(iters or 0)
+            summary["ppo_train_iterations_per_cell"] = float(plan.extra["iters"] or 0)
             summary["ppo_finetuned"] = float(params.finetune)
-        return StudyResult(name, figs, csvs, claims, summary)
+        return summary
 
     @staticmethod
     def train_cells(

@@ -1,7 +1,7 @@
 """Fig. 7: mean throughput vs time for several user counts K (H = 100 m).
 
-The same sweep as Fig. 6 (:func:`aeronet.experiments.fig6.run_sweep`) over ``users.num_users``:
-the scenario's groups are kept (3 groups of 4 in the paper scenario), the extra users are
+The time-series sweep of :mod:`.timeseries` (shared with Fig. 6) over ``users.num_users``: the
+scenario's groups are kept (3 groups of 4 in the paper scenario), the extra users are
 individuals. Each K has its own ``ppo`` policy trained from scratch (the observation has 2K user
 coordinates, so no policy can be warm-started from another K), all trained before the
 evaluation cells (one per K and seed) run; the K of Fig. 6 shares its policy with Fig. 6's base.
@@ -19,27 +19,28 @@ from typing import Any
 from pydantic import Field, PositiveInt
 
 from aeronet.config import Scenario
-from aeronet.experiments import plotting
-from aeronet.experiments.fig6 import (
+from aeronet.experiments.studies import StudyContext, StudyResult, run_standalone
+from aeronet.experiments.timeseries import (
     TimeseriesParams,
-    plot_timeseries,
-    run_sweep,
-    sweep_note,
-    sweep_rows,
-    sweep_summary,
-    trend_claim,
-)
-from aeronet.experiments.studies import (
-    Study,
-    StudyContext,
-    StudyResult,
-    check_planners,
-    run_standalone,
+    TimeseriesStudy,
+    Trend,
+    check_group_members,
 )
 
 
-class UsersTimeseriesStudy(Study):
+class UsersTimeseriesStudy(TimeseriesStudy):
     """Type ``users_timeseries``."""
+
+    key, column, label, unit, short = "users.num_users", "num_users", "number of users K", "", "K"
+    metric, metric_label = "cv_within", "within-episode CV (std / mean)"
+    trend = Trend(
+        "Fig. 7",
+        "a smaller K gives a smoother throughput over time",
+        "cv_within",
+        +1,
+        "K",
+        also="std_within_mbps",
+    )
 
     class Params(TimeseriesParams):
         num_users: tuple[PositiveInt, ...] = Field((20, 30, 40, 50), min_length=1)
@@ -47,16 +48,17 @@ class UsersTimeseriesStudy(Study):
 
     @staticmethod
     def check_scenario(params: Params, scenario: Scenario) -> None:
-        check_planners([params.planner])
-        u = scenario.users
-        low = [k for k in params.num_users if k < u.num_groups * u.group_size]
-        if low:
-            raise ValueError(
-                f"num_users {low} are fewer than the scenario's group members "
-                f"({u.num_groups} x {u.group_size})"
-            )
+        check_group_members(params, scenario, list(params.num_users))
 
-    def run(self, ctx: StudyContext, params: Params, name: str = "fig7") -> StudyResult:
+    def fixed(self, params: Params) -> str:
+        return f"H = {params.altitude_m:g} m"
+
+    def title(self, params: Params) -> str:
+        return f"throughput vs time for different numbers of users (H = {params.altitude_m:g} m)"
+
+    def points(
+        self, ctx: StudyContext, params: Params, name: str
+    ) -> tuple[list[float], list[Scenario], list[dict[str, Any]], str]:
         fixed = [f"uav.altitude_m={params.altitude_m}"]
         values = ctx.grid(params.num_users)
         variants = [
@@ -73,40 +75,7 @@ class UsersTimeseriesStudy(Study):
             if params.planner == "ppo"
             else ""
         )
-        sweep = run_sweep(ctx, name, "users.num_users", values, variants, pparams, params)
-        slots, rows = sweep_rows(sweep, "num_users")
-        csvs = [
-            plotting.write_csv(ctx.tables / f"{name}_timeseries.csv", slots),
-            plotting.write_csv(ctx.tables / f"{name}_summary.csv", rows),
-        ]
-        note = sweep_note(ctx, params, f"H = {params.altitude_m:g} m", how)
-        figs = plot_timeseries(
-            sweep,
-            "number of users K",
-            "",
-            "cv_within",
-            "within-episode CV (std / mean)",
-            ctx.out_dir,
-            name,
-            f"throughput vs time for different numbers of users (H = {params.altitude_m:g} m)",
-            note,
-            smooth_slots=params.smooth_slots,
-        )
-        claims = [
-            trend_claim(
-                "Fig. 7",
-                "a smaller K gives a smoother throughput over time",
-                sweep,
-                "cv_within",
-                +1,
-                "K",
-                ctx,
-                also="std_within_mbps",
-            ),
-        ]
-        if how:
-            claims[0].reason += f"; ppo = {how}"
-        return StudyResult(name, figs, csvs, claims, sweep_summary(sweep, "K"))
+        return values, variants, pparams, how
 
 
 def run_users_timeseries_study(

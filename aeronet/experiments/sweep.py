@@ -1,0 +1,136 @@
+"""The study framework's skeleton: sweep -> cells -> table -> figure -> claims.
+
+A :class:`SweepStudy` is a study whose work is a set of evaluation cells over sweep points (a
+scenario variant, a planner and its params, one key per point). :meth:`SweepStudy.run` is the
+same for every such study, and a figure module writes only its own stages:
+
+1. :meth:`~SweepStudy.sweep` -- the points: scenario variants and their planners, with every
+   ``ppo`` policy trained here, before any cell runs (a :class:`SweepPlan`);
+2. :meth:`~SweepStudy.cells` -- the executor cells of the points (default: one per point holding
+   every seed, or one per point and seed with :attr:`~SweepStudy.cell_per_seed`); they run on
+   ``ctx.executor`` and are cached in ``studies/<name>.cells.jsonl``;
+3. :meth:`~SweepStudy.table` -- the results as numbers (:class:`Table`: the study's own data for
+   the later stages, and the CSV rows written to ``studies/<name>_<table>.csv``);
+4. :meth:`~SweepStudy.figure` -- the figure files (``figures/<name>.png/.pdf``);
+5. :meth:`~SweepStudy.claims` -- the paper's claims next to the measurement, and
+   :meth:`~SweepStudy.summary` -- scalar numbers for the report.
+
+Studies that are not cell sweeps (Fig. 3's traced rollouts, Fig. 5's allocator comparison on
+recorded channels) subclass :class:`~aeronet.experiments.studies.Study` and write ``run``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+from aeronet.config import Scenario
+from aeronet.experiments import plotting
+from aeronet.experiments.executor import Cell
+from aeronet.experiments.studies import Claim, Study, StudyContext, StudyParams, StudyResult
+
+
+@dataclass
+class SweepPoint:
+    """One point of a sweep: its key (the swept coordinates, e.g. ``{"value": 100.0}``), the
+    scenario variant there, and the planner flown with its params (e.g. ``policy_path``)."""
+
+    key: dict[str, Any]
+    variant: Scenario
+    planner: str
+    planner_params: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class SweepPlan:
+    """Stage 1's output: the points in cell order, the evaluation seeds, and ``how`` the
+    ``ppo`` policies were obtained ("" without ppo), for figure notes and claim reasons."""
+
+    points: list[SweepPoint]
+    seeds: list[int]
+    how: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Table:
+    """Stage 3's output: ``data`` for the figure and the claims (the study's own type) and
+    ``csvs``: table name -> rows, written as ``studies/<study>_<table>.csv`` in this order."""
+
+    data: Any
+    csvs: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+
+
+class SweepStudy(Study):
+    """A study run as sweep -> cells -> table -> figure -> claims (see the module docstring)."""
+
+    #: One executor cell per point and seed (each episode's own series is kept) instead of one
+    #: per point holding every seed (the seeds then run batched in one cell).
+    cell_per_seed: ClassVar[bool] = False
+
+    def run(self, ctx: StudyContext, params: Any, name: str) -> StudyResult:
+        plan = self.sweep(ctx, params, name)
+        results = ctx.run_cells(name, self.cells(ctx, params, name, plan))
+        table = self.table(ctx, params, name, plan, results)
+        csvs = [
+            plotting.write_csv(ctx.tables / f"{name}_{t}.csv", rows)
+            for t, rows in table.csvs.items()
+        ]
+        figures = self.figure(ctx, params, name, plan, table)
+        claims = self.claims(ctx, params, name, plan, table)
+        return StudyResult(name, figures, csvs, claims, self.summary(ctx, params, plan, table))
+
+    # -- the stages a figure module writes -------------------------------------------------
+    def sweep(self, ctx: StudyContext, params: Any, name: str) -> SweepPlan:
+        """The points (variants, planners, trained policies) and the seeds."""
+        raise NotImplementedError
+
+    def cells(self, ctx: StudyContext, params: Any, name: str, plan: SweepPlan) -> list[Cell]:
+        """Executor cells of ``plan``, in point order (and seed order inside a point)."""
+        out = []
+        for p in plan.points:
+            spec = ctx.planner_spec(p.planner)
+            if self.cell_per_seed:
+                out += [
+                    ctx.cell(name, {**p.key, "seed": s}, p.variant, spec, p.planner_params, [s])
+                    for s in plan.seeds
+                ]
+            else:
+                out.append(ctx.cell(name, p.key, p.variant, spec, p.planner_params, plan.seeds))
+        return out
+
+    def table(
+        self,
+        ctx: StudyContext,
+        params: Any,
+        name: str,
+        plan: SweepPlan,
+        results: list[dict[str, Any]],
+    ) -> Table:
+        """The cells' results (in :meth:`cells` order) as the study's numbers and CSV rows."""
+        raise NotImplementedError
+
+    def figure(
+        self, ctx: StudyContext, params: Any, name: str, plan: SweepPlan, table: Table
+    ) -> list[Path]:
+        raise NotImplementedError
+
+    def claims(
+        self, ctx: StudyContext, params: Any, name: str, plan: SweepPlan, table: Table
+    ) -> list[Claim]:
+        raise NotImplementedError
+
+    def summary(
+        self, ctx: StudyContext, params: Any, plan: SweepPlan, table: Table
+    ) -> dict[str, float]:
+        return {}
+
+
+def per_seed_results(plan: SweepPlan, results: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
+    """Results of a :attr:`SweepStudy.cell_per_seed` sweep grouped by point: ``[point][seed]``."""
+    n = len(plan.seeds)
+    return [results[i * n : (i + 1) * n] for i in range(len(plan.points))]
+
+
+__all__ = ["StudyParams", "SweepPlan", "SweepPoint", "SweepStudy", "Table", "per_seed_results"]
