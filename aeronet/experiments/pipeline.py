@@ -144,8 +144,78 @@ def _planner_needs_policy(spec: PluginSpec) -> bool:
     return spec.name == "ppo" and "policy_path" not in spec.params
 
 
-def run(scenario: Scenario, opts: RunOptions) -> RunSummary:
-    """Execute the whole pipeline into ``opts.out_dir``. Raises AeroNetError on bad input."""
+class TrainProgress:
+    """Training progress of every policy: a tqdm bar per label and a log line every 10 %."""
+
+    def __init__(self, log: RunLog) -> None:
+        self.log = log
+        self.bars: dict[str, Any] = {}
+
+    def __call__(self, label: str, row: dict) -> None:
+        bar = self.bars.get(label)
+        if bar is None:
+            bar = progress_bar(total=row["total"], desc=f"train {label}")
+            bar.update(row["iteration"] - 1)
+            self.bars[label] = bar
+        bar.update(1)
+        bar.set_postfix(r=f"{row['slot_reward']:.2f}", rate=f"{row['mean_sum_rate_mbps']:.0f}Mb")
+        if row["iteration"] % max(1, row["total"] // 10) == 0 or row["iteration"] == row["total"]:
+            self.log(
+                f"train {label}: it {row['iteration']}/{row['total']} "
+                f"reward/slot {row['slot_reward']:.3f} sum-rate {row['mean_sum_rate_mbps']:.1f} Mbps "
+                f"ETA {row['eta_s']:.0f}s"
+            )
+        if row["iteration"] == row["total"]:
+            bar.close()
+            self.bars.pop(label, None)
+
+
+@dataclass
+class Run:
+    """What the stages of one run share: the resolved scenario, the folder, the log, the
+    policy cache and the summary being filled in."""
+
+    scenario: Scenario
+    opts: RunOptions
+    log: RunLog
+    cache: PolicyCache
+    summary: RunSummary
+    t0: float = field(default_factory=time.time)
+    city: Any = None
+    policy_path: Path | None = None
+
+    @property
+    def out(self) -> Path:
+        return self.opts.out_dir
+
+    def main_policy(self) -> Path:
+        """The run's own PPO policy (trained or taken from the cache once, copied to
+        ``policy/``)."""
+        if self.policy_path is None:
+            t = time.time()
+            self.policy_path = self.cache.policy_for(self.scenario)
+            folder = self.policy_path.parent
+            dst = self.out / "policy"
+            dst.mkdir(exist_ok=True)
+            for name in ("checkpoint.pt", "policy.pt", "training_curve.csv", "complete.json"):
+                if (folder / name).is_file():
+                    shutil.copy2(folder / name, dst / name)
+            self.summary.timings_s["train"] = time.time() - t
+        return self.policy_path
+
+    def policy_for(
+        self, sc: Scenario, it: int | None = None, init_from: Path | None = None
+    ) -> Path:
+        """A study's ``policy_for``: the main policy for the run's own training key, else the
+        cache's."""
+        if init_from is None and training_key(sc, it) == training_key(self.scenario):
+            return self.main_policy()
+        return self.cache.policy_for(sc, it, init_from=init_from)
+
+
+def resolve_scenario(scenario: Scenario, opts: RunOptions) -> Scenario:
+    """The scenario as this run uses it (``--quick``, ``--device``), checked before anything is
+    written: the device exists, the ``--study`` names are declared. Sets the thread count."""
     if opts.quick:
         scenario = with_overrides(scenario, [*QUICK_OVERRIDES, *opts.overrides])
     if opts.device is not None:
@@ -161,132 +231,121 @@ def run(scenario: Scenario, opts: RunOptions) -> RunSummary:
             raise ConfigError(
                 f"--study {', '.join(unknown)}: not in the scenario; declared: {known}"
             )
+    return scenario
+
+
+def open_run(scenario: Scenario, opts: RunOptions) -> Run:
+    """Create (or resume) the run folder, start the log, mark the run as running."""
     out = opts.out_dir
     resuming = prepare_run_dir(out, scenario)
     log = RunLog(out / "run.log", echo=opts.echo)
     log(("resuming" if resuming else "starting") + f" run of {scenario.name!r} in {out}")
     _write_meta(out, scenario, "running")
-    summary = RunSummary(out)
-    t0 = time.time()
+    cache = PolicyCache(opts.cache_dir, progress=TrainProgress(log), log=log)
+    return Run(scenario, opts, log, cache, RunSummary(out))
 
-    (out / "config.yaml").write_text(yaml.safe_dump(scenario.to_dict(), sort_keys=False))
-    city = build_city(scenario, torch.device("cpu"), torch.float64)
-    (out / "city.geojson").write_text(json.dumps(city.to_geojson()))
-    log(f"city: {city.num_buildings} buildings ({city.num_pieces} convex pieces)")
 
-    bar_state: dict[str, Any] = {}
+def write_world(run: Run) -> None:
+    """``config.yaml`` (the resolved scenario) and ``city.geojson`` (the buildings)."""
+    (run.out / "config.yaml").write_text(yaml.safe_dump(run.scenario.to_dict(), sort_keys=False))
+    run.city = build_city(run.scenario, torch.device("cpu"), torch.float64)
+    (run.out / "city.geojson").write_text(json.dumps(run.city.to_geojson()))
+    run.log(f"city: {run.city.num_buildings} buildings ({run.city.num_pieces} convex pieces)")
 
-    def train_progress(label: str, row: dict) -> None:
-        bar = bar_state.get(label)
-        if bar is None:
-            bar = progress_bar(total=row["total"], desc=f"train {label}")
-            bar.update(row["iteration"] - 1)
-            bar_state[label] = bar
-        bar.update(1)
-        bar.set_postfix(r=f"{row['slot_reward']:.2f}", rate=f"{row['mean_sum_rate_mbps']:.0f}Mb")
-        if row["iteration"] % max(1, row["total"] // 10) == 0 or row["iteration"] == row["total"]:
-            log(
-                f"train {label}: it {row['iteration']}/{row['total']} "
-                f"reward/slot {row['slot_reward']:.3f} sum-rate {row['mean_sum_rate_mbps']:.1f} Mbps "
-                f"ETA {row['eta_s']:.0f}s"
-            )
-        if row["iteration"] == row["total"]:
-            bar.close()
-            bar_state.pop(label, None)
 
-    cache = PolicyCache(opts.cache_dir, progress=train_progress, log=log)
-    policy_path: Path | None = None
+def train_policy(run: Run) -> None:
+    """Stage 1: the PPO planner's policy, if a planner to evaluate needs one."""
+    if run.opts.evaluate and any(
+        _planner_needs_policy(p) for p in run.scenario.evaluation.planners
+    ):
+        run.log(f"stage 1: PPO policy (key {training_key(run.scenario)})")
+        run.main_policy()
 
-    def main_policy() -> Path:
-        nonlocal policy_path
-        if policy_path is None:
-            t = time.time()
-            policy_path = cache.policy_for(scenario)
-            folder = policy_path.parent
-            dst = out / "policy"
-            dst.mkdir(exist_ok=True)
-            for name in ("checkpoint.pt", "policy.pt", "training_curve.csv", "complete.json"):
-                if (folder / name).is_file():
-                    shutil.copy2(folder / name, dst / name)
-            summary.timings_s["train"] = time.time() - t
-        return policy_path
 
-    # -- stage 1: the PPO planner ---------------------------------------------------------
-    wants_ppo = opts.evaluate and any(
-        _planner_needs_policy(p) for p in scenario.evaluation.planners
-    )
-    if wants_ppo:
-        log(f"stage 1: PPO policy (key {training_key(scenario)})")
-        main_policy()
-
-    # -- stage 2: planner comparison on held-out seeds ------------------------------------
-    if opts.evaluate:
-        t = time.time()
-        ev = scenario.evaluation
-        seeds = list(range(ev.seed_start, ev.seed_start + ev.num_seeds))
-        log(f"stage 2: evaluating {len(ev.planners)} planners on {len(seeds)} held-out seeds")
-        for spec in ev.planners:
-            params = {"policy_path": str(main_policy())} if _planner_needs_policy(spec) else {}
-            n_slots = scenario.world.horizon_slots * -(-len(seeds) // min(ev.num_envs, len(seeds)))
-            bar = progress_bar(total=n_slots, desc=f"eval {spec.name}")
-            ro = rollout(
-                scenario,
-                spec,
-                seeds,
-                num_envs=ev.num_envs,
-                planner_params=params,
-                on_slot=lambda _n, b=bar: b.update(1),
-            )
-            bar.close()
-            save_traces(ro, out / "traces")
-            summary.planners[spec.name] = summarize(ro)
-            s = summary.planners[spec.name]
-            log(
-                f"  {spec.name:>14}: reward {s['mean_reward']:.3f}  sum-rate "
-                f"{s['mean_sum_rate_mbps']:.1f} Mbps  Jain {s['jain']:.3f}  QoS "
-                f"{s['qos_satisfaction']:.3f}  infeasible {s['infeasible_share']:.3f}"
-            )
-        _write_planner_table(summary.planners, out / "planners.csv")
-        summary.timings_s["evaluate"] = time.time() - t
-
-    # -- stage 3: studies ----------------------------------------------------------------
-    names = list(scenario.studies) if opts.studies is None else list(opts.studies)
-    if names:
-        from aeronet.experiments.executor import make_executor
-        from aeronet.experiments.studies import StudyContext, run_study
-
-        executor = make_executor(opts.executor, opts.ray_address)
-        ctx = StudyContext(
-            scenario=scenario,
-            out_dir=out,
-            quick=opts.quick,
-            policy_for=lambda sc, it=None, init_from=None: (
-                main_policy()
-                if init_from is None and training_key(sc, it) == training_key(scenario)
-                else cache.policy_for(sc, it, init_from=init_from)
-            ),
-            log=log,
-            progress=progress_bar,
-            device=opts.device,
-            executor=executor,
+def evaluate_planners(run: Run) -> None:
+    """Stage 2: every planner on the held-out seeds; traces and ``planners.csv``."""
+    if not run.opts.evaluate:
+        return
+    t = time.time()
+    scenario, log = run.scenario, run.log
+    ev = scenario.evaluation
+    seeds = list(range(ev.seed_start, ev.seed_start + ev.num_seeds))
+    log(f"stage 2: evaluating {len(ev.planners)} planners on {len(seeds)} held-out seeds")
+    for spec in ev.planners:
+        params = {"policy_path": str(run.main_policy())} if _planner_needs_policy(spec) else {}
+        n_slots = scenario.world.horizon_slots * -(-len(seeds) // min(ev.num_envs, len(seeds)))
+        bar = progress_bar(total=n_slots, desc=f"eval {spec.name}")
+        ro = rollout(
+            scenario,
+            spec,
+            seeds,
+            num_envs=ev.num_envs,
+            planner_params=params,
+            on_slot=lambda _n, b=bar: b.update(1),
         )
-        log(f"studies: evaluation cells on executor {executor.name!r}")
-        try:
-            for name in names:
-                t = time.time()
-                log(f"stage 3: study {name} ({scenario.studies[name].type})")
-                summary.studies.append(run_study(name, scenario.studies[name], ctx))
-                summary.timings_s[f"study_{name}"] = time.time() - t
-        finally:
-            executor.close()
+        bar.close()
+        save_traces(ro, run.out / "traces")
+        run.summary.planners[spec.name] = s = summarize(ro)
+        log(
+            f"  {spec.name:>14}: reward {s['mean_reward']:.3f}  sum-rate "
+            f"{s['mean_sum_rate_mbps']:.1f} Mbps  Jain {s['jain']:.3f}  QoS "
+            f"{s['qos_satisfaction']:.3f}  infeasible {s['infeasible_share']:.3f}"
+        )
+    _write_planner_table(run.summary.planners, run.out / "planners.csv")
+    run.summary.timings_s["evaluate"] = time.time() - t
 
-    summary.timings_s["total"] = time.time() - t0
+
+def run_studies(run: Run) -> None:
+    """Stage 3: the declared studies (or those of ``--study``), cells on the executor."""
+    scenario, opts = run.scenario, run.opts
+    names = list(scenario.studies) if opts.studies is None else list(opts.studies)
+    if not names:
+        return
+    from aeronet.experiments.executor import make_executor
+    from aeronet.experiments.studies import StudyContext, run_study
+
+    executor = make_executor(opts.executor, opts.ray_address)
+    ctx = StudyContext(
+        scenario=scenario,
+        out_dir=run.out,
+        quick=opts.quick,
+        policy_for=run.policy_for,
+        log=run.log,
+        progress=progress_bar,
+        device=opts.device,
+        executor=executor,
+    )
+    run.log(f"studies: evaluation cells on executor {executor.name!r}")
+    try:
+        for name in names:
+            t = time.time()
+            run.log(f"stage 3: study {name} ({scenario.studies[name].type})")
+            run.summary.studies.append(run_study(name, scenario.studies[name], ctx))
+            run.summary.timings_s[f"study_{name}"] = time.time() - t
+    finally:
+        executor.close()
+
+
+def write_outputs(run: Run) -> None:
+    """``report.md`` and the run marked complete."""
     from aeronet.experiments.report import write_report
 
-    write_report(scenario, summary, out, city)
-    _write_meta(out, scenario, "complete", {"timings_s": summary.timings_s})
-    log(f"done in {summary.timings_s['total']:.0f}s: {out / 'report.md'}")
-    return summary
+    run.summary.timings_s["total"] = time.time() - run.t0
+    write_report(run.scenario, run.summary, run.out, run.city)
+    _write_meta(run.out, run.scenario, "complete", {"timings_s": run.summary.timings_s})
+    run.log(f"done in {run.summary.timings_s['total']:.0f}s: {run.out / 'report.md'}")
+
+
+#: The stages of a run, in order (each a function of the :class:`Run`).
+STAGES = (write_world, train_policy, evaluate_planners, run_studies, write_outputs)
+
+
+def run(scenario: Scenario, opts: RunOptions) -> RunSummary:
+    """Execute the whole pipeline into ``opts.out_dir``. Raises AeroNetError on bad input."""
+    state = open_run(resolve_scenario(scenario, opts), opts)
+    for stage in STAGES:
+        stage(state)
+    return state.summary
 
 
 def _write_planner_table(rows: dict[str, dict[str, float]], path: Path) -> None:
