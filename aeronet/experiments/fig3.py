@@ -22,7 +22,6 @@ from aeronet.config import Scenario
 from aeronet.experiments import plotting
 from aeronet.experiments.studies import (
     Claim,
-    Study,
     StudyContext,
     StudyParams,
     StudyResult,
@@ -31,12 +30,13 @@ from aeronet.experiments.studies import (
     run_standalone,
     verdict_of,
 )
+from aeronet.experiments.sweep import StagedStudy, SweepPlan, SweepPoint, Table
 
 #: Relative reduction of the distance to the nearest group RP that counts as "tracking".
 TRACK_GAIN = 0.10
 
 
-class TrajectoryStudy(Study):
+class TrajectoryStudy(StagedStudy):
     """Type ``trajectories``."""
 
     class Params(StudyParams):
@@ -54,31 +54,73 @@ class TrajectoryStudy(Study):
     def check_scenario(params: Params, scenario: Scenario) -> None:
         check_planners([params.planner, params.baseline])
 
-    def run(self, ctx: StudyContext, params: Params, name: str = "fig3") -> StudyResult:
+    # -- sweep (the planner and its baseline) -> measure (traced rollouts) -> table -> ...
+    def sweep(self, ctx: StudyContext, params: Params, name: str) -> SweepPlan:
+        variant = ctx.eval_scenario(ctx.scenario)
+        points = []
+        for planner in (params.planner, params.baseline):
+            _spec, pp = ctx.planner(planner, ctx.scenario, params.train_iterations)
+            points.append(SweepPoint({"planner": planner}, variant, planner, pp))
+        return SweepPlan(points, ctx.seeds(params.num_seeds, start=params.seed))
+
+    def measure(self, ctx: StudyContext, params: Params, name: str, plan: SweepPlan) -> Any:
+        """Rollouts in process: the figure needs whole traces, not a cell's summary."""
+        from aeronet.experiments.evaluate import rollout
+
+        seeds = plan.seeds
+        runs = {}
+        for pt in ctx.progress(plan.points, desc=f"{name} planners", total=len(plan.points)):
+            spec = ctx.planner_spec(pt.planner)
+            runs[pt.planner] = rollout(
+                pt.variant, spec, seeds, ctx.num_envs(len(seeds)), pt.planner_params, ctx.device
+            )
+        return runs
+
+    def table(
+        self, ctx: StudyContext, params: Params, name: str, plan: SweepPlan, results: Any
+    ) -> Table:
         import torch
 
         from aeronet.core.simulator import build_city, resolve_device
-        from aeronet.experiments.evaluate import rollout
 
-        variant, p = ctx.eval_scenario(ctx.scenario), params
-        seeds = ctx.seeds(p.num_seeds, start=p.seed)
-        runs = {}
-        for planner in ctx.progress([p.planner, p.baseline], desc=f"{name} planners", total=2):
-            spec, pp = ctx.planner(planner, ctx.scenario, p.train_iterations)
-            runs[planner] = rollout(variant, spec, seeds, ctx.num_envs(len(seeds)), pp, ctx.device)
+        variant, seeds, runs = plan.points[0].variant, plan.seeds, results
         ro = runs[params.planner]
         device = resolve_device(ctx.device or variant.device)
         # the host-side building list only (the city is seeded: the rollouts' exact city)
         buildings = build_city(variant, device, getattr(torch, variant.dtype)).buildings
         trace = {k: ro.arrays[k][0] for k in ("uav_xy", "user_xy", "group", "rp_xy")}
-        area = tuple(variant.world.area_m)
-        dt = variant.world.dt_s
         dist = {p: tracking_distances(r.arrays) for p, r in runs.items()}
         joined, left = membership_events(trace["group"])
+        rows_d = [
+            {
+                "planner": p,
+                "seed": s,
+                "to_centroid_m": d["centroid"][i],
+                "to_nearest_rp_m": d["rp"][i],
+            }
+            for p, d in dist.items()
+            for i, s in enumerate(seeds)
+        ]
+        data = {
+            "trace": trace,
+            "buildings": buildings,
+            "dist": dist,
+            "joined": joined,
+            "left": left,
+        }
+        csvs = {"trace": trace_rows(trace, variant.world.dt_s, seeds[0]), "tracking": rows_d}
+        return Table(data, csvs)
+
+    def figure(
+        self, ctx: StudyContext, params: Params, name: str, plan: SweepPlan, table: Table
+    ) -> list[Path]:
+        variant, d = plan.points[0].variant, table.data
+        trace, buildings = d["trace"], d["buildings"]
+        area, dt = tuple(variant.world.area_m), variant.world.dt_s
         note = (
-            f"{variant.name}: planner '{params.planner}', seed {seeds[0]}, H = "
+            f"{variant.name}: planner '{params.planner}', seed {plan.seeds[0]}, H = "
             f"{variant.uav.altitude_m:g} m, v_max = {variant.uav.speed_max_mps:g} m/s; "
-            f"{int(joined.sum())} joins, {int(left.sum())} leaves"
+            f"{int(d['joined'].sum())} joins, {int(d['left'].sum())} leaves"
         )
         figs = plot_trajectories(
             trace, buildings, area, dt, ctx.out_dir, name, params.planner, note
@@ -96,29 +138,24 @@ class TrajectoryStudy(Study):
                 params.gif_max_frames,
             )
             figs.append(gif)
-        rows = trace_rows(trace, dt, seeds[0])
-        rows_d = [
-            {
-                "planner": p,
-                "seed": s,
-                "to_centroid_m": d["centroid"][i],
-                "to_nearest_rp_m": d["rp"][i],
-            }
-            for p, d in dist.items()
-            for i, s in enumerate(seeds)
-        ]
-        csvs = [
-            plotting.write_csv(ctx.tables / f"{name}_trace.csv", rows),
-            plotting.write_csv(ctx.tables / f"{name}_tracking.csv", rows_d),
-        ]
+        return figs
+
+    def claims(
+        self, ctx: StudyContext, params: Params, name: str, plan: SweepPlan, table: Table
+    ) -> list[Claim]:
+        return [tracking_claim(table.data["dist"], params.planner, params.baseline, ctx)]
+
+    def summary(
+        self, ctx: StudyContext, params: Params, plan: SweepPlan, table: Table
+    ) -> dict[str, float]:
+        d = table.data
         summary = {
-            f"{p}_to_{k}_m": float(np.mean(d[k]))
-            for p, d in dist.items()
+            f"{p}_to_{k}_m": float(np.mean(dd[k]))
+            for p, dd in d["dist"].items()
             for k in ("centroid", "rp")
         }
-        summary.update(joins=float(joined.sum()), leaves=float(left.sum()))
-        claim = tracking_claim(dist, params.planner, params.baseline, ctx)
-        return StudyResult(name, figs, csvs, [claim], summary)
+        summary.update(joins=float(d["joined"].sum()), leaves=float(d["left"].sum()))
+        return summary
 
 
 # ----------------------------------------------------------------------------------------

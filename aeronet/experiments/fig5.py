@@ -25,7 +25,6 @@ from aeronet.config import Scenario
 from aeronet.experiments import plotting
 from aeronet.experiments.studies import (
     Claim,
-    Study,
     StudyContext,
     StudyParams,
     StudyResult,
@@ -34,6 +33,7 @@ from aeronet.experiments.studies import (
     run_standalone,
     verdict_of,
 )
+from aeronet.experiments.sweep import StagedStudy, SweepPlan, SweepPoint, Table
 
 #: Mean relative gap to the optimum below which an allocator is "near-optimal" (partly: 2x).
 NEAR_OPTIMAL_GAP = 0.03
@@ -43,7 +43,7 @@ POOR_GAP = 0.10
 QOS_TOL = 1e-4
 
 
-class AllocationStudy(Study):
+class AllocationStudy(StagedStudy):
     """Type ``allocation_comparison``: allocators on identical per-slot channels."""
 
     class Params(StudyParams):
@@ -69,29 +69,61 @@ class AllocationStudy(Study):
         if params.reference not in params.allocators:
             raise ValueError(f"reference {params.reference!r} must be one of allocators")
 
-    def run(self, ctx: StudyContext, params: Params, name: str = "fig5") -> StudyResult:
-        p, variant = params, ctx.eval_scenario(ctx.scenario)
-        seeds = ctx.seeds(p.num_seeds, start=p.seed)
-        spec, pparams = ctx.planner(p.trajectory_planner, ctx.scenario, p.train_iterations)
+    # -- sweep (one trajectory) -> measure (allocators on its channels, per C_f) -> table -> ...
+    def sweep(self, ctx: StudyContext, params: Params, name: str) -> SweepPlan:
+        variant = ctx.eval_scenario(ctx.scenario)
+        seeds = ctx.seeds(params.num_seeds, start=params.seed)
+        spec, pp = ctx.planner(params.trajectory_planner, ctx.scenario, params.train_iterations)
+        return SweepPlan([SweepPoint({}, variant, spec.name, pp)], seeds)
+
+    def measure(self, ctx: StudyContext, params: Params, name: str, plan: SweepPlan) -> Any:
+        """In process: every allocator on the very same recorded per-slot channels."""
+        pt, seeds = plan.points[0], plan.seeds
+        spec = ctx.planner_spec(pt.planner)
         ctx.log(f"{name}: flying {spec.name} on seeds {seeds[0]}..{seeds[-1]}, recording gains")
-        gain, active, build_ctx = record_channels(variant, spec, pparams, seeds, ctx.device)
-        allocators = build_allocators(variant, p.allocators, build_ctx)
-        caps = ctx.progress(p.fronthaul_bps, desc=f"{name} C_f", total=len(p.fronthaul_bps))
-        res = {cf: compare_allocators(gain, active, variant, cf, allocators) for cf in caps}
-        summary = summarize_comparison(res, p.reference)
-        dt = variant.world.dt_s
-        csvs = [
-            plotting.write_csv(
-                ctx.tables / f"{name}_slots.csv", slot_rows(res, seeds, dt, p.reference)
-            ),
-            plotting.write_csv(ctx.tables / f"{name}_summary.csv", summary_rows(summary, res)),
-        ]
-        note = (
-            f"{variant.name}: trajectory '{spec.name}', seed {seeds[0]} shown; gaps over "
-            f"{len(seeds)} seed(s) x {gain.shape[1]} slots; allocators on identical channel gains"
+        gain, active, build_ctx = record_channels(
+            pt.variant, spec, pt.planner_params, seeds, ctx.device
         )
-        figs = plot_allocation(res, p.reference, dt, ctx.out_dir, name, note=note)
-        return StudyResult(name, figs, csvs, make_claims(summary, p, ctx), summary)
+        allocators = build_allocators(pt.variant, params.allocators, build_ctx)
+        caps = ctx.progress(
+            params.fronthaul_bps, desc=f"{name} C_f", total=len(params.fronthaul_bps)
+        )
+        res = {cf: compare_allocators(gain, active, pt.variant, cf, allocators) for cf in caps}
+        return res, int(gain.shape[1])
+
+    def table(
+        self, ctx: StudyContext, params: Params, name: str, plan: SweepPlan, results: Any
+    ) -> Table:
+        res, num_slots = results
+        summary = summarize_comparison(res, params.reference)
+        dt = plan.points[0].variant.world.dt_s
+        csvs = {
+            "slots": slot_rows(res, plan.seeds, dt, params.reference),
+            "summary": summary_rows(summary, res),
+        }
+        return Table({"res": res, "summary": summary, "num_slots": num_slots}, csvs)
+
+    def figure(
+        self, ctx: StudyContext, params: Params, name: str, plan: SweepPlan, table: Table
+    ) -> list[Path]:
+        variant, seeds, d = plan.points[0].variant, plan.seeds, table.data
+        note = (
+            f"{variant.name}: trajectory '{plan.points[0].planner}', seed {seeds[0]} shown; gaps "
+            f"over {len(seeds)} seed(s) x {d['num_slots']} slots; allocators on identical "
+            "channel gains"
+        )
+        dt = variant.world.dt_s
+        return plot_allocation(d["res"], params.reference, dt, ctx.out_dir, name, note=note)
+
+    def claims(
+        self, ctx: StudyContext, params: Params, name: str, plan: SweepPlan, table: Table
+    ) -> list[Claim]:
+        return make_claims(table.data["summary"], params, ctx)
+
+    def summary(
+        self, ctx: StudyContext, params: Params, plan: SweepPlan, table: Table
+    ) -> dict[str, float]:
+        return table.data["summary"]
 
 
 def record_channels(

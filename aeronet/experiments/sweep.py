@@ -1,22 +1,20 @@
 """The study framework's skeleton: sweep -> cells -> table -> figure -> claims.
 
-A :class:`SweepStudy` is a study whose work is a set of evaluation cells over sweep points (a
-scenario variant, a planner and its params, one key per point). :meth:`SweepStudy.run` is the
-same for every such study, and a figure module writes only its own stages:
+Every figure study runs the same five stages (:meth:`StagedStudy.run`); a figure module writes
+only its own:
 
-1. :meth:`~SweepStudy.sweep` -- the points: scenario variants and their planners, with every
-   ``ppo`` policy trained here, before any cell runs (a :class:`SweepPlan`);
-2. :meth:`~SweepStudy.cells` -- the executor cells of the points (default: one per point holding
-   every seed, or one per point and seed with :attr:`~SweepStudy.cell_per_seed`); they run on
-   ``ctx.executor`` and are cached in ``studies/<name>.cells.jsonl``;
-3. :meth:`~SweepStudy.table` -- the results as numbers (:class:`Table`: the study's own data for
-   the later stages, and the CSV rows written to ``studies/<name>_<table>.csv``);
-4. :meth:`~SweepStudy.figure` -- the figure files (``figures/<name>.png/.pdf``);
-5. :meth:`~SweepStudy.claims` -- the paper's claims next to the measurement, and
-   :meth:`~SweepStudy.summary` -- scalar numbers for the report.
-
-Studies that are not cell sweeps (Fig. 3's traced rollouts, Fig. 5's allocator comparison on
-recorded channels) subclass :class:`~aeronet.experiments.studies.Study` and write ``run``.
+1. :meth:`~StagedStudy.sweep` -- the points: scenario variants and their planners, with every
+   ``ppo`` policy trained here, before anything is evaluated (a :class:`SweepPlan`);
+2. :meth:`~StagedStudy.measure` -- the evaluation. In a :class:`SweepStudy` these are executor
+   cells (:meth:`~SweepStudy.cells`: one per point holding every seed, or one per point and
+   seed with :attr:`~SweepStudy.cell_per_seed`), run on ``ctx.executor`` and cached in
+   ``studies/<name>.cells.jsonl``; a study that needs more than a cell's summary (Fig. 3's
+   traced rollouts, Fig. 5's allocators on recorded channels) measures in process;
+3. :meth:`~StagedStudy.table` -- the results as numbers (:class:`Table`: the study's own data
+   for the later stages, and the CSV rows written to ``studies/<name>_<table>.csv``);
+4. :meth:`~StagedStudy.figure` -- the figure files (``figures/<name>.png/.pdf``);
+5. :meth:`~StagedStudy.claims` -- the paper's claims next to the measurement, and
+   :meth:`~StagedStudy.summary` -- scalar numbers for the report.
 """
 
 from __future__ import annotations
@@ -62,16 +60,12 @@ class Table:
     csvs: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
 
 
-class SweepStudy(Study):
-    """A study run as sweep -> cells -> table -> figure -> claims (see the module docstring)."""
-
-    #: One executor cell per point and seed (each episode's own series is kept) instead of one
-    #: per point holding every seed (the seeds then run batched in one cell).
-    cell_per_seed: ClassVar[bool] = False
+class StagedStudy(Study):
+    """A study run as sweep -> measure -> table -> figure -> claims (the module docstring)."""
 
     def run(self, ctx: StudyContext, params: Any, name: str) -> StudyResult:
         plan = self.sweep(ctx, params, name)
-        results = ctx.run_cells(name, self.cells(ctx, params, name, plan))
+        results = self.measure(ctx, params, name, plan)
         table = self.table(ctx, params, name, plan, results)
         csvs = [
             plotting.write_csv(ctx.tables / f"{name}_{t}.csv", rows)
@@ -86,29 +80,14 @@ class SweepStudy(Study):
         """The points (variants, planners, trained policies) and the seeds."""
         raise NotImplementedError
 
-    def cells(self, ctx: StudyContext, params: Any, name: str, plan: SweepPlan) -> list[Cell]:
-        """Executor cells of ``plan``, in point order (and seed order inside a point)."""
-        out = []
-        for p in plan.points:
-            spec = ctx.planner_spec(p.planner)
-            if self.cell_per_seed:
-                out += [
-                    ctx.cell(name, {**p.key, "seed": s}, p.variant, spec, p.planner_params, [s])
-                    for s in plan.seeds
-                ]
-            else:
-                out.append(ctx.cell(name, p.key, p.variant, spec, p.planner_params, plan.seeds))
-        return out
+    def measure(self, ctx: StudyContext, params: Any, name: str, plan: SweepPlan) -> Any:
+        """Evaluate the plan; whatever :meth:`table` reads."""
+        raise NotImplementedError
 
     def table(
-        self,
-        ctx: StudyContext,
-        params: Any,
-        name: str,
-        plan: SweepPlan,
-        results: list[dict[str, Any]],
+        self, ctx: StudyContext, params: Any, name: str, plan: SweepPlan, results: Any
     ) -> Table:
-        """The cells' results (in :meth:`cells` order) as the study's numbers and CSV rows."""
+        """The measurement as the study's numbers and CSV rows."""
         raise NotImplementedError
 
     def figure(
@@ -125,6 +104,34 @@ class SweepStudy(Study):
         self, ctx: StudyContext, params: Any, plan: SweepPlan, table: Table
     ) -> dict[str, float]:
         return {}
+
+
+class SweepStudy(StagedStudy):
+    """A staged study whose measurement is executor cells over the sweep points."""
+
+    #: One executor cell per point and seed (each episode's own series is kept) instead of one
+    #: per point holding every seed (the seeds then run batched in one cell).
+    cell_per_seed: ClassVar[bool] = False
+
+    def measure(
+        self, ctx: StudyContext, params: Any, name: str, plan: SweepPlan
+    ) -> list[dict[str, Any]]:
+        """The cells' results, in :meth:`cells` order."""
+        return ctx.run_cells(name, self.cells(ctx, params, name, plan))
+
+    def cells(self, ctx: StudyContext, params: Any, name: str, plan: SweepPlan) -> list[Cell]:
+        """Executor cells of ``plan``, in point order (and seed order inside a point)."""
+        out = []
+        for p in plan.points:
+            spec = ctx.planner_spec(p.planner)
+            if self.cell_per_seed:
+                out += [
+                    ctx.cell(name, {**p.key, "seed": s}, p.variant, spec, p.planner_params, [s])
+                    for s in plan.seeds
+                ]
+            else:
+                out.append(ctx.cell(name, p.key, p.variant, spec, p.planner_params, plan.seeds))
+        return out
 
 
 def per_seed_results(plan: SweepPlan, results: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
