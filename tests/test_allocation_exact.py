@@ -3,13 +3,22 @@
 The reference solves P2 in convex form in MHz / W / Mbps: variables ``b, p, r, s``,
 ``r_k <= b_k log2(1 + a_k p_k / b_k)`` as ``-rel_entr(b, b + a p) / ln 2``, ``sum r <= C_f``,
 ``r_k >= R_min - s_k``, ``0 <= s <= R_min/10``, then lexicographically: least ``sum s`` first,
-then the largest ``sum r`` with ``sum s`` held at its minimum. All instances of one fronthaul
+then the largest ``sum r`` with ``sum s`` held at ``exact``'s own total slack (a bound that
+``exact``'s feasible point meets, so the second solve is never numerically infeasible; the
+first check already holds that total slack at cvxpy's minimum). All instances of one fronthaul
 value are solved by ``exact`` in one padded batch (inactive padding users).
+
+Solver numerics (issue 12): a new cvxpy or Clarabel release may fail or flag "inaccurate" on a
+few of these badly scaled instances (gains span eight decades). ``solve`` tries a short chain
+of solvers and accepts only a certain answer ("optimal" or "infeasible"); an instance that no
+solver settles is counted as ``unsolved`` and skipped, and every test asserts that count stays
+at most ``MAX_UNSOLVED`` of its instances, so the check cannot quietly turn into no check.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -23,6 +32,45 @@ cp = pytest.importorskip("cvxpy")
 
 LN2 = math.log(2.0)
 B_HZ, P_W, RMIN = 20e6, 2.0, 1e6
+
+# Tried in order until one is sure. Clarabel's default equilibration is what makes 0.11 report
+# "inaccurate" or fail on instances whose gains span many decades; without it Clarabel settles
+# most of those. SCS (first-order, installed with cvxpy) is the last resort.
+SOLVERS: tuple[dict, ...] = (
+    {"solver": "CLARABEL"},
+    {"solver": "CLARABEL", "equilibrate_enable": False},
+    {"solver": "SCS", "eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 20_000},
+)
+MAX_UNSOLVED = 0.1  # share of a test's instances that may go unsettled by every solver
+
+
+class Unsolved(Exception):
+    """No solver in ``SOLVERS`` returned a certain status for this problem."""
+
+
+def solve(prob) -> bool:
+    """Solve ``prob`` with the first solver of ``SOLVERS`` that is sure of its answer.
+
+    Returns True (optimal; ``prob.value`` is set) or False (infeasible); raises ``Unsolved``
+    when every solver errs or is only "inaccurate".
+    """
+    for opts in SOLVERS:
+        try:
+            with warnings.catch_warnings():  # "may be inaccurate": the status says it, handled
+                warnings.simplefilter("ignore", UserWarning)
+                prob.solve(**opts)
+        except cp.SolverError:
+            continue
+        if prob.status == "optimal":
+            return True
+        if prob.status == "infeasible":
+            return False
+    raise Unsolved(prob.status)
+
+
+def assert_few_unsolved(unsolved: int, total: int) -> None:
+    """The skipped share stays small: a broken solver must not hollow out the check."""
+    assert unsolved <= MAX_UNSOLVED * total, f"{unsolved} of {total} instances unsolved"
 
 
 def channel_gains(rng: np.random.Generator, k: int, nlos: float) -> np.ndarray:
@@ -56,20 +104,24 @@ def _constraints(a_mhz: np.ndarray, cf_mbps: float):
     return r, s, [*cons, r >= 1.0 - s, s >= 0, s <= 0.1]
 
 
-def reference(a_hz: np.ndarray, cf_bps: float) -> tuple[float, float] | None:
-    """``(least total slack, largest sum rate)`` in Mbps, or None if infeasible."""
-    r, s, cons = _constraints(a_hz / 1e6, cf_bps / 1e6)
+def least_slack(a_hz: np.ndarray, cf_bps: float) -> float | None:
+    """Least total slack in Mbps, or None if infeasible (raises ``Unsolved``)."""
+    _, s, cons = _constraints(a_hz / 1e6, cf_bps / 1e6)
     first = cp.Problem(cp.Minimize(cp.sum(s)), cons)
-    try:
-        first.solve(solver=cp.CLARABEL)
-    except cp.SolverError:
-        return None
-    if first.status not in ("optimal", "optimal_inaccurate"):
-        return None
-    s_min = max(float(first.value), 0.0)
-    second = cp.Problem(cp.Maximize(cp.sum(r)), [*cons, cp.sum(s) <= s_min + 1e-9])
-    second.solve(solver=cp.CLARABEL)
-    return s_min, float(second.value)
+    return max(float(first.value), 0.0) if solve(first) else None
+
+
+def largest_sum_rate(a_hz: np.ndarray, cf_bps: float, slack_mbps: float) -> float:
+    """Largest sum rate in Mbps with total slack at most ``slack_mbps`` (raises ``Unsolved``).
+
+    ``slack_mbps`` is ``exact``'s own total slack: its point is feasible here, so this solve
+    cannot be infeasible (cvxpy's own minimum, a hair low when "inaccurate", could make it so).
+    """
+    r, s, cons = _constraints(a_hz / 1e6, cf_bps / 1e6)
+    second = cp.Problem(cp.Maximize(cp.sum(r)), [*cons, cp.sum(s) <= slack_mbps + 1e-9])
+    if not solve(second):
+        raise Unsolved("infeasible at exact's own slack")
+    return float(second.value)
 
 
 def solve_batch(gains: list[np.ndarray], cf_bps: float):
@@ -92,24 +144,30 @@ def solve_batch(gains: list[np.ndarray], cf_bps: float):
 
 
 def compare(gains: list[np.ndarray], cf_bps: float) -> dict[str, int]:
+    """Check ``exact`` row by row; counts of the kinds of rows (``unsolved``: skipped)."""
     out = solve_batch(gains, cf_bps)
-    counts = {"feasible": 0, "infeasible": 0, "slack": 0, "cap": 0}
+    counts = {"feasible": 0, "infeasible": 0, "slack": 0, "cap": 0, "unsolved": 0}
     for i, g in enumerate(gains):
-        ref = reference(g, cf_bps)
         feasible = bool(out.feasible[i])
-        if ref is None:
+        slack = float(out.slack_bps[i].sum()) / 1e6
+        total = float(out.rate_bps[i].sum()) / 1e6
+        try:
+            s_min = least_slack(g, cf_bps)
+            r_max = largest_sum_rate(g, cf_bps, slack) if s_min is not None and feasible else 0.0
+        except Unsolved:
+            counts["unsolved"] += 1
+            continue
+        if s_min is None:
             assert not feasible, f"row {i}: cvxpy says infeasible, exact feasible"
             counts["infeasible"] += 1
             continue
-        assert feasible, f"row {i}: cvxpy feasible (slack {ref[0]}), exact infeasible"
-        s_min, r_max = ref
-        slack = float(out.slack_bps[i].sum()) / 1e6
-        total = float(out.rate_bps[i].sum()) / 1e6
+        assert feasible, f"row {i}: cvxpy feasible (slack {s_min}), exact infeasible"
         assert slack == pytest.approx(s_min, abs=1e-4 * max(1.0, s_min)), f"row {i} slack"
         assert total == pytest.approx(r_max, rel=1e-4), f"row {i} sum rate"
         counts["feasible"] += 1
         counts["slack"] += s_min > 1e-6
         counts["cap"] += abs(r_max - cf_bps / 1e6) < 1e-6 * cf_bps / 1e6
+    assert_few_unsolved(counts["unsolved"], len(gains))
     return counts
 
 
@@ -175,8 +233,7 @@ def _max_min(a_hz: np.ndarray, served: int) -> float | None:
     if served:
         cons += [r[:served] >= 0.9]
     prob = cp.Problem(cp.Maximize(t if served < a_hz.size else cp.Constant(0.0)), cons)
-    prob.solve(solver=cp.CLARABEL)
-    if prob.status not in ("optimal", "optimal_inaccurate"):
+    if not solve(prob):
         return None
     return float(t.value) if served < a_hz.size else 0.0
 
@@ -185,31 +242,37 @@ def test_least_violating_is_max_min_over_the_unserved() -> None:
     """Infeasible slots: the strongest ``m`` users at 0.9 R_min (``m`` as large as fits), the
     others at one common rate that cvxpy cannot raise."""
     rng = np.random.default_rng(11)
-    gains = []
+    gains, unsolved, tried = [], 0, 0
     while len(gains) < 8:
         g = np.sort(channel_gains(rng, 5, nlos=0.9) * 10 ** rng.uniform(-2.5, -0.5))[::-1].copy()
-        if reference(g, 500e6) is None:
-            gains.append(g)
+        tried += 1
+        try:
+            if least_slack(g, 500e6) is None:
+                gains.append(g)
+        except Unsolved:
+            unsolved += 1
     out = solve_batch(gains, 500e6)
     for i, g in enumerate(gains):
         assert not bool(out.feasible[i])
         r = out.rate_bps[i].numpy() / 1e6
         m = int((r >= 0.9 * (1 - 1e-9)).sum())
         assert (r[:m] >= 0.9 * (1 - 1e-9)).all(), "the served users are the strongest"
-        assert _max_min(g, m + 1) is None, "one more user could have been served"
-        if m < g.size:
-            assert r[m:].min() == pytest.approx(_max_min(g, m), rel=1e-4, abs=1e-9)
+        try:
+            assert _max_min(g, m + 1) is None, "one more user could have been served"
+            if m < g.size:
+                floor = _max_min(g, m)
+                assert floor is not None, f"row {i}: cvxpy cannot serve exact's {m} users"
+                assert r[m:].min() == pytest.approx(floor, rel=1e-4, abs=1e-9)
+        except Unsolved:
+            unsolved += 1
+    assert_few_unsolved(unsolved, tried + len(gains))
 
 
 def pf_reference(a_hz: np.ndarray, cf_bps: float) -> float | None:
     """cvxpy: ``max sum log r`` (Mbps) with every ``r_k >= R_min`` (None if that is infeasible)."""
     r, cons = _resources(a_hz / 1e6, cf_bps / 1e6)
     prob = cp.Problem(cp.Maximize(cp.sum(cp.log(r))), [*cons, r >= 1.0])
-    try:
-        prob.solve(solver=cp.CLARABEL)
-    except cp.SolverError:
-        return None
-    return float(prob.value) if prob.status in ("optimal", "optimal_inaccurate") else None
+    return float(prob.value) if solve(prob) else None
 
 
 @pytest.mark.parametrize("cf_bps", [500e6, 200e6, 40e6, 10e6])
@@ -227,13 +290,18 @@ def test_proportional_fair_matches_clarabel(cf_bps: float) -> None:
     budget = Budget(B_HZ, P_W, RMIN, cf_bps)
     out = ProportionalFair().allocate(a, act, budget)
     assert check_allocation(out, a, act, budget, tol=1e-9) == {}
-    checked = 0
+    checked = unsolved = 0
     for i, g in enumerate(gains):
-        ref = pf_reference(g, cf_bps)
+        try:
+            ref = pf_reference(g, cf_bps)
+        except Unsolved:
+            unsolved += 1
+            continue
         if ref is None:
             continue
         assert bool(out.feasible[i])
         mine = float(torch.log(out.rate_bps[i, : g.size] / 1e6).sum())
         assert mine == pytest.approx(ref, abs=1e-6), f"row {i}"
         checked += 1
+    assert_few_unsolved(unsolved, len(gains))
     assert checked >= 15
