@@ -372,7 +372,11 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
         data = yaml.safe_load(p.read_text())
     except yaml.YAMLError as exc:
         raise ConfigError(f"{p}: not valid YAML: {exc}") from None
-    return data if data is not None else {}
+    if data is None:  # an empty (or comments-only) file is more likely a mistake than a choice
+        raise ConfigError(
+            f"{p}: empty scenario (no keys); write {{}} to run with every default explicitly"
+        )
+    return data
 
 
 def load_scenario(

@@ -24,6 +24,7 @@ import shapely
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from shapely.geometry import Polygon, box
 
+from aeronet.city.free_ground import check_free_ground
 from aeronet.interfaces import BuildContext, Building, PluginParams
 
 #: Slack [m] on the inside-the-area check, so that a building flush with the edge passes.
@@ -110,9 +111,11 @@ class ExplicitCity:
 
     @classmethod
     def check_scenario(cls, params: Params, scenario: Any) -> None:
-        lines = cls.outside_area(params, tuple(scenario.world.area_m))
+        area_m = tuple(scenario.world.area_m)
+        lines = cls.outside_area(params, area_m)
         if lines:
             raise ValueError("; ".join(lines))
+        check_free_ground(cls(params).buildings(area_m), area_m)
 
     def buildings(self, area_m: tuple[float, float]) -> list[Building]:
         """The listed buildings; raises ValueError if one is outside the area."""

@@ -9,7 +9,10 @@ What is read and what is assumed (every assumption is counted in :attr:`GeoJsonC
   block (a few km) the distortion is below ``~|lat - lat0| tan(lat0)`` relative, about 0.03 % or
   0.3 m per km at 60 deg latitude: far below building-footprint accuracy. Data already in metres
   is used as is: a top-level ``"crs": "local-metres"`` member (or a legacy named ``crs`` whose
-  name is ``local-metres``), or any coordinate outside the lon/lat range.
+  name is ``local-metres``), or any coordinate outside the lon/lat range. Metre data that
+  happens to lie inside the lon/lat ranges cannot be told apart, so the ``crs`` parameter forces
+  the reading (``wgs84`` or ``local-metres``; ``auto`` decides as above), and the report says
+  which reading was taken and why (``crs_reason``).
 - **Placement.** ``origin: auto`` centres the footprints' bounding box in the area;
   ``origin: [lon, lat]`` (``[x, y]`` for metre data) puts that point at the area's lower-left
   corner ``(0, 0)``.
@@ -17,7 +20,8 @@ What is read and what is assumed (every assumption is counted in :attr:`GeoJsonC
   the feature's height); other geometry types are skipped. Holes are dropped, i.e. a courtyard
   is filled to the roof height: the prism model takes simple polygons, and a filled courtyard
   only blocks links that would have to pass steeply down into it (conservative). Invalid rings
-  (self-intersections) are repaired with ``shapely.make_valid`` and their polygon parts kept.
+  (self-intersections, e.g. a bow-tie) are repaired with ``shapely.make_valid`` and their
+  polygon parts kept; the repaired features' indices are in the report (``repaired_features``).
   Vertices closer than ``simplify_m`` to the outline are dropped (fewer convex pieces).
 - **Cropping.** ``crop: true`` clips every footprint to the area (a building cut in two becomes
   two); ``crop: false`` drops every footprint not entirely inside. Parts smaller than
@@ -25,8 +29,12 @@ What is read and what is assumed (every assumption is counted in :attr:`GeoJsonC
 - **Heights.** ``height`` (else ``building:height``) with units stripped: ``12``, ``"12.5"``,
   ``"12 m"``, ``"40 ft"``, ``"40'"``, ``"20'6\\""``, a decimal comma, and the first of
   ``;``-separated values; else ``building:levels`` x ``storey_height_m``; else
-  ``default_height_m``. ``min_height`` / ``roof:*`` are ignored: every prism stands on the
-  ground.
+  ``default_height_m``. An unparsable tag (``"tall"``) falls through to the next source and
+  is listed with its feature index (``unparsable_heights``). ``min_height`` / ``roof:*`` are
+  ignored: every prism stands on the ground.
+
+Every assumption is also a line of ``report["assumptions"]``, which the pipeline writes into
+``run.log`` and ``report.md``.
 """
 
 from __future__ import annotations
@@ -42,12 +50,14 @@ import shapely
 from pydantic import Field
 from shapely.geometry import MultiPolygon, Polygon, box, shape
 
+from aeronet.city.free_ground import check_free_ground
 from aeronet.interfaces import BuildContext, Building, PluginParams
 
 _WGS84_A = 6378137.0
 _WGS84_E2 = 6.69437999014e-3
 _FT_M = 0.3048
 _METRE_CRS = {"local-metres", "local-meters", "local_metres", "local_meters"}
+_LISTED = 5  # feature indices named per assumption line (the count is always complete)
 
 _NUM = r"([0-9]+(?:\.[0-9]*)?|\.[0-9]+)"
 _RE_METRES = re.compile(rf"^{_NUM}\s*(m|meters?|metres?)?$")
@@ -164,6 +174,11 @@ class GeoJsonCity:
         crop: bool = Field(True, description="clip footprints to the area (else drop outside)")
         min_area_m2: float = Field(1.0, ge=0, description="drop footprint parts smaller [m^2]")
         simplify_m: float = Field(0.05, ge=0, description="outline simplification tolerance [m]")
+        crs: Literal["auto", "wgs84", "local-metres"] = Field(
+            "auto",
+            description="coordinate reading: wgs84 (lon/lat), local-metres, or auto (the file's "
+            "crs member, else lon/lat unless a coordinate lies outside the lon/lat range)",
+        )
 
     def __init__(self, params: Params, ctx: BuildContext | None = None) -> None:
         self.params = params
@@ -173,15 +188,25 @@ class GeoJsonCity:
 
     @classmethod
     def check_scenario(cls, params: Params, scenario: Any) -> None:
-        """The file must exist, parse, and leave at least one building in the area."""
+        """The file must exist, parse, leave at least one building in the area and enough
+        free ground for the users."""
         city = cls(params)
-        found = city.buildings(tuple(scenario.world.area_m))
+        area_m = tuple(scenario.world.area_m)
+        found = city.buildings(area_m)
         if not found:
             raise ValueError(
                 f"{params.path}: no building footprint lies in the area "
-                f"{scenario.world.area_m} m ({city.report.get('features', 0)} features read; "
-                f"check 'origin' and the coordinates)"
+                f"{scenario.world.area_m} m ({city.report.get('features', 0)} features read, "
+                f"coordinates read as {city.report.get('crs')}: "
+                f"{city.report.get('crs_reason', '')}; check 'origin', 'crs' and the coordinates)"
             )
+        try:
+            check_free_ground(found, area_m)
+        except ValueError as exc:
+            rep = city.report
+            raise ValueError(
+                f"{params.path}: {exc} (coordinates read as {rep['crs']}: {rep['crs_reason']})"
+            ) from None
 
     def _load(self) -> dict:
         path = Path(self.params.path)
@@ -207,10 +232,12 @@ class GeoJsonCity:
         )  # fmt: skip
         rep["path"] = str(p.path)
         rep["features"] = len(pairs)
+        rep["repaired_features"] = []  # feature indices (0-based) repaired with make_valid
+        rep["unparsable_heights"] = []  # [feature index, the tag's value]
 
         # Parse geometries and heights first (still in source coordinates).
         raw: list[tuple[Polygon, float]] = []
-        for geom_json, props in pairs:
+        for index, (geom_json, props) in enumerate(pairs):
             if not geom_json or geom_json.get("type") not in ("Polygon", "MultiPolygon"):
                 rep["skipped_non_polygon"] += 1
                 continue
@@ -222,18 +249,16 @@ class GeoJsonCity:
             polys, holes, repaired = _parts(geom)
             rep["holes_dropped"] += holes
             rep["repaired"] += int(repaired)
+            if repaired:
+                rep["repaired_features"].append(index)
             if not polys:
                 rep["skipped_non_polygon"] += 1
                 continue
-            height = self._height(props, rep)
+            height = self._height(props, rep, index)
             raw += [(poly, height) for poly in polys]
         rep["parts"] = len(raw)
 
-        metres = _declares_metres(data) or any(
-            not (-180 <= x <= 180 and -90 <= y <= 90)
-            for poly, _ in raw
-            for x, y in poly.exterior.coords
-        )
+        metres, rep["crs_reason"] = self._reading(data, [poly for poly, _ in raw])
         rep["crs"] = "local-metres" if metres else "wgs84-lonlat"
         polys = [poly for poly, _ in raw]
         polys = self._place(polys, metres, area_m, rep)
@@ -266,7 +291,39 @@ class GeoJsonCity:
         return out
 
     # -- helpers -------------------------------------------------------------------------
-    def _height(self, props: dict, rep: dict[str, Any]) -> float:
+    def _reading(self, data: dict, polys: list[Polygon]) -> tuple[bool, str]:
+        """``(metres?, why)``: how the coordinates are read, and the reason said in run.log."""
+        outside = next(
+            (
+                (x, y)
+                for poly in polys
+                for x, y in poly.exterior.coords
+                if not (-180 <= x <= 180 and -90 <= y <= 90)
+            ),
+            None,
+        )
+        forced = self.params.crs
+        if forced == "local-metres":
+            return True, "forced by the crs parameter (local-metres)"
+        if forced == "wgs84":
+            if outside is not None:
+                raise ValueError(
+                    f"{self.params.path}: crs is wgs84 but the coordinate ({outside[0]:g}, "
+                    f"{outside[1]:g}) is outside the lon/lat range; use crs: local-metres"
+                )
+            return False, "forced by the crs parameter (wgs84)"
+        if _declares_metres(data):
+            return True, "the file's crs member declares local metres"
+        if outside is not None:
+            return True, (
+                f"the coordinate ({outside[0]:g}, {outside[1]:g}) is outside the lon/lat range"
+            )
+        return False, (
+            "no crs member and every coordinate lies within the lon/lat range (RFC 7946 "
+            "default); set city.params.crs: local-metres if they are metres"
+        )
+
+    def _height(self, props: dict, rep: dict[str, Any], index: int) -> float:
         p = self.params
         tagged = [props.get(k) for k in ("height", "building:height") if props.get(k) is not None]
         for value in tagged:
@@ -276,6 +333,7 @@ class GeoJsonCity:
                 return h
         if tagged:
             rep["height_unparsable"] += 1
+            rep["unparsable_heights"].append([index, tagged[0]])
         levels = parse_levels(props.get("building:levels"))
         if levels is not None:
             rep["height_from_levels"] += 1
@@ -328,15 +386,31 @@ class GeoJsonCity:
                 " (local ENU tangent plane about origin_lonlat)"
                 if rep["crs"] != "local-metres"
                 else ""
-            ),
+            )
+            + f": {rep['crs_reason']}",
             f"{rep['height_from_tag']} heights from tags, {rep['height_from_levels']} from "
             f"building:levels x {p.storey_height_m} m, {rep['height_default']} defaulted to "
             f"{p.default_height_m} m ({rep['height_unparsable']} tags unparsable)",
         ]
+        if rep["unparsable_heights"]:
+            listed = ", ".join(
+                f"feature {i}: {v!r}" for i, v in rep["unparsable_heights"][:_LISTED]
+            )
+            more = len(rep["unparsable_heights"]) - _LISTED
+            lines.append(
+                f"{rep['height_unparsable']} unparsable height tags ({listed}"
+                + (f", {more} more" if more > 0 else "")
+                + ") fell back to building:levels or the default height"
+            )
         if rep["holes_dropped"]:
             lines.append(f"{rep['holes_dropped']} holes (courtyards) filled")
         if rep["repaired"]:
-            lines.append(f"{rep['repaired']} invalid footprints repaired with make_valid")
+            listed = ", ".join(str(i) for i in rep["repaired_features"][:_LISTED])
+            more = len(rep["repaired_features"]) - _LISTED
+            lines.append(
+                f"{rep['repaired']} invalid (e.g. self-intersecting) footprints repaired with "
+                f"make_valid (features {listed}" + (f", {more} more" if more > 0 else "") + ")"
+            )
         if rep["cropped"] or rep["dropped_outside"]:
             lines.append(
                 f"{rep['cropped']} footprints clipped to the area, {rep['dropped_outside']} "

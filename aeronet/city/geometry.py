@@ -295,6 +295,8 @@ class CityGeometry:
         height_m: ``(P,)`` roof height of the building the piece belongs to.
         building_index: ``(P,)`` int64 index into ``buildings``.
         bbox_m: ``(P, 4)`` piece bounding boxes ``(xmin, ymin, xmax, ymax)``.
+        report: what the city source read and assumed (its ``report``, e.g. GeoJSON's counts
+            and ``assumptions`` lines; empty for sources that keep none). Host side.
     """
 
     buildings: list[Building]
@@ -304,6 +306,7 @@ class CityGeometry:
     height_m: torch.Tensor
     building_index: torch.Tensor
     bbox_m: torch.Tensor
+    report: dict = field(default_factory=dict, repr=False, compare=False)
     _sets: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @classmethod
@@ -312,6 +315,7 @@ class CityGeometry:
         buildings: Sequence[Building],
         device: torch.device | str = "cpu",
         dtype: torch.dtype = torch.float32,
+        report: dict | None = None,
     ) -> CityGeometry:
         pieces: list[np.ndarray] = []
         heights: list[float] = []
@@ -349,6 +353,7 @@ class CityGeometry:
             height_m=t(np.asarray(heights, dtype=np.float64)),
             building_index=t(np.asarray(owner, dtype=np.int64), torch.int64),
             bbox_m=t(bbox),
+            report=dict(report or {}),
         )
 
     # -- properties ----------------------------------------------------------------------
@@ -370,7 +375,9 @@ class CityGeometry:
 
     def to(self, device: torch.device | str, dtype: torch.dtype | None = None) -> CityGeometry:
         dtype = dtype or self.vertices_m.dtype
-        return CityGeometry.from_buildings(self.buildings, device=device, dtype=dtype)
+        return CityGeometry.from_buildings(
+            self.buildings, device=device, dtype=dtype, report=self.report
+        )
 
     def _pieces(self, min_height_m: float) -> _PieceSet | None:
         """The query-ready pieces at least ``min_height_m`` tall (cached per height)."""

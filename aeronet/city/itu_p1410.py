@@ -34,6 +34,7 @@ import numpy as np
 from pydantic import Field, model_validator
 from shapely.geometry import box
 
+from aeronet.city.free_ground import check_free_ground
 from aeronet.interfaces import BuildContext, Building, PluginParams
 
 
@@ -87,7 +88,8 @@ class ItuP1410City:
 
     @classmethod
     def check_scenario(cls, params: Params, scenario: Any) -> None:
-        """The area must hold at least one building (else the city is silently empty)."""
+        """The area must hold at least one building (else the city is silently empty) and leave
+        enough free ground for the users."""
         city = cls(params)
         x_max, y_max = scenario.world.area_m
         if len(city.grid_origins(x_max)) == 0 or len(city.grid_origins(y_max)) == 0:
@@ -95,6 +97,10 @@ class ItuP1410City:
                 f"a building of width W = {city.width_m:.2f} m does not fit the area "
                 f"{x_max} x {y_max} m (alpha={params.alpha}, beta={params.beta})"
             )
+        try:
+            check_free_ground(city.buildings((x_max, y_max)), (x_max, y_max))
+        except ValueError as exc:
+            raise ValueError(f"{exc} (alpha={params.alpha}, beta={params.beta})") from None
 
     def buildings(self, area_m: tuple[float, float]) -> list[Building]:
         """The grid's buildings inside ``[0, x_max] x [0, y_max]``, deterministic for a seed."""

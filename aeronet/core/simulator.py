@@ -72,7 +72,9 @@ def build_plugin(kind: str, spec: PluginSpec, ctx: BuildContext) -> Any:
 def build_city(scenario: Scenario, device: torch.device, dtype: torch.dtype) -> CityGeometry:
     world = world_spec(scenario, device, dtype)
     source = build_plugin("city", scenario.city, BuildContext(world=world, scenario=scenario))
-    return CityGeometry.from_buildings(source.buildings(world.area_m), device=device, dtype=dtype)
+    buildings = source.buildings(world.area_m)  # fills the source's report, if it keeps one
+    report = getattr(source, "report", None)
+    return CityGeometry.from_buildings(buildings, device=device, dtype=dtype, report=report)
 
 
 def world_spec(scenario: Scenario, device: torch.device, dtype: torch.dtype) -> WorldSpec:

@@ -28,6 +28,7 @@ from typing import Any
 import torch
 import yaml
 
+from aeronet.city.free_ground import check_free_ground
 from aeronet.config import PluginSpec, Scenario, with_overrides
 from aeronet.core.simulator import build_city, resolve_device
 from aeronet.errors import ConfigError
@@ -173,6 +174,12 @@ def run(scenario: Scenario, opts: RunOptions) -> RunSummary:
     city = build_city(scenario, torch.device("cpu"), torch.float64)
     (out / "city.geojson").write_text(json.dumps(city.to_geojson()))
     log(f"city: {city.num_buildings} buildings ({city.num_pieces} convex pieces)")
+    for line in city.report.get("assumptions", []):  # what the source read and assumed
+        log(f"city: {line}")
+    try:  # any city plugin, before training: users need free ground (built-ins check at load)
+        check_free_ground(city.buildings, tuple(scenario.world.area_m))
+    except ValueError as exc:
+        raise ConfigError(f"city {scenario.city.name!r}: {exc}") from None
 
     bar_state: dict[str, Any] = {}
 

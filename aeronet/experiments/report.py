@@ -94,6 +94,10 @@ def write_report(scenario: Scenario, summary: Any, out: Path, city: Any) -> Path
         + "; footprints in `city.geojson`.",
         "",
     ]
+    notes = (getattr(city, "report", None) or {}).get("assumptions", [])
+    if notes:  # the source's reading and assumptions (GeoJSON: crs, heights, repairs, crops)
+        lines += ["What the city source read and assumed (also in `run.log`):", ""]
+        lines += [f"- {note}" for note in notes] + [""]
     lines += _training_section(out)
     if summary.planners:
         ev = scenario.evaluation
