@@ -280,12 +280,17 @@ class SlotOutcome:
 
 @runtime_checkable
 class RewardModel(Protocol):
-    """Per-UAV reward of a slot."""
+    """Per-UAV reward of a slot, and whether the slot ends the episode (the simulator calls
+    both every slot)."""
 
     Params: ClassVar[type[BaseModel]]
 
     def __call__(self, outcome: SlotOutcome) -> torch.Tensor:
         """``(E, U)`` finite rewards."""
+        ...
+
+    def terminates(self, outcome: SlotOutcome) -> torch.Tensor:
+        """``(E,)`` bool: the episode ends on this slot (all False: it runs to the horizon)."""
         ...
 
 

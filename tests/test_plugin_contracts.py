@@ -299,6 +299,9 @@ class FlatReward:
     def __call__(self, outcome: Any) -> torch.Tensor:
         return outcome.rate_bps.sum((1, 2))
 
+    def terminates(self, outcome: Any) -> torch.Tensor:
+        return torch.zeros(outcome.feasible.shape[0], dtype=torch.bool)
+
 
 class SpillingCity:
     """Broken: a building sticks out of the area."""

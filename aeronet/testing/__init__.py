@@ -11,8 +11,10 @@ A plugin author runs the check of their plugin's kind in their own test suite::
 Each ``check_<kind>(cls_or_name, params=None, ctx=None, ...)`` builds the small standard world
 of :mod:`aeronet.testing.fixtures` when no context is given, runs every rule of the kind's
 contract (``aeronet.interfaces``: Params, shapes, dtypes, device, batch independence, seeded
-reproducibility, masked resets, units and bounds) and returns a :class:`CheckReport` of what
-passed. A broken rule raises ``AssertionError`` naming the plugin, the check and the values.
+reproducibility, masked resets, units and bounds), then steps a small
+:class:`~aeronet.core.simulator.Simulator` with the plugin in place (``[simulator]``,
+:mod:`aeronet.testing.simulate`), so every method the simulator calls is exercised the way it
+calls it, and returns a :class:`CheckReport` of what passed. A broken rule raises ``AssertionError`` naming the plugin, the check and the values.
 :func:`check_plugin` dispatches by kind; ``python -m aeronet.plugins check KIND NAME`` runs it
 from the shell.
 """

@@ -11,6 +11,7 @@ from pydantic import BaseModel
 from aeronet.interfaces import Allocation, Budget, BuildContext
 from aeronet.testing.common import Checker, CheckReport, check_params, resolve
 from aeronet.testing.fixtures import standard_budget, standard_context
+from aeronet.testing.simulate import check_in_simulator
 
 _FIELDS = ("bandwidth_hz", "power_w", "slack_bps", "rate_bps")
 #: Relative slack on the budget sums (float32 rounding of an exactly-full budget).
@@ -238,4 +239,5 @@ def check_allocator(
             f"{dtype}: feasible of permuted rows",
         )
         chk.ok("batch-independence")
+    check_in_simulator(chk, "allocator", cls, p, ctx)
     return chk.report

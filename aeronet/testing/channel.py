@@ -20,6 +20,7 @@ from aeronet.testing.fixtures import (
     standard_context,
     with_height,
 )
+from aeronet.testing.simulate import check_in_simulator
 
 #: Relative tolerance of float outputs between batch layouts.
 _BATCH_RTOL = 1e-5
@@ -145,6 +146,7 @@ def check_los(
         return {"los": model.los(uav, user, rng)}
 
     _batch_checks(chk, call, ctx, k)
+    check_in_simulator(chk, "los", cls, p, ctx)
     return chk.report
 
 
@@ -252,4 +254,5 @@ def check_channel(
             f"E|g|^2 over {counts[state]} {'LoS' if state else 'NLoS'} samples is {mean:.4f}, expected 1 +- {moment_tol}",
         )
     chk.ok("fading-mean")
+    check_in_simulator(chk, "channel", cls, p, ctx)
     return chk.report

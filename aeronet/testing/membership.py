@@ -18,6 +18,7 @@ from aeronet.testing.fixtures import (
     seeded_rng,
     standard_context,
 )
+from aeronet.testing.simulate import check_in_simulator
 
 _GROUPS = 2
 
@@ -186,4 +187,5 @@ def check_membership(
         "no-mutation",
     ):
         chk.ok(name)
+    check_in_simulator(chk, "membership", cls, p, ctx)
     return chk.report

@@ -18,6 +18,7 @@ from aeronet.testing.fixtures import (
     standard_budget,
     standard_context,
 )
+from aeronet.testing.simulate import check_in_simulator
 
 _BIG = 5  # size of the bigger batch of the batch-independence checks
 
@@ -106,6 +107,7 @@ def check_city(
             f"CityGeometry does not contain the representative points of buildings {(~inside).nonzero().flatten().tolist()}",
         )
     chk.ok("geometry")
+    check_in_simulator(chk, "city", cls, p, ctx)
     return chk.report
 
 
@@ -192,6 +194,7 @@ def check_association(
     )
     for name in ("output", "range", "no-mutation", "reproducible", "batch-independence"):
         chk.ok(name)
+    check_in_simulator(chk, "association", cls, p, ctx)
     return chk.report
 
 
@@ -241,8 +244,9 @@ def check_reward(
     """Check a reward plugin against :class:`~aeronet.interfaces.RewardModel`.
 
     Checks: Params rules; ``(E,U)`` finite floating rewards on the inputs' device, also for all
-    rates zero and for rates far above the fronthaul; ``terminates(outcome)`` (if defined) is
-    ``(E,)`` bool; inputs not mutated; reproducible; batch independence.
+    rates zero and for rates far above the fronthaul; ``terminates(outcome)`` exists and is
+    ``(E,)`` bool; inputs not mutated; reproducible; batch independence; a Simulator steps
+    with it (:func:`aeronet.testing.simulate.check_in_simulator`).
     """
     cls, label = resolve("reward", cls_or_name)
     chk = Checker("reward", label)
@@ -250,6 +254,12 @@ def check_reward(
     ctx = ctx or standard_context()
     model = cls(p, ctx)
     chk.expect(callable(model), "protocol", "instances are not callable (reward(outcome))")
+    chk.expect(
+        callable(getattr(model, "terminates", None)),
+        "protocol",
+        "has no method terminates(outcome): the simulator calls it every slot (return "
+        "torch.zeros(E, dtype=torch.bool) for episodes that always run to the horizon)",
+    )
     chk.ok("protocol")
     u, dev = ctx.world.num_uavs, ctx.world.device
     big = standard_outcome(ctx, _BIG, num_users, seed=8)
@@ -272,11 +282,10 @@ def check_reward(
             (o.rate_bps, o.slack_bps, o.displacement_m), copies, ("rate", "slack", "disp")
         ):
             chk.close(got, want, "no-mutation", f"{when}: the reward mutated outcome.{name}")
-        if callable(getattr(model, "terminates", None)):
-            t = model.terminates(o)
-            chk.tensor(
-                t, "terminates", f"{when}: terminates()", (len(rows),), dtype=torch.bool, device=dev
-            )
+        t = model.terminates(o)
+        chk.tensor(
+            t, "terminates", f"{when}: terminates()", (len(rows),), dtype=torch.bool, device=dev
+        )
     chk.close(model(small), model(small), "reproducible", "a second call")
     chk.close(
         model(big)[rows],
@@ -294,4 +303,5 @@ def check_reward(
         "batch-independence",
     ):
         chk.ok(name)
+    check_in_simulator(chk, "reward", cls, p, ctx)
     return chk.report

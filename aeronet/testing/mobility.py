@@ -12,6 +12,7 @@ from pydantic import BaseModel
 from aeronet.interfaces import BuildContext, MobilityState
 from aeronet.testing.common import Checker, CheckReport, check_params, resolve, same_device
 from aeronet.testing.fixtures import BIG_SEEDS, PERMUTED_ROWS, SEEDS, seeded_rng, standard_context
+from aeronet.testing.simulate import check_in_simulator
 
 #: Positions may differ by this much [m] between batch layouts (float reductions of other sizes).
 _BATCH_ATOL_M = 1e-4
@@ -221,6 +222,7 @@ def check_mobility(
         if ctx.world.layout == ctx64.world.layout:
             _run(chk, cls(p, ctx64), ctx64, SEEDS, 3, check_rules=True)
             chk.ok("float64")
+    check_in_simulator(chk, "mobility", cls, p, ctx)
     return chk.report
 
 
