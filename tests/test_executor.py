@@ -89,3 +89,32 @@ def test_a_failed_cell_is_reported_and_finished_ones_are_kept(paper_yaml, tmp_pa
 def test_unknown_executor():
     with pytest.raises(AeroNetError, match="known: serial, local, ray"):
         make_executor("slurm")
+
+
+class KillerCell(Cell):
+    """A cell whose worker process dies under it (as a segfault or the OOM killer would)."""
+
+    def run(self) -> dict:
+        import os
+
+        os._exit(7)
+
+
+def test_a_dead_worker_is_named_by_its_cell_and_the_rest_are_kept(paper_yaml, tmp_path):
+    good = cells(paper_yaml, 3)
+    fields = {f: getattr(good[0], f) for f in ("study", "scenario", "planner", "seeds")}
+    killer = KillerCell(**{**fields, "key": {"kills": "its worker"}})
+    store = ResultStore(tmp_path / "s.jsonl")
+    with pytest.raises(CellError) as info:
+        LocalExecutor(workers=2).map([good[0], killer, good[1], good[2]], store=store)
+    message = str(info.value)
+    assert "1 of 4 cells failed" in message and "{'kills': 'its worker'}" in message
+    assert "BrokenProcessPool" in message and "exited with code 7" in message
+    assert sorted(store.load()) == sorted(c.cell_id for c in good)  # every other cell kept
+    # the rerun computes only the missing cell (the same cell, no longer killing its worker)
+    healed = Cell(**{**fields, "key": killer.key})
+    assert healed.cell_id == killer.cell_id
+    seen: list[dict] = []
+    rows = LocalExecutor(workers=2).map([*good, healed], store=store, on_result=seen.append)
+    assert [r["key"] for r in seen] == [killer.key]
+    assert table(rows[:3]) == table(Executor().map(good))  # bystanders: the same numbers

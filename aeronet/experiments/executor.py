@@ -5,6 +5,12 @@ depends only on its fields: every cell runs with one torch thread, on its own si
 by its seeds, so the numbers are bit-for-bit the same whichever executor ran it. Results are
 appended to a JSON-lines :class:`ResultStore` as they arrive, so a failed or interrupted sweep
 keeps the finished cells and a rerun computes only the missing ones.
+
+A worker process that dies (``os._exit``, a crash in native code, the OOM killer) is a cell
+error like any other, named by the cell's key: the process pool marks which cells had started
+when it broke, reruns each of those alone in a fresh process (the one that dies again is the
+culprit, reported with its exit code; the others were bystanders and finish) and puts the cells
+that had not started into a fresh pool.
 """
 
 from __future__ import annotations
@@ -12,9 +18,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
+import tempfile
 import traceback
 from collections.abc import Callable, Iterable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -51,6 +60,10 @@ class Cell:
     def cell_id(self) -> str:
         blob = json.dumps(asdict(self), sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:20]
+
+    def run(self) -> dict[str, Any]:
+        """Run this cell in this process (:func:`run_cell`)."""
+        return run_cell(self)
 
 
 def run_cell(cell: Cell) -> dict[str, Any]:
@@ -94,14 +107,61 @@ def run_cell(cell: Cell) -> dict[str, Any]:
 
 def _safe_run(cell: Cell) -> dict[str, Any]:
     try:
-        return run_cell(cell)
+        return cell.run()
     except Exception as exc:  # reported with the cell, never lost
-        return {
-            "id": cell.cell_id,
-            "key": cell.key,
-            "error": f"{type(exc).__name__}: {exc}",
-            "traceback": traceback.format_exc(),
-        }
+        return _error_row(cell, f"{type(exc).__name__}: {exc}", traceback.format_exc())
+
+
+def _error_row(cell: Cell, error: str, trace: str = "") -> dict[str, Any]:
+    return {"id": cell.cell_id, "key": cell.key, "error": error, "traceback": trace}
+
+
+def _marked_run(cell: Cell, marks: str) -> dict[str, Any]:
+    """In a pool worker: leave a mark that this cell started, then run it."""
+    (Path(marks) / cell.cell_id).touch()
+    return _safe_run(cell)
+
+
+def _piped_run(cell: Cell, conn: Any) -> None:
+    """In a lone process: run the cell and send its row back."""
+    conn.send(_safe_run(cell))
+    conn.close()
+
+
+def _died(cell: Cell, exitcode: int | None) -> dict[str, Any]:
+    how = (
+        f"was killed by signal {-exitcode}"
+        if exitcode is not None and exitcode < 0
+        else f"exited with code {exitcode}"
+    )
+    return _error_row(
+        cell,
+        f"BrokenProcessPool: the worker process running this cell {how} (os._exit, a crash "
+        "in native code or out of memory); the other cells were kept",
+    )
+
+
+def run_isolated(cells: list[Cell]) -> list[dict[str, Any]]:
+    """Run each cell alone in a fresh spawned process, all at once: rows in the cells' order,
+    an error row naming the exit code for a cell whose process died."""
+    ctx = get_context("spawn")
+    started = []
+    for cell in cells:
+        recv, send = ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=_piped_run, args=(cell, send), daemon=True)
+        proc.start()
+        send.close()  # the child holds the only writer: recv() sees EOF if it dies
+        started.append((cell, proc, recv))
+    rows = []
+    for cell, proc, recv in started:
+        try:
+            row = recv.recv()
+        except EOFError:
+            row = None
+        recv.close()
+        proc.join()
+        rows.append(row if row is not None else _died(cell, proc.exitcode))
+    return rows
 
 
 class ResultStore:
@@ -189,13 +249,49 @@ class LocalExecutor(Executor):
     def submit_all(self, cells: list[Cell], on_result: Callable[[dict], None]) -> None:
         if self.workers == 1 or len(cells) == 1:
             return super().submit_all(cells, on_result)
+        marks = tempfile.mkdtemp(prefix="aeronet-cells-")
+        try:
+            todo = list(cells)
+            while todo:  # every round finishes or settles at least one cell
+                todo = self._pool_round(todo, on_result, marks)
+        finally:
+            shutil.rmtree(marks, ignore_errors=True)
+
+    def _pool_round(
+        self, cells: list[Cell], on_result: Callable[[dict], None], marks: str
+    ) -> list[Cell]:
+        """Run ``cells`` in one pool; if a worker dies, settle the cells that had started one
+        by one and return those that had not (for a fresh pool)."""
         # spawn: torch's thread pools do not survive fork reliably.
-        with ProcessPoolExecutor(self.workers, mp_context=get_context("spawn")) as pool:
-            pending = {pool.submit(_safe_run, c) for c in cells}
-            while pending:
+        with ProcessPoolExecutor(
+            min(self.workers, len(cells)), mp_context=get_context("spawn")
+        ) as pool:
+            cell_of: dict[Future, Cell] = {pool.submit(_marked_run, c, marks): c for c in cells}
+            pending = set(cell_of)
+            broken = False
+            while pending and not broken:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in finished:
-                    on_result(fut.result())
+                    try:
+                        on_result(fut.result())
+                    except BrokenProcessPool:
+                        broken = True
+        if not broken:
+            return []
+        unfinished = []
+        for fut in pending:  # a row may still have arrived before the pool broke
+            if fut.done() and fut.exception() is None:
+                on_result(fut.result())
+            else:
+                unfinished.append(cell_of[fut])
+        unfinished += [c for f, c in cell_of.items() if f not in pending and f.exception()]
+        started = [c for c in unfinished if (Path(marks) / c.cell_id).exists()]
+        waiting = [c for c in unfinished if c not in started]
+        # The culprit is among the started cells (or, if none left a mark, anywhere).
+        suspects = started or waiting
+        for row in run_isolated(suspects):
+            on_result(row)
+        return waiting if started else []
 
 
 class RayExecutor(Executor):
@@ -220,11 +316,18 @@ class RayExecutor(Executor):
         self._remote = ray.remote(num_cpus=1)(_safe_run)
 
     def submit_all(self, cells: list[Cell], on_result: Callable[[dict], None]) -> None:
-        pending = [self._remote.remote(c) for c in cells]
+        cell_of = {}
+        for c in cells:
+            cell_of[self._remote.remote(c)] = c
+        pending = list(cell_of)
         while pending:
             finished, pending = self.ray.wait(pending, num_returns=1)
             for ref in finished:
-                on_result(self.ray.get(ref))
+                try:
+                    row = self.ray.get(ref)
+                except Exception as exc:  # e.g. WorkerCrashedError: named by the cell's key
+                    row = _error_row(cell_of[ref], f"{type(exc).__name__}: {exc}")
+                on_result(row)
 
     def close(self) -> None:
         if self._owns and self.ray.is_initialized():
