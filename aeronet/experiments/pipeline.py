@@ -28,6 +28,7 @@ from typing import Any
 import torch
 import yaml
 
+from aeronet.city.free_ground import check_free_ground
 from aeronet.config import PluginSpec, Scenario, with_overrides
 from aeronet.core.simulator import build_city, resolve_device
 from aeronet.errors import ConfigError
@@ -251,6 +252,12 @@ def write_world(run: Run) -> None:
     run.city = build_city(run.scenario, torch.device("cpu"), torch.float64)
     (run.out / "city.geojson").write_text(json.dumps(run.city.to_geojson()))
     run.log(f"city: {run.city.num_buildings} buildings ({run.city.num_pieces} convex pieces)")
+    for line in run.city.report.get("assumptions", []):  # what the source read and assumed
+        run.log(f"city: {line}")
+    try:  # any city plugin, before training: users need free ground (built-ins check at load)
+        check_free_ground(run.city.buildings, tuple(run.scenario.world.area_m))
+    except ValueError as exc:
+        raise ConfigError(f"city {run.scenario.city.name!r}: {exc}") from None
 
 
 def train_policy(run: Run) -> None:
