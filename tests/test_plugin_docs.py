@@ -51,8 +51,14 @@ def doc_plugins() -> SimpleNamespace:
 DOCS = doc_plugins()
 
 
+#: Run-level kinds: they never enter a simulator (a study builds its own); the page documents
+#: them in their own section, checked by ``check_study``.
+RUN_KINDS = {"study"}
+
+
 def test_the_page_covers_every_kind() -> None:
-    assert set(KIND_OF) == set(KINDS)
+    assert set(KIND_OF) == set(KINDS) - RUN_KINDS
+    assert all(f"check_{kind}" in DOC.read_text() for kind in RUN_KINDS)
     for cls in KIND_OF.values():
         assert isinstance(getattr(DOCS, cls, None), type), f"docs/plugins.md lost {cls}"
 
