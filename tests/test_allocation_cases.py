@@ -203,7 +203,7 @@ def test_math_helpers() -> None:
     [
         QoSHeuristic(QoSHeuristic.Params(bandwidth_update="inverse_chi")),
         QoSHeuristic(QoSHeuristic.Params(max_iters=0, delta_s_bps=3e4)),
-        DualAscent(DualAscent.Params(recovery="last", iterations=30)),
+        DualAscent(DualAscent.Params(iterations=30, gap_tol=1e-3)),
     ],
 )
 def test_options_give_valid_allocations(alloc) -> None:

@@ -1,44 +1,69 @@
-"""``dual_ascent``: Lagrangian dual (sub)gradient ascent, the paper's benchmark (Yan et al.,
-IEEE TWC 2024), batched.
+"""``dual_ascent``: Lagrangian dual (sub)gradient ascent, the paper's "optimal benchmark" (Yan et
+al., IEEE TWC 2024), batched, with primal recovery and a duality-gap stopping rule.
 
-Lagrangian of P2 (normalised units of :mod:`aeronet.allocation.common`, QoS as
-``R_k >= R_min``; slack is read off the result, see below):
+Lagrangian of P2 (normalised units of :mod:`aeronet.allocation.common`; QoS ``R_k >= R_min``,
+delivered rates capped at ``C_f``)::
 
-``L = sum_k w_k R_k(b_k, p_k) - lam_B (sum b - 1) - lam_P (sum p - 1) - sum_k nu_k R_min + eta C_f``
-with ``w_k = 1 + nu_k - eta``. Each iteration
+    L = sum_k w_k R_k(b_k, p_k) - lam_B (sum b - 1) - lam_P (sum p - 1) - R_min sum nu + eta C_f,
+    w_k = 1 + nu_k - eta.
 
-1. power by water-filling for the current bandwidth:
-   ``p_k = b_k [w_k / (lam_P ln 2) - 1/a_k]^+`` (maximises ``w_k R_k - lam_P p_k``);
-2. bandwidth by the Lambert-W solution of ``d/db (w_k R_k - lam_B b_k) = 0`` for that power:
-   ``b_k = a_k p_k u_k / (1 - u_k)``, ``u_k = -W0(-exp(-(1 + lam_B ln 2 / w_k)))``;
-   users with ``w_k <= 0`` get nothing;
-3. projected subgradient steps, each normalised by its constraint's scale:
-   ``lam_B += alpha_t lam_B0 (sum b - 1)``, ``lam_P += alpha_t lam_P0 (sum p - 1)``,
-   ``nu_k += alpha_t c_k (R_min - R_k) / R_min``, ``eta += alpha_t (sum R - C_f) / C_f``, all kept
-   ``>= 0`` (the prices at ``>= 1e-6`` of their start), with ``alpha_t = step_size / sqrt(t)``.
-   ``lam_B0, lam_P0`` (the start) are the mean marginal rates per unit bandwidth and power of
-   the equal split, and ``c_k = 1 + lam_P0 ln2 / a_k`` (about what a bit costs user ``k`` in
-   power) lets a weak user's QoS price grow as fast as it has to.
+**Why the textbook iteration fails here.** ``R_k`` is homogeneous of degree 1 in ``(b_k, p_k)``,
+so at fixed prices each user's Lagrangian is linear along rays: its maximiser is 0, unbounded, or
+(on the boundary ``w_k = c_k(lam)``, ``c_k`` the least cost per bit) any point of one ray. The
+two block steps -- power by water-filling at fixed bandwidth, ``p = b [w/(lam_P ln2) - 1/a]^+``,
+and bandwidth by Lambert W at fixed power -- therefore only agree on an SNR where
+``w_k = c_k``, and alternating them at fixed prices multiplies ``b_k`` by the ratio of their two
+SNRs every sweep: the iterates drift or oscillate (this module's previous version, measured on
+the paper's slots: the averaged iterate missed QoS in 60-90 % of them; iterating the pair with
+``R_k = R_min`` pinned diverges for ``a_k/theta >= 3``).
 
-Because rate is homogeneous of degree 1 the per-user subproblem has no interior optimum at
-fixed prices; the alternating updates keep the iterates finite (the water-filling sees
-``b >= 1e-4 B/K`` so a user that lost its band can come back) but they oscillate around the
-budgets. Primal recovery is the last iterate or the running average of the second half of the
-iterates (``recovery``). The point is then scaled onto the budgets (``b`` and ``p`` each to
-exactly ``B`` and ``P``: an optimum spends both, and scaling both up or down is feasible),
-delivered rates are capped at ``C_f`` (trimmed from the top), and the slack and ``feasible``
-are computed honestly from those rates: ``s = min(R_min/10, [R_min - R]^+)``.
-Defaults: 200 iterations, ``step_size = 0.5``, ``recovery = "average"``; a plain, untuned
-setting. On the paper's channels this leaves the weakest users of most slots at 0.6-0.95
-``R_min`` (so those slots come out infeasible) and gives the strong users more than the exact
-optimum does; at ``C_f = 200`` Mbps the fronthaul price adds to the oscillation.
-Float64 inside, the caller's dtype outside.
+**What this module does instead** (per row, all rows at once):
+
+* *Dual domain.* The dual function is finite only where no user's weight exceeds its cost per
+  bit, ``w_k <= c_k(lam_B, lam_P) = lam_B cost_k(theta)``, ``theta = lam_P / lam_B``,
+  ``cost_k = (1 + theta gamma_k / a_k) / log2(1 + gamma_k)`` at the SNR where both block steps
+  agree, ``h(gamma_k) = a_k / theta`` (:func:`~aeronet.allocation.common.costs_log`). Every
+  iterate is projected onto that domain: the strongest user (cheapest bits at any ``theta``) is
+  left unpriced, ``nu_0 = 0`` and ``lam_B = (1 - eta) / cost_0``, and the QoS prices are pushed to
+  the boundary, ``nu_k = lam_B cost_k - (1 - eta)`` (the largest value the domain allows: the
+  dual objective falls with every ``nu_k``).
+* *Primal response* (a maximiser of the Lagrangian at the projected prices, picked by
+  complementary slackness): every priced user exactly at ``R_min`` on its ray; the power step
+  (QoS-priced water-filling with the power budget binding) gives the unpriced user the power
+  left, ``P_rem``; the Lambert-W bandwidth step at that power gives its bandwidth
+  ``b_0 = a_0 P_rem / gamma_0`` with ``gamma_0`` from ``lam_B ln2 / w_0``
+  (:func:`~aeronet.allocation.dual_ascent_steps.snr_at_bandwidth_price`).
+* *Projected subgradient step.* At that response the QoS, power and fronthaul residuals vanish
+  by construction (or set ``eta``: the dual is linear in it, so its projected step lands on
+  ``[0, 1]``'s ends, ``eta = 1`` iff the bound exceeds ``C_f``); the bandwidth residual
+  ``sum b - 1`` is the subgradient left. It moves ``ln(lam_P/lam_B)`` (an exponentiated step:
+  prices stay positive) against the residual, with an adaptive step (x1.5 while the residual
+  keeps its sign, x0.5 when it flips), then the projection above runs again.
+* *Primal recovery* from the prices: priced users at ``R_min`` at their price's SNR, the
+  unpriced user takes both remainders (feasible whenever both are >= 0); rates capped at ``C_f``
+  from the top (a trimmed user's power lowered to match).
+* *Stopping rule.* The projected dual value ``D = min(C_f, (1+theta)/cost_0 - R_min sum_k
+  (cost_k/cost_0 - 1))`` bounds the optimum from above (weak duality) and the recovered point
+  from below; a row stops when ``D_best - R_best <= gap_tol R_best`` (certified relative gap), or
+  at ``iterations`` (the cap). ``D < n R_min`` certifies that QoS cannot be met without slack.
+* *Slack* (rows so certified, or ``C_f < n R_min``): the same iteration on the least-slack
+  problem: slack goes weakest-first (the dearest bits), its least total making the bandwidth
+  fit, ``sigma_B(theta)``, and the power fit, ``sigma_P(theta)``, are balanced
+  (residual ``sigma_B - sigma_P``, stopping at ``gap_tol R_min``); everyone at its reduced target,
+  the strongest takes the remainders. Total slack above ``n R_min / 10``: the slot is
+  infeasible, every reachable user gets one common rate (the largest that fits at the last
+  prices); users whose whole-budget rate is below ``1e-6 R_min`` get nothing.
+
+Slack and ``feasible`` are computed honestly from the delivered rates
+(:func:`~aeronet.allocation.common.slack_and_feasible`). Rows stop independently, so a row's
+result does not depend on the batch. Float64 inside, the caller's dtype outside.
+:meth:`DualAscent.solve` also returns the iterations, the certified gap and the final prices.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Literal
+from dataclasses import dataclass
 
 import torch
 from pydantic import Field
@@ -49,44 +74,86 @@ from aeronet.allocation.common import (
     cap_rates,
     finish,
     normalize,
+    power_for_rate,
     rate,
     slack_and_feasible,
 )
+from aeronet.allocation.dual_ascent_steps import (
+    Sorted,
+    chain_slack,
+    lambertw0,
+    least_chain_slack,
+    least_violating,
+    per_bit,
+    snr_at_bandwidth_price,
+    sort_users,
+    strongest_count,
+)
 from aeronet.interfaces import Allocation, Budget, BuildContext, PluginParams
 
-_E = math.e
+__all__ = ["DualAscent", "DualInfo", "lambertw0"]
 
 
-def lambertw0(x: torch.Tensor, iters: int = 3) -> torch.Tensor:
-    """Principal branch ``W0(x)`` for ``x >= -1/e`` (clamped there), batched, relative error ~1e-12.
+@dataclass(frozen=True)
+class DualInfo:
+    """Diagnostics of one :meth:`DualAscent.solve` call (normalised units, ``(N,)`` or ``(N,K)``).
 
-    Initial guess: the branch-point series ``-1 + q - q^2/3 + 11 q^3/72`` (``q = sqrt(2(ex+1))``)
-    for ``x < -0.25``, Winitzki's ``ln(1+x)(1 - ln(1+ln(1+x))/(2+ln(1+x)))`` above; then Halley.
+    ``iterations``: dual iterations each row ran (both phases); ``converged``: stopped by the
+    tolerance (not by the cap); ``gap``: certified relative duality gap of zero-slack rows
+    (``inf`` where no bound applies: slack or infeasible rows); ``lam_b, lam_p, nu, eta``: the
+    final projected prices (``nu`` per user, original order).
     """
-    x = x.clamp(-1.0 / _E, 1e250)
-    q = torch.sqrt((2.0 * (_E * x + 1.0)).clamp_min(0.0))
-    w_branch = -1.0 + q - q * q / 3.0 + 11.0 / 72.0 * q * q * q
-    l1 = torch.log1p(x.clamp_min(-0.25))
-    w_win = l1 * (1.0 - torch.log1p(l1) / (2.0 + l1))
-    near = (x < -0.25).to(x.dtype)
-    w = w_win + near * (w_branch - w_win)
-    for _ in range(iters):
-        ew = torch.exp(w)
-        f = w * ew - x
-        wp1 = (w + 1.0).clamp_min(1e-12)
-        denom = ew * wp1 - (w + 2.0) * f / (2.0 * wp1)
-        step = f / torch.where(denom.abs() < TINY, torch.full_like(denom, TINY), denom)
-        w = (w - step).clamp_min(-1.0)
-    return w
+
+    iterations: torch.Tensor
+    converged: torch.Tensor
+    gap: torch.Tensor
+    lam_b: torch.Tensor
+    lam_p: torch.Tensor
+    nu: torch.Tensor
+    eta: torch.Tensor
+
+
+class _Search:
+    """Sign-adaptive projected steps on ``x = ln theta``, one per row, rows frozen when done."""
+
+    def __init__(self, x0: torch.Tensor, step0: float) -> None:
+        self.x = x0.clone()
+        self.step = torch.full_like(x0, step0)
+        self.prev = torch.zeros_like(x0)
+        self.done = torch.zeros_like(x0, dtype=torch.bool)
+        self.iters = torch.zeros_like(x0)
+
+    def advance(self, residual: torch.Tensor, stop: torch.Tensor) -> None:
+        """``residual > 0``: the bandwidth is overused (``theta`` down); rows in ``stop`` freeze."""
+        self.iters = torch.where(self.done, self.iters, self.iters + 1.0)
+        self.done = self.done | stop | (self.step < 1e-13)
+        same = torch.sign(residual) == torch.sign(self.prev)
+        grow = torch.where(same, 1.5, 0.5)
+        step = torch.where(self.prev == 0, self.step, self.step * grow)
+        x = self.x - step * torch.asinh(residual)
+        self.x = torch.where(self.done, self.x, x)
+        self.step = torch.where(self.done, self.step, step)
+        self.prev = torch.where(self.done, self.prev, residual)
+
+
+def _start_price(s: Sorted) -> torch.Tensor:
+    """``ln theta`` of the equal split's mean marginal rates per unit power / bandwidth."""
+    snr = s.a  # equal split: a p / b = a
+    d_b = (torch.log1p(snr) - snr / (1.0 + snr)) * s.reach
+    d_p = s.a / (1.0 + snr) * s.reach
+    ratio = d_p.sum(1) / d_b.sum(1).clamp_min(TINY)
+    return torch.log(ratio.clamp(1e-200, 1e200))
 
 
 class DualAscent:
-    """Dual subgradient ascent with alternating water-filling / Lambert-W primal updates."""
+    """Projected dual subgradient ascent with primal recovery and a duality-gap stop."""
 
     class Params(PluginParams):
-        iterations: int = Field(200, ge=1, le=100_000, description="dual iterations")
-        step_size: float = Field(0.5, gt=0, le=100, description="alpha_0 of alpha_t = a0/sqrt(t)")
-        recovery: Literal["last", "average"] = "average"
+        iterations: int = Field(200, ge=1, le=100_000, description="cap on dual iterations")
+        gap_tol: float = Field(
+            1e-6, gt=0, le=0.1, description="relative duality gap (and slack residual) to stop at"
+        )
+        step_size: float = Field(1.0, gt=0, le=100, description="first step on ln(lam_P/lam_B)")
 
     def __init__(
         self, params: DualAscent.Params | None = None, ctx: BuildContext | None = None
@@ -97,58 +164,149 @@ class DualAscent:
         self, gain_hz_per_w: torch.Tensor, active: torch.Tensor, budget: Budget
     ) -> Allocation:
         """``gain_hz_per_w (N,K)`` [Hz/W], ``active (N,K)`` bool -> :class:`Allocation` (SI units)."""
+        return self.solve(gain_hz_per_w, active, budget)[0]
+
+    def solve(
+        self, gain_hz_per_w: torch.Tensor, active: torch.Tensor, budget: Budget
+    ) -> tuple[Allocation, DualInfo]:
+        """:meth:`allocate` plus the :class:`DualInfo` diagnostics."""
         prob = normalize(gain_hz_per_w, active, budget)
-        a, actf = prob.a, prob.actf
-        t_min, cap = max(prob.rate_min, 1e-12), max(prob.cap, 1e-12)
-        n = prob.n_act.clamp_min(1.0).unsqueeze(1)
-        inv_a = (1.0 / a.clamp_min(TINY)).clamp(max=1e300)
-        b = actf / n
-        p = actf / n
-        # Start prices: mean marginal rate per unit band / power of the equal split.
-        snr = a * p / b.clamp_min(TINY)
-        d_b = (torch.log1p(snr) - snr / (1.0 + snr)) / LN2
-        d_p = a / ((1.0 + snr) * LN2)
-        lam_b0 = ((d_b * actf).sum(1, keepdim=True) / n).clamp_min(1e-12)
-        lam_p0 = ((d_p * actf).sum(1, keepdim=True) / n).clamp_min(1e-12)
-        lam_b, lam_p = lam_b0.clone(), lam_p0.clone()
-        nu = torch.zeros_like(a)
-        # A QoS price is worth about the power a bit costs that user, lam_P ln2 / a_k: scale
-        # each nu_k's steps by it so weak users' multipliers can grow as fast as they need.
-        nu_scale = (1.0 + lam_p0 * LN2 * inv_a).clamp(max=1e6) * actf
-        eta = torch.zeros_like(lam_b)
-        b_floor = 1e-4 / n
-        b_avg, p_avg = torch.zeros_like(b), torch.zeros_like(p)
-        burn = self.params.iterations // 2
-        for it in range(1, self.params.iterations + 1):
-            w = (1.0 + nu - eta) * actf
-            on = (w > 0).to(a.dtype)
-            wp = w.clamp_min(TINY)
-            p = torch.maximum(b, b_floor) * (wp / (lam_p * LN2) - inv_a).clamp(0.0, 1e6) * on
-            x = -torch.exp(-(1.0 + lam_b * LN2 / wp))
-            u = -lambertw0(x, iters=2)
-            b = (a * p * u / (1.0 - u).clamp_min(1e-300)).clamp(max=1e6) * on
-            r = rate(b, p, a) * actf
-            alpha = self.params.step_size / it**0.5
-            lam_b = (lam_b + alpha * lam_b0 * (b.sum(1, keepdim=True) - 1.0)).clamp_min(
-                1e-6 * lam_b0
+        n_rows, k = prob.a.shape
+        t, smax, cap = prob.rate_min, prob.slack_max, prob.cap
+        reach = prob.actf * (torch.log2(1.0 + prob.a) >= 1e-6 * t).to(prob.a.dtype)
+        s = sort_users(prob.a, reach)
+        if k == 0 or n_rows == 0:
+            z, zn = prob.a, torch.zeros(n_rows, dtype=prob.a.dtype, device=prob.a.device)
+            info = DualInfo(zn, torch.ones_like(zn, dtype=torch.bool), zn, zn, zn, z, zn)
+            return finish(prob, z, z, z, z, torch.ones(n_rows, dtype=torch.bool)), info
+        p = self.params
+        n = s.n
+        free = torch.zeros_like(s.a)
+        free[:, 0] = 1.0
+        free = free * s.reach
+        priced = s.reach - free
+        cap_t = torch.full_like(n, cap)
+        sigma_f = (n * t - cap).clamp_min(0.0)  # slack the fronthaul alone forces
+
+        # ---- phase 0: zero slack, duality-gap stop ------------------------------------------
+        search = _Search(_start_price(s), p.step_size)
+        search.done = (n == 0) | (sigma_f > 0)
+        ub = torch.full_like(n, math.inf)
+        lb = torch.full_like(n, -math.inf)
+        x_best = search.x.clone()
+        needs_slack = sigma_f > 0
+        for _ in range(p.iterations):
+            if bool(search.done.all()):
+                break
+            theta = torch.exp(search.x)
+            bw, pw = per_bit(s, search.x)
+            b_q, p_q = t * (bw * priced).sum(1), t * (pw * priced).sum(1)
+            cost = bw + theta.unsqueeze(1) * pw
+            cost0 = cost[:, 0].clamp_min(TINY)
+            # Primal response: power left to the unpriced user, its Lambert-W bandwidth.
+            p_rem = 1.0 - p_q
+            gamma0 = snr_at_bandwidth_price(LN2 / cost0)
+            b0 = s.a[:, 0] * p_rem.clamp_min(0.0) / gamma0.clamp_min(TINY)
+            resid = torch.where(p_rem > 0, b_q + b0 - 1.0, -p_q)
+            # Dual bound (weak duality at the projected prices) and the recovered primal value.
+            bound = (1.0 + theta) / cost0 - t * ((cost / cost0.unsqueeze(1) - 1.0) * priced).sum(1)
+            ub = torch.where(search.done, ub, torch.minimum(ub, torch.minimum(bound, cap_t)))
+            r0 = rate((1.0 - b_q).clamp_min(0.0), p_rem.clamp_min(0.0), s.a[:, 0])
+            ok = (b_q < 1.0) & (p_rem > 0) & (r0 >= t)
+            val = torch.minimum(t * (n - 1.0) + r0, cap_t)
+            better = ok & (val > lb) & ~search.done
+            lb = torch.where(better, val, lb)
+            x_best = torch.where(better, search.x, x_best)
+            certified = torch.isfinite(lb) & (ub - lb <= p.gap_tol * lb.abs())
+            hopeless = ~search.done & (bound < n * t * (1.0 - 1e-12))
+            needs_slack = needs_slack | hopeless
+            search.advance(resid, certified | hopeless)
+        iters = search.iters
+        zero_slack = torch.isfinite(lb) & ~needs_slack
+        converged = torch.isfinite(lb) & (ub - lb <= p.gap_tol * lb.abs()) | (n == 0)
+        needs_slack = needs_slack | (~zero_slack & (n > 0))
+        gap = torch.where(zero_slack, (ub - lb) / lb.clamp_min(TINY), torch.full_like(n, math.inf))
+
+        # ---- phase 1: least slack (weakest first), residual stop ------------------------------
+        sigma = torch.zeros_like(n)
+        if bool(needs_slack.any()):
+            idx = needs_slack.nonzero().squeeze(1)
+            ss = Sorted(
+                *(x.index_select(0, idx) for x in (s.a, s.lna, s.inv_a, s.reach, s.n)),
+                s.order.index_select(0, idx),
             )
-            lam_p = (lam_p + alpha * lam_p0 * (p.sum(1, keepdim=True) - 1.0)).clamp_min(
-                1e-6 * lam_p0
+            sf = sigma_f.index_select(0, idx)
+            srch = _Search(search.x.index_select(0, idx), p.step_size)
+            best_sig = torch.full_like(sf, math.inf)
+            xb = srch.x.clone()
+            for _ in range(p.iterations):
+                if bool(srch.done.all()):
+                    break
+                bw, pw = per_bit(ss, srch.x)
+                sig_b = least_chain_slack(bw, t, smax, ss)
+                sig_p = least_chain_slack(pw, t, smax, ss)
+                sig = torch.maximum(torch.maximum(sig_b, sig_p), sf)
+                better = (sig < best_sig) & ~srch.done
+                best_sig = torch.where(better, sig, best_sig)
+                xb = torch.where(better, srch.x, xb)
+                balanced = ((sig_b - sig_p).abs() <= p.gap_tol * t) | (
+                    torch.maximum(sig_b, sig_p) <= sf
+                )
+                srch.advance((sig_b - sig_p) / max(t, TINY), balanced)
+            converged = converged.index_copy(0, idx, srch.done & (srch.step >= 1e-13))
+            iters = iters.index_copy(0, idx, iters.index_select(0, idx) + srch.iters)
+            sigma = sigma.index_copy(0, idx, best_sig)
+            x_best = x_best.index_copy(0, idx, xb)
+
+        # ---- phase 2 (infeasible rows): most users at 0.9 R_min, balanced over both budgets --
+        fits = sigma <= smax * n * (1.0 + 1e-12)
+        lv = ~fits & needs_slack
+        if bool(lv.any()):
+            idx = lv.nonzero().squeeze(1)
+            ss = Sorted(
+                *(x.index_select(0, idx) for x in (s.a, s.lna, s.inv_a, s.reach, s.n)),
+                s.order.index_select(0, idx),
             )
-            nu = (nu + alpha * nu_scale * (prob.rate_min - r) / t_min).clamp_min(0.0)
-            eta = (eta + alpha * (r.sum(1, keepdim=True) - cap) / cap).clamp_min(0.0)
-            if it > burn:  # ergodic average of the second half of the iterates
-                b_avg += (b - b_avg) / (it - burn)
-                p_avg += (p - p_avg) / (it - burn)
-        if self.params.recovery == "average":
-            b, p = b_avg, p_avg
-        # Onto the budgets: an optimal point uses all of both, so scale each to its budget.
-        b = torch.where(
-            b.sum(1, keepdim=True) > 0, b / b.sum(1, keepdim=True).clamp_min(TINY), actf / n
-        )
-        p = torch.where(
-            p.sum(1, keepdim=True) > 0, p / p.sum(1, keepdim=True).clamp_min(TINY), actf / n
-        )
-        r = cap_rates(rate(b, p, a) * actf, prob.cap)
+            srch = _Search(x_best.index_select(0, idx), p.step_size)
+            for _ in range(p.iterations):
+                if bool(srch.done.all()):
+                    break
+                bw, pw = per_bit(ss, srch.x)
+                tau_b = strongest_count(bw, t - smax, ss)
+                tau_p = strongest_count(pw, t - smax, ss)
+                srch.advance(tau_p - tau_b, (tau_p - tau_b).abs() <= 1e-9)
+            iters = iters.index_copy(0, idx, iters.index_select(0, idx) + srch.iters)
+            x_best = x_best.index_copy(0, idx, srch.x)
+
+        # ---- primal recovery at the best prices ---------------------------------------------
+        bw, pw = per_bit(s, x_best)
+        slack_k = chain_slack(torch.where(fits, sigma, torch.zeros_like(sigma)), smax, s)
+        targets = (t - slack_k) * s.reach
+        targets = torch.where(zero_slack.unsqueeze(1), t * s.reach, targets)
+        targets = torch.where(lv.unsqueeze(1), least_violating(bw, pw, t - smax, cap, s), targets)
+        b, pp = targets * bw, targets * pw
+        # The strongest user takes both remainders (its own target included).
+        b_rest = (1.0 - (b * (1.0 - free)).sum(1, keepdim=True)).clamp_min(0.0)
+        p_rest = (1.0 - (pp * (1.0 - free)).sum(1, keepdim=True)).clamp_min(0.0)
+        b = torch.where(free > 0, b_rest, b)
+        pp = torch.where(free > 0, p_rest, pp)
+        b = b / b.sum(1, keepdim=True).clamp_min(1.0)
+        pp = pp / pp.sum(1, keepdim=True).clamp_min(1.0)
+        phys = rate(b, pp, s.a)
+        r = cap_rates(phys, cap)
+        trimmed = r < phys
+        if bool(trimmed.any()):
+            pp = torch.where(trimmed, power_for_rate(b, r, s.a), pp)
+            r = torch.minimum(r, rate(b, pp, s.a))
+        u = s.unsort
+        b, pp, r = u(b), u(pp), u(r)
         slack, feasible = slack_and_feasible(r, prob)
-        return finish(prob, b, p, slack, r, feasible)
+
+        # ---- final projected prices (reported) ---------------------------------------------
+        theta = torch.exp(x_best)
+        cost = bw + theta.unsqueeze(1) * pw
+        eta = (ub > cap * (1.0 - 1e-12)).to(n.dtype) * zero_slack.to(n.dtype)
+        lam_b = (1.0 - eta) / cost[:, 0].clamp_min(TINY)
+        nu = u(((lam_b.unsqueeze(1) * cost - (1.0 - eta).unsqueeze(1)) * priced).clamp_min(0.0))
+        info = DualInfo(iters, converged, gap, lam_b, lam_b * theta, nu, eta)
+        return finish(prob, b, pp, slack, r, feasible), info
