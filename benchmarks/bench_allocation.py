@@ -11,7 +11,15 @@ Rayleigh (NLoS); B = 20 MHz, P = 2 W, R_min = 1 Mbps. Prints one table:
 - feasible share, and mean sum-rate gap to ``exact`` (over the slots both solve feasibly) at
   C_f = 500 and 200 Mbps.
 
-Run: ``python benchmarks/bench_allocation.py [--threads 2] [--seed 0]``.
+A second table uses the slots of ``scenarios/paper.yaml`` itself (K = 22, one UAV at 100 m over
+the seeded city, the UAV moved by seeded random displacements; ``--paper-envs`` x
+``--paper-steps`` slots) at ``csi: mean`` (the paper's g-bar) and ``csi: instantaneous``, C_f =
+500 and 200 Mbps: per allocator the share of ``exact``'s feasible slots it serves feasibly, its
+mean gap to ``exact`` there, and the batch time per slot relative to ``exact``'s (one run, so
+the ratios hold on a busy machine); for ``dual_ascent`` also its mean / max iterations, the
+share stopped by the duality-gap tolerance and the microseconds per slot.
+
+Run: ``python benchmarks/bench_allocation.py [--threads 2] [--seed 0] [--paper-envs 64]``.
 """
 
 from __future__ import annotations
@@ -99,6 +107,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--single", type=int, default=50, help="E = 1 calls timed per allocator")
+    parser.add_argument("--paper-envs", type=int, default=64, help="paper-scenario envs (0: skip)")
+    parser.add_argument("--paper-steps", type=int, default=8, help="slots per paper-scenario env")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -118,9 +128,8 @@ def main() -> None:
         for cf in (500e6, 200e6):
             outs[name, cf] = alloc.allocate(gain, active, Budget(B_HZ, P_W, RMIN, cf))
         bud = Budget(B_HZ, P_W, RMIN, 500e6)
-        repeats = 1 if name == "dual_ascent" else 3
-        speed[1024] = 1024 / best_time(lambda a=alloc, b=bud: a.allocate(gain, active, b), repeats)
-        n1 = max(args.single // 5, 5) if name == "dual_ascent" else args.single
+        speed[1024] = 1024 / best_time(lambda a=alloc, b=bud: a.allocate(gain, active, b), 3)
+        n1 = args.single
         t0 = time.perf_counter()
         for i in range(n1):
             alloc.allocate(gain[i : i + 1], active[i : i + 1], bud)
@@ -152,6 +161,77 @@ def main() -> None:
         f"{exact_speed[1024] * cvx:.0f}x faster at E=1024 and {exact_speed[1] * cvx:.0f}x at E=1"
     )
     print("gap = mean (1 - sum rate / exact's) over slots feasible for both; feas = feasible share")
+    if args.paper_envs > 0:
+        paper_table(allocators, args.paper_envs, args.paper_steps, args.seed)
+
+
+def paper_slots(csi: str, envs: int, steps: int, seed: int) -> torch.Tensor:
+    """Gains ``(envs*steps, K)`` [Hz/W] the allocator sees in scenarios/paper.yaml with ``csi``."""
+    from pathlib import Path
+
+    from aeronet.core.simulator import Simulator
+
+    yaml = Path(__file__).resolve().parents[1] / "scenarios" / "paper.yaml"
+    sim = Simulator.from_scenario(str(yaml), num_envs=envs, overrides=[f"channel.csi={csi}"])
+    sim.reset(seeds=torch.arange(seed, seed + envs))
+    gen = torch.Generator().manual_seed(seed)
+    out = []
+    with torch.no_grad():
+        for _ in range(steps):
+            move = (torch.rand(envs, sim.num_uavs, 2, generator=gen) * 2 - 1) * sim.step_max_m
+            sim.step(move)
+            r = sim.record
+            fading = torch.ones_like(r.fading_power) if csi == "mean" else r.fading_power
+            out.append(r.pathloss_gain.double() * fading.double() / sim.noise_psd_w_per_hz)
+    return torch.cat(out).reshape(-1, sim.num_users)
+
+
+def paper_table(allocators: dict, envs: int, steps: int, seed: int) -> None:
+    """Feasibility share and gap against ``exact`` on the paper scenario's own slots."""
+    print()
+    print(f"paper scenario slots ({envs} envs x {steps} slots, random UAV moves, seed {seed})")
+    head = f"{'csi':<14}{'C_f':>5} {'allocator':<18}{'feas|exact':>11}{'gap':>10}{'time/exact':>11}"
+    print(head)
+    print("-" * len(head))
+    dual_lines = []
+    for csi in ("mean", "instantaneous"):
+        gain = paper_slots(csi, envs, steps, seed)
+        active = torch.ones_like(gain, dtype=torch.bool)
+        n = gain.shape[0]
+        for cf in (500e6, 200e6):
+            bud = Budget(B_HZ, P_W, RMIN, cf)
+            outs, secs = {}, {}
+            for name, alloc in allocators.items():
+                secs[name] = best_time(
+                    lambda a=alloc, g=gain, m=active, b=bud: a.allocate(g, m, b), 3
+                )
+                outs[name] = alloc.allocate(gain, active, bud)
+            ref = outs["exact"]
+            ok = ref.feasible
+            for name, out in outs.items():
+                both = ok & out.feasible
+                gap = 1.0 - out.rate_bps.sum(1)[both] / ref.rate_bps.sum(1)[both]
+                share = float(out.feasible[ok].double().mean()) if bool(ok.any()) else math.nan
+                gap_txt = f"{100 * float(gap.mean()):9.1e}%" if bool(both.any()) else f"{'-':>10}"
+                print(
+                    f"{csi:<14}{cf / 1e6:>5.0f} {name:<18}{share:>11.3f}{gap_txt}"
+                    f"{secs[name] / secs['exact']:>11.2f}"
+                )
+            _, info = allocators["dual_ascent"].solve(gain, active, bud)
+            dual_lines.append(
+                f"{csi:<14}{cf / 1e6:>5.0f}{float(info.iterations.mean()):>10.1f}"
+                f"{float(info.iterations.max()):>7.0f}{float(info.converged.double().mean()):>11.3f}"
+                f"{1e6 * secs['dual_ascent'] / n:>12.1f}{float(ok.double().mean()):>12.3f}"
+            )
+    print("-" * len(head))
+    print("feas|exact = share of exact's feasible slots the allocator serves feasibly; gap = mean")
+    print("(1 - sum rate / exact's) over slots feasible for both; time/exact = batch time ratio")
+    print()
+    print(
+        f"{'dual_ascent':<19}{'iters':>10}{'max':>7}{'tol-stop':>11}{'us/slot':>12}{'exact feas':>12}"
+    )
+    for line in dual_lines:
+        print(line)
 
 
 if __name__ == "__main__":
