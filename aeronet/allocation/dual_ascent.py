@@ -114,26 +114,38 @@ class DualInfo:
 
 
 class _Search:
-    """Sign-adaptive projected steps on ``x = ln theta``, one per row, rows frozen when done."""
+    """Sign-adaptive projected steps on ``x = ln theta``, one per row; a row stops for good when
+    its ``stop`` flag is raised (or its step underflows), so the iterations only touch live rows."""
 
-    def __init__(self, x0: torch.Tensor, step0: float) -> None:
+    def __init__(self, x0: torch.Tensor, step0: float, done: torch.Tensor | None = None) -> None:
         self.x = x0.clone()
         self.step = torch.full_like(x0, step0)
         self.prev = torch.zeros_like(x0)
-        self.done = torch.zeros_like(x0, dtype=torch.bool)
+        self.done = torch.zeros_like(x0, dtype=torch.bool) if done is None else done.clone()
         self.iters = torch.zeros_like(x0)
+        self.stalled = torch.zeros_like(self.done)
 
-    def advance(self, residual: torch.Tensor, stop: torch.Tensor) -> None:
-        """``residual > 0``: the bandwidth is overused (``theta`` down); rows in ``stop`` freeze."""
-        self.iters = torch.where(self.done, self.iters, self.iters + 1.0)
-        self.done = self.done | stop | (self.step < 1e-13)
-        same = torch.sign(residual) == torch.sign(self.prev)
-        grow = torch.where(same, 1.5, 0.5)
-        step = torch.where(self.prev == 0, self.step, self.step * grow)
-        x = self.x - step * torch.asinh(residual)
-        self.x = torch.where(self.done, self.x, x)
-        self.step = torch.where(self.done, self.step, step)
-        self.prev = torch.where(self.done, self.prev, residual)
+    def live(self) -> torch.Tensor:
+        return (~self.done).nonzero().squeeze(1)
+
+    def advance(self, idx: torch.Tensor, residual: torch.Tensor, stop: torch.Tensor) -> None:
+        """Rows ``idx``: ``residual > 0`` means the bandwidth is overused (``theta`` down)."""
+        x, step, prev = self.x[idx], self.step[idx], self.prev[idx]
+        self.iters[idx] += 1.0
+        stall = ~stop & (step < 1e-13)
+        grow = torch.where(torch.sign(residual) == torch.sign(prev), 1.5, 0.5)
+        step = torch.where(prev == 0, step, step * grow)
+        moved = x - step * torch.asinh(residual)
+        halt = stop | stall
+        self.x[idx] = torch.where(halt, x, moved)
+        self.step[idx] = step
+        self.prev[idx] = residual
+        self.done[idx] = halt
+        self.stalled[idx] = stall
+
+
+def _take(s: Sorted, idx: torch.Tensor) -> Sorted:
+    return Sorted(*(x.index_select(0, idx) for x in (s.a, s.lna, s.inv_a, s.reach, s.n, s.order)))
 
 
 def _start_price(s: Sorted) -> torch.Tensor:
@@ -143,6 +155,106 @@ def _start_price(s: Sorted) -> torch.Tensor:
     d_p = s.a / (1.0 + snr) * s.reach
     ratio = d_p.sum(1) / d_b.sum(1).clamp_min(TINY)
     return torch.log(ratio.clamp(1e-200, 1e200))
+
+
+@dataclass
+class _Phase0:
+    """Zero-slack search state per row: bounds, best prices, whether slack is certified."""
+
+    search: _Search
+    lb: torch.Tensor  # best recovered sum rate (-inf: none yet)
+    ub: torch.Tensor  # best dual bound
+    x_best: torch.Tensor  # ln theta of the best recovered point
+    needs_slack: torch.Tensor  # certified: QoS cannot hold without slack
+
+
+def _phase0(s: Sorted, t: float, cap: float, p: DualAscent.Params) -> _Phase0:
+    """Projected dual subgradient at zero slack until the certified gap is below ``gap_tol``."""
+    n = s.n
+    needs_slack = n * t > cap  # the fronthaul alone forces slack
+    st = _Phase0(
+        _Search(_start_price(s), p.step_size, (n == 0) | needs_slack),
+        torch.full_like(n, -math.inf),
+        torch.full_like(n, math.inf),
+        torch.zeros_like(n),
+        needs_slack,
+    )
+    st.x_best = st.search.x.clone()
+    for _ in range(p.iterations):
+        idx = st.search.live()
+        if idx.numel() == 0:
+            break
+        ss, x = _take(s, idx), st.search.x[idx]
+        theta = torch.exp(x)
+        bw, pw = per_bit(ss, x)
+        priced = ss.reach.clone()
+        priced[:, 0] = 0.0  # the strongest user is the unpriced one
+        b_q, p_q = t * (bw * priced).sum(1), t * (pw * priced).sum(1)
+        cost = bw + theta.unsqueeze(1) * pw
+        cost0 = cost[:, 0].clamp_min(TINY)
+        # Primal response: the power left goes to the unpriced user, its bandwidth by Lambert W.
+        p_rem = 1.0 - p_q
+        gamma0 = snr_at_bandwidth_price(LN2 / cost0)
+        b0 = ss.a[:, 0] * p_rem.clamp_min(0.0) / gamma0.clamp_min(TINY)
+        resid = torch.where(p_rem > 0, b_q + b0 - 1.0, -p_q)
+        # Dual bound at the projected prices (weak duality) and the recovered primal value.
+        bound = (1.0 + theta) / cost0 - t * ((cost / cost0.unsqueeze(1) - 1.0) * priced).sum(1)
+        ub = torch.minimum(st.ub[idx], bound.clamp(max=cap))
+        r0 = rate((1.0 - b_q).clamp_min(0.0), p_rem.clamp_min(0.0), ss.a[:, 0])
+        ok = (b_q < 1.0) & (p_rem > 0) & (r0 >= t)
+        val = (t * (ss.n - 1.0) + r0).clamp(max=cap)
+        lb = st.lb[idx]
+        better = ok & (val > lb)
+        lb = torch.where(better, val, lb)
+        st.x_best[idx] = torch.where(better, x, st.x_best[idx])
+        st.lb[idx], st.ub[idx] = lb, ub
+        certified = torch.isfinite(lb) & (ub - lb <= p.gap_tol * lb.abs())
+        hopeless = bound < ss.n * t * (1.0 - 1e-12)  # dual unbounded below: slack needed
+        st.needs_slack[idx] = st.needs_slack[idx] | hopeless
+        st.search.advance(idx, resid, certified | hopeless)
+    return st
+
+
+def _phase1(
+    s: Sorted, x0: torch.Tensor, t: float, smax: float, cap: float, p: DualAscent.Params
+) -> tuple[torch.Tensor, torch.Tensor, _Search]:
+    """Least weakest-first slack: balance ``sigma_B(theta)`` and ``sigma_P(theta)``.
+
+    Returns the least total slack found ``(N,)`` (at least what the fronthaul forces), its
+    ``ln theta`` and the search (iterations, stalls)."""
+    sigma_f = (s.n * t - cap).clamp_min(0.0)
+    srch = _Search(x0, p.step_size)
+    best = torch.full_like(x0, math.inf)
+    x_best = x0.clone()
+    for _ in range(p.iterations):
+        idx = srch.live()
+        if idx.numel() == 0:
+            break
+        ss, x, sf = _take(s, idx), srch.x[idx], sigma_f[idx]
+        bw, pw = per_bit(ss, x)
+        sig_b = least_chain_slack(bw, t, smax, ss)
+        sig_p = least_chain_slack(pw, t, smax, ss)
+        sig = torch.maximum(torch.maximum(sig_b, sig_p), sf)
+        better = sig < best[idx]
+        best[idx] = torch.where(better, sig, best[idx])
+        x_best[idx] = torch.where(better, x, x_best[idx])
+        balanced = ((sig_b - sig_p).abs() <= p.gap_tol * t) | (torch.maximum(sig_b, sig_p) <= sf)
+        srch.advance(idx, (sig_b - sig_p) / max(t, TINY), balanced)
+    return best, x_best, srch
+
+
+def _phase2(s: Sorted, x0: torch.Tensor, low: float, p: DualAscent.Params) -> _Search:
+    """Infeasible rows: balance how many of the strongest users fit at ``low`` on each budget."""
+    srch = _Search(x0, p.step_size)
+    for _ in range(p.iterations):
+        idx = srch.live()
+        if idx.numel() == 0:
+            break
+        ss = _take(s, idx)
+        bw, pw = per_bit(ss, srch.x[idx])
+        diff = strongest_count(pw, low, ss) - strongest_count(bw, low, ss)
+        srch.advance(idx, diff, diff.abs() <= 1e-9)
+    return srch
 
 
 class DualAscent:
@@ -185,98 +297,27 @@ class DualAscent:
         free[:, 0] = 1.0
         free = free * s.reach
         priced = s.reach - free
-        cap_t = torch.full_like(n, cap)
-        sigma_f = (n * t - cap).clamp_min(0.0)  # slack the fronthaul alone forces
 
-        # ---- phase 0: zero slack, duality-gap stop ------------------------------------------
-        search = _Search(_start_price(s), p.step_size)
-        search.done = (n == 0) | (sigma_f > 0)
-        ub = torch.full_like(n, math.inf)
-        lb = torch.full_like(n, -math.inf)
-        x_best = search.x.clone()
-        needs_slack = sigma_f > 0
-        for _ in range(p.iterations):
-            if bool(search.done.all()):
-                break
-            theta = torch.exp(search.x)
-            bw, pw = per_bit(s, search.x)
-            b_q, p_q = t * (bw * priced).sum(1), t * (pw * priced).sum(1)
-            cost = bw + theta.unsqueeze(1) * pw
-            cost0 = cost[:, 0].clamp_min(TINY)
-            # Primal response: power left to the unpriced user, its Lambert-W bandwidth.
-            p_rem = 1.0 - p_q
-            gamma0 = snr_at_bandwidth_price(LN2 / cost0)
-            b0 = s.a[:, 0] * p_rem.clamp_min(0.0) / gamma0.clamp_min(TINY)
-            resid = torch.where(p_rem > 0, b_q + b0 - 1.0, -p_q)
-            # Dual bound (weak duality at the projected prices) and the recovered primal value.
-            bound = (1.0 + theta) / cost0 - t * ((cost / cost0.unsqueeze(1) - 1.0) * priced).sum(1)
-            ub = torch.where(search.done, ub, torch.minimum(ub, torch.minimum(bound, cap_t)))
-            r0 = rate((1.0 - b_q).clamp_min(0.0), p_rem.clamp_min(0.0), s.a[:, 0])
-            ok = (b_q < 1.0) & (p_rem > 0) & (r0 >= t)
-            val = torch.minimum(t * (n - 1.0) + r0, cap_t)
-            better = ok & (val > lb) & ~search.done
-            lb = torch.where(better, val, lb)
-            x_best = torch.where(better, search.x, x_best)
-            certified = torch.isfinite(lb) & (ub - lb <= p.gap_tol * lb.abs())
-            hopeless = ~search.done & (bound < n * t * (1.0 - 1e-12))
-            needs_slack = needs_slack | hopeless
-            search.advance(resid, certified | hopeless)
-        iters = search.iters
-        zero_slack = torch.isfinite(lb) & ~needs_slack
-        converged = torch.isfinite(lb) & (ub - lb <= p.gap_tol * lb.abs()) | (n == 0)
-        needs_slack = needs_slack | (~zero_slack & (n > 0))
+        st = _phase0(s, t, cap, p)
+        lb, ub, x_best, iters = st.lb, st.ub, st.x_best, st.search.iters.clone()
+        zero_slack = torch.isfinite(lb) & ~st.needs_slack
+        converged = zero_slack & (ub - lb <= p.gap_tol * lb.abs()) | (n == 0)
+        needs_slack = ~zero_slack & (n > 0)
         gap = torch.where(zero_slack, (ub - lb) / lb.clamp_min(TINY), torch.full_like(n, math.inf))
-
-        # ---- phase 1: least slack (weakest first), residual stop ------------------------------
         sigma = torch.zeros_like(n)
         if bool(needs_slack.any()):
             idx = needs_slack.nonzero().squeeze(1)
-            ss = Sorted(
-                *(x.index_select(0, idx) for x in (s.a, s.lna, s.inv_a, s.reach, s.n)),
-                s.order.index_select(0, idx),
-            )
-            sf = sigma_f.index_select(0, idx)
-            srch = _Search(search.x.index_select(0, idx), p.step_size)
-            best_sig = torch.full_like(sf, math.inf)
-            xb = srch.x.clone()
-            for _ in range(p.iterations):
-                if bool(srch.done.all()):
-                    break
-                bw, pw = per_bit(ss, srch.x)
-                sig_b = least_chain_slack(bw, t, smax, ss)
-                sig_p = least_chain_slack(pw, t, smax, ss)
-                sig = torch.maximum(torch.maximum(sig_b, sig_p), sf)
-                better = (sig < best_sig) & ~srch.done
-                best_sig = torch.where(better, sig, best_sig)
-                xb = torch.where(better, srch.x, xb)
-                balanced = ((sig_b - sig_p).abs() <= p.gap_tol * t) | (
-                    torch.maximum(sig_b, sig_p) <= sf
-                )
-                srch.advance((sig_b - sig_p) / max(t, TINY), balanced)
-            converged = converged.index_copy(0, idx, srch.done & (srch.step >= 1e-13))
-            iters = iters.index_copy(0, idx, iters.index_select(0, idx) + srch.iters)
-            sigma = sigma.index_copy(0, idx, best_sig)
-            x_best = x_best.index_copy(0, idx, xb)
-
-        # ---- phase 2 (infeasible rows): most users at 0.9 R_min, balanced over both budgets --
+            sig, xb, srch = _phase1(_take(s, idx), st.search.x[idx], t, smax, cap, p)
+            converged[idx] = ~srch.stalled & srch.done
+            iters[idx] += srch.iters
+            sigma[idx], x_best[idx] = sig, xb
         fits = sigma <= smax * n * (1.0 + 1e-12)
         lv = ~fits & needs_slack
         if bool(lv.any()):
             idx = lv.nonzero().squeeze(1)
-            ss = Sorted(
-                *(x.index_select(0, idx) for x in (s.a, s.lna, s.inv_a, s.reach, s.n)),
-                s.order.index_select(0, idx),
-            )
-            srch = _Search(x_best.index_select(0, idx), p.step_size)
-            for _ in range(p.iterations):
-                if bool(srch.done.all()):
-                    break
-                bw, pw = per_bit(ss, srch.x)
-                tau_b = strongest_count(bw, t - smax, ss)
-                tau_p = strongest_count(pw, t - smax, ss)
-                srch.advance(tau_p - tau_b, (tau_p - tau_b).abs() <= 1e-9)
-            iters = iters.index_copy(0, idx, iters.index_select(0, idx) + srch.iters)
-            x_best = x_best.index_copy(0, idx, srch.x)
+            srch = _phase2(_take(s, idx), x_best[idx], t - smax, p)
+            iters[idx] += srch.iters
+            x_best[idx] = srch.x
 
         # ---- primal recovery at the best prices ---------------------------------------------
         bw, pw = per_bit(s, x_best)
