@@ -13,9 +13,11 @@ so at fixed prices each user's Lagrangian is linear along rays: its maximiser is
 two block steps -- power by water-filling at fixed bandwidth, ``p = b [w/(lam_P ln2) - 1/a]^+``,
 and bandwidth by Lambert W at fixed power -- therefore only agree on an SNR where
 ``w_k = c_k``, and alternating them at fixed prices multiplies ``b_k`` by the ratio of their two
-SNRs every sweep: the iterates drift or oscillate (this module's previous version, measured on
-the paper's slots: the averaged iterate missed QoS in 60-90 % of them; iterating the pair with
-``R_k = R_min`` pinned diverges for ``a_k/theta >= 3``).
+SNRs every sweep: the iterates drift or oscillate. Measured on the paper's slots, this module's
+previous version (one sweep per price update, 200 iterations, averaged iterate) missed QoS in
+57-59 % (mean CSI) and 87-89 % (instantaneous) of the slots ``exact`` serves; iterating the
+pair for one user at fixed prices with ``R_k = R_min`` pinned never settles (``a/theta = 0.5``)
+or blows up (``a/theta >= 3``).
 
 **What this module does instead** (per row, all rows at once):
 
@@ -51,8 +53,14 @@ the paper's slots: the averaged iterate missed QoS in 60-90 % of them; iterating
   fit, ``sigma_B(theta)``, and the power fit, ``sigma_P(theta)``, are balanced
   (residual ``sigma_B - sigma_P``, stopping at ``gap_tol R_min``); everyone at its reduced target,
   the strongest takes the remainders. Total slack above ``n R_min / 10``: the slot is
-  infeasible, every reachable user gets one common rate (the largest that fits at the last
-  prices); users whose whole-budget rate is below ``1e-6 R_min`` get nothing.
+  infeasible; a third run of the iteration balances how many of the strongest users fit at
+  ``0.9 R_min`` on each budget, those are served at ``0.9 R_min`` and the others share the rest at
+  one common rate (max-min, as ``exact``); users whose whole-budget rate is below
+  ``1e-6 R_min`` get nothing.
+
+After the projection the multipliers depend on ``theta`` (and ``eta``) alone, so the method is in
+effect a projected dual subgradient search in one variable, the price ratio: that is why it
+converges in a handful of iterations where the free four-multiplier iteration did not.
 
 Slack and ``feasible`` are computed honestly from the delivered rates
 (:func:`~aeronet.allocation.common.slack_and_feasible`). Rows stop independently, so a row's
