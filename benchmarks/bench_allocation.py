@@ -186,6 +186,11 @@ def paper_slots(csi: str, envs: int, steps: int, seed: int) -> torch.Tensor:
     return torch.cat(out).reshape(-1, sim.num_users)
 
 
+def pct(x: float) -> str:
+    """A gap as a percentage, 10 wide: fixed point when visible, scientific when tiny."""
+    return f"{100 * x:9.2f}%" if abs(x) >= 1e-4 else f"{100 * x:9.1e}%"
+
+
 def paper_table(allocators: dict, envs: int, steps: int, seed: int) -> None:
     """Feasibility share and gap against ``exact`` on the paper scenario's own slots."""
     print()
@@ -212,7 +217,7 @@ def paper_table(allocators: dict, envs: int, steps: int, seed: int) -> None:
                 both = ok & out.feasible
                 gap = 1.0 - out.rate_bps.sum(1)[both] / ref.rate_bps.sum(1)[both]
                 share = float(out.feasible[ok].double().mean()) if bool(ok.any()) else math.nan
-                gap_txt = f"{100 * float(gap.mean()):9.1e}%" if bool(both.any()) else f"{'-':>10}"
+                gap_txt = pct(float(gap.mean())) if bool(both.any()) else f"{'-':>10}"
                 print(
                     f"{csi:<14}{cf / 1e6:>5.0f} {name:<18}{share:>11.3f}{gap_txt}"
                     f"{secs[name] / secs['exact']:>11.2f}"
