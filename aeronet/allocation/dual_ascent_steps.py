@@ -1,6 +1,7 @@
-"""Building blocks of ``dual_ascent``: batched Lambert W, the primal response at given prices,
-the dual bound and the weakest-first slack chain (normalised units of
-:mod:`aeronet.allocation.common`; ``(N, K)`` tensors, users sorted strongest first).
+"""Building blocks of ``dual_ascent``: batched Lambert W and the Lambert-W bandwidth step, the
+gain-sorted view, per-bit costs at a price ratio, the weakest-first slack chain and the
+least-violating targets (normalised units of :mod:`aeronet.allocation.common`; ``(N, K)``
+tensors, users sorted strongest first).
 """
 
 from __future__ import annotations
