@@ -153,6 +153,28 @@ class EvalConfig(Strict):
     )
 
 
+class LookaheadConfig(Strict):
+    """The one-step look-ahead map as an observation (``aeronet.core.lookahead``)."""
+
+    enabled: bool = Field(False, description="append the map to the observation")
+    num_directions: int = Field(8, ge=1, le=64, description="headings per step fraction")
+    step_fractions: tuple[float, ...] = Field(
+        (1.0, 0.5), min_length=1, description="candidate step lengths / (v_max * dt)"
+    )
+    allocator: str | None = Field(
+        "equal",
+        description="allocator of the candidate worlds: a registered allocator name, or null "
+        "for the scenario's own (exact scores, about 2x the cost with qos_heuristic)",
+    )
+
+    @field_validator("step_fractions")
+    @classmethod
+    def _fractions(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not (0.0 < f <= 1.0) for f in v):
+            raise ValueError(f"every step fraction must lie in (0, 1], got {list(v)}")
+        return v
+
+
 class ObservationConfig(Strict):
     """What the policy sees (eq. 13 by default)."""
 
@@ -165,6 +187,11 @@ class ObservationConfig(Strict):
         False,
         description="append, per user, the last slot's LoS flag and large-scale gain to the "
         "UAV (log10 beta mapped to [0, 1]): the CSI a base station has, beyond eq. (13)",
+    )
+    lookahead: LookaheadConfig = Field(
+        default_factory=LookaheadConfig,
+        description="append the one-step look-ahead map: each candidate move's expected "
+        "reward minus hovering's (what positions alone cannot tell a policy)",
     )
 
 

@@ -27,6 +27,7 @@ from aeronet.city.geometry import CityGeometry
 from aeronet.config import PluginSpec, Scenario, load_scenario
 from aeronet.core.kinematics import clip_to_disc
 from aeronet.core.kmeans import kmeans
+from aeronet.core.observation import Observer
 from aeronet.core.rng import BatchedRNG, _s64, splitmix64
 from aeronet.core.state import SlotRecord
 from aeronet.errors import DeviceError
@@ -149,6 +150,7 @@ class Simulator:
         self.budget = Budget(a.bandwidth_max_hz, a.power_max_w, a.rate_min_bps, a.fronthaul_bps)
         self.noise_psd_w_per_hz = scenario.channel.noise_psd_w_per_hz
         self.rng = BatchedRNG(num_envs, self.device)
+        self._observer: Observer | None = None
         self.env_ids = torch.arange(num_envs, dtype=torch.int64, device=self.device)
         self.episode_count = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
         self.episode_seed = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
@@ -321,11 +323,13 @@ class Simulator:
         user_xy_m: torch.Tensor,
         rng: BatchedRNG,
         mean_fading: bool = False,
+        allocator: Any | None = None,
     ) -> Radio:
         """LoS, gains, association and allocation for UAVs ``(E,U,2)`` and users ``(E,K,2)``.
 
         With ``csi: mean`` (or ``mean_fading=True``, the planners' look-ahead) the allocator and
-        the rates use ``E|g|^2 = 1``; otherwise the instantaneous ``|g_k|^2``.
+        the rates use ``E|g|^2 = 1``; otherwise the instantaneous ``|g_k|^2``. ``allocator``
+        replaces the scenario's allocator (a look-ahead's cheaper stand-in).
         """
         e, u, k = uav_xy_m.shape[0], uav_xy_m.shape[1], user_xy_m.shape[1]
         uav_xyz = torch.cat(
@@ -342,7 +346,7 @@ class Simulator:
         if mean_fading or self.scenario.channel.csi == "mean":
             fading = torch.ones_like(fading)
         gain = sample.pathloss_gain * fading / self.noise_psd_w_per_hz
-        alloc = self.allocator.allocate(
+        alloc = (allocator or self.allocator).allocate(
             gain.reshape(e * u, k), served.reshape(e * u, k), self.budget
         )
         shaped = Allocation(
@@ -386,45 +390,21 @@ class Simulator:
 
     # -- views -----------------------------------------------------------------------------
     def observations(self) -> torch.Tensor:
-        """Eq. (13), normalised by the area: ``(E, U, 2U + 2K)`` per UAV.
+        """``(E, U, D)`` observations per UAV as the scenario's ``observation`` section says:
+        eq. (13) normalised by the area, and the optional extensions
+        (:class:`aeronet.core.observation.Observer` documents the layout)."""
+        return self.observer()
 
-        Row u holds UAV u's position, then the other UAVs' (in index order), then every
-        user's, each coordinate divided by the area side so it lies in [0, 1]. With
-        ``observation.frame: relative`` the others' and the users' positions are taken
-        relative to UAV u (in [-1, 1]); the same information, easier for an MLP to use.
-        """
-        scale = torch.tensor(self.area_m, dtype=self.dtype, device=self.device)
-        uav = self.uav_xy_m / scale  # (E,U,2)
-        users = (self.mob.user_xy_m / scale)[:, None]  # (E,1,K,2)
-        u = self.num_uavs
-        relative = self.scenario.observation.frame == "relative"
-        if relative:
-            users = users - uav[:, :, None]  # (E,U,K,2)
-        users = users.expand(-1, u, -1, -1).reshape(self.num_envs, u, -1)
-        parts = [uav, users]
-        if self.scenario.observation.channel:
-            parts.append(self._channel_features())
-        if u == 1:
-            return torch.cat(parts, -1)
-        # Others of UAV i in index order: row i of the (U, U-1) table below.
-        idx = torch.tensor([[j for j in range(u) if j != i] for i in range(u)], device=self.device)
-        others = uav[:, idx]  # (E,U,U-1,2)
-        if relative:
-            others = others - uav[:, :, None]
-        return torch.cat([uav, others.reshape(self.num_envs, u, -1), *parts[1:]], -1)
-
-    def _channel_features(self) -> torch.Tensor:
-        """``(E, U, 2K)``: per user, LoS of the last slot and log10(beta) mapped from
-        [-16, -6] to [0, 1] (zeros before the first slot of an episode)."""
-        los = self.record.los.to(self.dtype)
-        gain = self.record.pathloss_gain.clamp(min=1e-30).log10()
-        gain = ((gain + 16.0) / 10.0).clamp(0.0, 1.0) * (self.slot > 0)[:, None, None]
-        return torch.stack([los, gain], -1).reshape(self.num_envs, self.num_uavs, -1)
+    @property
+    def observer(self) -> Observer:
+        """The :class:`~aeronet.core.observation.Observer` of the scenario (built on first use)."""
+        if self._observer is None:
+            self._observer = Observer(self, self.scenario.observation)
+        return self._observer
 
     @property
     def obs_dim(self) -> int:
-        extra = 2 * self.num_users if self.scenario.observation.channel else 0
-        return 2 * self.num_uavs + 2 * self.num_users + extra
+        return int(self.observer.dim)
 
     def metrics(self) -> dict[str, torch.Tensor]:
         """Per-environment metrics of the last slot, ``(E,)`` each."""

@@ -46,8 +46,13 @@ class AeroNetParallelEnv(ParallelEnv):
         self.possible_agents = [f"uav_{i}" for i in range(self.sim.num_uavs)]
         self.agents: list[str] = []
         self._obs_dim = self.sim.obs_dim
-        self._obs_low = -1.0 if scenario.observation.frame == "relative" else 0.0
-        self._obs_space = spaces.Box(self._obs_low, 1.0, (self._obs_dim,), dtype=np.float32)
+        # Positions and channel features are bounded; the look-ahead map (if any) is not.
+        observer = self.sim.observer
+        low = np.full(self._obs_dim, -np.inf, dtype=np.float32)
+        high = np.full(self._obs_dim, np.inf, dtype=np.float32)
+        low[: observer.bounded_dim], high[: observer.bounded_dim] = observer.low, 1.0
+        self._obs_low, self._obs_high = low, high
+        self._obs_space = spaces.Box(low, high, (self._obs_dim,), dtype=np.float32)
         self._act_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
         self.state_space = spaces.Box(
             0.0, 1.0, (2 * self.sim.num_uavs + 2 * self.sim.num_users,), dtype=np.float32
@@ -106,7 +111,7 @@ class AeroNetParallelEnv(ParallelEnv):
 
     def _observations(self) -> dict[str, np.ndarray]:
         o = self.sim.observations()[0].detach().cpu().numpy().astype(np.float32)
-        return {a: np.clip(o[i], self._obs_low, 1.0) for i, a in enumerate(self.possible_agents)}
+        return {a: np.clip(o[i], self._obs_low, self._obs_high) for i, a in enumerate(self.possible_agents)}
 
     def state(self) -> np.ndarray:
         """The global state: every UAV's then every user's position, normalised to [0, 1]."""

@@ -1,0 +1,112 @@
+"""The one-step look-ahead map: the expected reward of candidate UAV moves.
+
+Shared by the greedy planner (which flies the best candidate) and the learned planner's
+observation (which sees the whole map). A candidate is the hover point or one of
+``num_directions`` headings at each of ``step_fractions`` of ``v_max * dt``. Each candidate
+world is scored with the scenario's LoS model, an allocator (the scenario's own, or a cheaper
+stand-in such as ``equal``) and the reward plugin, at mean CSI (``E|g|^2 = 1``) and with the
+users held at their current positions (their next move is unknown). With several UAVs, UAV u's
+candidates move u alone, the others held still, and are scored on the *sum* of all UAVs'
+rewards (the task is cooperative).
+
+Why this exists: eq. (13) gives the policy positions only, and positions do not tell it where
+the city's buildings open or block the links. The map is what a base station can compute from
+its own radio model; measured, it is the information an MLP policy lacks (SPEC section 5).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+
+from aeronet.core.rng import BatchedRNG, splitmix64
+
+#: Salt of the look-ahead's RNG: a statistical LoS draw in a candidate world must never peek at
+#: the world's own draw for the slot.
+LOOKAHEAD_SALT = 0x6EED
+
+
+def candidate_offsets(
+    num_directions: int,
+    step_fractions: tuple[float, ...],
+    step_max_m: float,
+    dtype: torch.dtype,
+    device: torch.device,
+) -> torch.Tensor:
+    """``(C, 2)`` displacements [m]: hover first, then ``num_directions`` headings (from +x,
+    counter-clockwise) at each step fraction in order; ``C = 1 + D * len(step_fractions)``."""
+    angles = torch.arange(num_directions, dtype=dtype) * (2 * math.pi / num_directions)
+    unit = torch.stack([torch.cos(angles), torch.sin(angles)], -1)  # (D,2)
+    offsets = [torch.zeros(1, 2, dtype=dtype)]
+    offsets += [unit * f * step_max_m for f in step_fractions]
+    return torch.cat(offsets, 0).to(device)
+
+
+class Lookahead:
+    """Scores the candidate moves of every UAV of a simulator.
+
+    Args:
+        sim: the :class:`~aeronet.core.simulator.Simulator` whose current state is scored.
+        offsets: ``(C, 2)`` candidate displacements [m] (see :func:`candidate_offsets`).
+        allocator: the allocator used in the candidate worlds; None = the scenario's own.
+    """
+
+    def __init__(self, sim: Any, offsets: torch.Tensor, allocator: Any | None = None) -> None:
+        self.sim = sim
+        self.offsets = offsets
+        self.allocator = allocator
+        c, u = offsets.shape[0], sim.num_uavs
+        self.rng = BatchedRNG(sim.num_envs * u * c, sim.device)
+
+    @property
+    def num_candidates(self) -> int:
+        return int(self.offsets.shape[0])
+
+    def scores(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(score (E,U,C), blocked (E,U,C) bool)`` of the simulator's current state.
+
+        ``score[e, u, c]``: the summed reward of all UAVs when UAV u moves by ``offsets[c]``
+        (clipped to the area) and the others hover. ``blocked``: that move's chord crosses a
+        building at least as tall as the flight altitude (the motion rule would refuse it).
+        """
+        sim = self.sim
+        e, u, k = sim.num_envs, sim.num_uavs, sim.num_users
+        c = self.num_candidates
+        base = sim.uav_xy_m  # (E,U,2)
+        # Candidate worlds (E, U_moving, C, U, 2): UAV j moved by offset c, the others still.
+        cand = base[:, None, None].expand(e, u, c, u, 2).clone()
+        eye = torch.eye(u, dtype=torch.bool, device=sim.device)[None, :, None, :, None]
+        moved = base[:, :, None, None, :] + self.offsets[None, None, :, None, :]
+        cand = torch.where(eye, moved.expand(e, u, c, u, 2), cand)
+        area = torch.tensor(sim.area_m, dtype=sim.dtype, device=sim.device)
+        cand = torch.minimum(torch.maximum(cand, torch.zeros_like(area)), area)
+        rows = e * u * c
+        users = sim.mob.user_xy_m[:, None, None].expand(e, u, c, k, 2).reshape(rows, k, 2)
+        self.rng.key.copy_(splitmix64(sim.rng.key ^ LOOKAHEAD_SALT).repeat_interleave(u * c))
+        self.rng.counter.copy_(sim.rng.counter.repeat_interleave(u * c))
+        radio = sim.radio(
+            cand.reshape(rows, u, 2), users, self.rng, mean_fading=True, allocator=self.allocator
+        )
+        disp = cand.reshape(rows, u, 2) - base.repeat_interleave(u * c, 0)
+        score = sim.reward_model(sim.outcome(radio, disp)).sum(-1).reshape(e, u, c)
+        blocked = sim.city.segment_blocked(
+            base.repeat_interleave(c, 1).reshape(e, u * c, 2),
+            (base[:, :, None] + self.offsets[None, None]).reshape(e, u * c, 2),
+            sim.scenario.uav.altitude_m,
+        ).reshape(e, u, c)
+        return score, blocked
+
+    def features(self) -> torch.Tensor:
+        """``(E, U, C - 1)`` the observation form of the map: each moving candidate's score
+        minus hovering's; a blocked candidate takes the worst unblocked value of its row, so
+        it never looks attractive and never stretches the observation normaliser."""
+        score, blocked = self.scores()
+        rel = score[..., 1:] - score[..., :1]
+        bad = blocked[..., 1:]
+        big = torch.finfo(rel.dtype).max
+        worst = torch.where(bad, torch.full_like(rel, big), rel).amin(-1, keepdim=True)
+        worst = torch.where(torch.isfinite(worst) & (worst < big), worst, torch.zeros_like(worst))
+        worst = worst.clamp(max=0.0)
+        return torch.where(bad, worst.expand_as(rel), rel)
