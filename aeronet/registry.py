@@ -211,6 +211,7 @@ _BUILTINS: dict[str, dict[str, str]] = {
     },
     "planner": {
         "ppo": "aeronet.planners.ppo:PPOPlanner",
+        "ppo_eq13": "aeronet.planners.ppo:PPOEq13Planner",
         "kmeans_hover": "aeronet.planners.baselines:KMeansHover",
         "centroid": "aeronet.planners.baselines:Centroid",
         "greedy": "aeronet.planners.greedy:Greedy",

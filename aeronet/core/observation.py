@@ -76,7 +76,9 @@ class Observer:
         parts = [uav]
         if u > 1:
             # Others of UAV i in index order: row i of the (U, U-1) table below.
-            idx = torch.tensor([[j for j in range(u) if j != i] for i in range(u)], device=sim.device)
+            idx = torch.tensor(
+                [[j for j in range(u) if j != i] for i in range(u)], device=sim.device
+            )
             others = uav[:, idx]  # (E,U,U-1,2)
             if relative:
                 others = others - uav[:, :, None]

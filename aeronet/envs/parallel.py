@@ -111,7 +111,10 @@ class AeroNetParallelEnv(ParallelEnv):
 
     def _observations(self) -> dict[str, np.ndarray]:
         o = self.sim.observations()[0].detach().cpu().numpy().astype(np.float32)
-        return {a: np.clip(o[i], self._obs_low, self._obs_high) for i, a in enumerate(self.possible_agents)}
+        return {
+            a: np.clip(o[i], self._obs_low, self._obs_high)
+            for i, a in enumerate(self.possible_agents)
+        }
 
     def state(self) -> np.ndarray:
         """The global state: every UAV's then every user's position, normalised to [0, 1]."""

@@ -4,12 +4,26 @@
            - eta [sum_k R_k - C_f]^+ - mu ||a||^2
 
 with rates in Mbps and the displacement in metres. The paper writes the QoS penalty as
-``[R_min + s_k - R_k]^+``; ``penalty_form: literal`` keeps that form. In a multi-UAV scenario
-each UAV's reward sums over the users it serves.
+``[R_min + s_k - R_k]^+``; ``penalty_form: literal`` keeps that form.
+
+With several UAVs the task is cooperative, and ``cooperation`` says what each UAV is paid:
+
+- ``team`` (default): the sum over all UAVs, the same for every UAV (the shared reward of
+  cooperative MARL benchmarks such as MPE spread and VMAS);
+- ``own``: eq. (14) over the users the UAV serves. It pays a UAV for shedding weak users to
+  the others (measured: PPO UAVs flee to the corners of the area);
+- ``difference``: the UAV's marginal contribution ``G - G_{-u}`` (Wolpert and Tumer), with the
+  counterfactual ``G_{-u}`` = the team reward had UAV u been absent and its users unserved:
+  ``own_u + n_u * (lambda * R_min - log(eps))``, ``n_u`` the users it serves. Each served user
+  is worth what an unserved one would cost, so shedding users never pays.
+
+With one UAV all three equal ``own`` up to the constant ``K * (lambda R_min - log eps)`` of
+``difference``.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import torch
@@ -38,6 +52,11 @@ class PaperReward:
         infeasible_penalty: float = Field(
             100.0, ge=0, description="finite stand-in for the paper's -inf, before scaling"
         )
+        cooperation: Literal["team", "own", "difference"] = Field(
+            "team",
+            description="multi-UAV: team = every UAV gets the sum over UAVs; own = its own "
+            "users only; difference = its marginal contribution G - G_{-u}",
+        )
 
     def __init__(self, params: Params | None = None, ctx: BuildContext | None = None) -> None:
         self.params = params or self.Params()
@@ -59,6 +78,12 @@ class PaperReward:
         reward = reward - p.action_weight * action
         if p.terminate_on_infeasible:
             reward = reward - p.infeasible_penalty * (~outcome.feasible).to(reward.dtype)
+        if p.cooperation == "team":
+            reward = reward.sum(-1, keepdim=True).expand_as(reward)
+        elif p.cooperation == "difference":
+            # G - G_{-u}: an absent UAV's users would each score log(eps) - lambda * R_min.
+            null_user = math.log(p.epsilon_mbps) - p.qos_weight * r_min
+            reward = reward - null_user * served.sum(-1)
         return p.scale * reward
 
     def terminates(self, outcome: SlotOutcome) -> torch.Tensor:

@@ -1,4 +1,9 @@
-"""The learned planner: a trained PPO policy (TorchScript export) flying every UAV."""
+"""The learned planners: trained PPO policies (TorchScript exports) flying every UAV.
+
+``ppo`` observes what the scenario's ``observation`` section says (by default eq. (13) plus
+the one-step look-ahead map); ``ppo_eq13`` observes eq. (13) alone, the paper's state, and
+stays in every comparison as its own row.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +13,13 @@ from typing import Any
 import torch
 from pydantic import Field
 
+from aeronet.config import ObservationConfig
+from aeronet.core.observation import Observer
 from aeronet.envs.actions import action_to_displacement
 from aeronet.interfaces import BuildContext, PluginParams
+
+#: The paper's state, eq. (13): positions only, absolute frame.
+EQ13 = ObservationConfig(frame="absolute", channel=False, lookahead={"enabled": False})
 
 
 class PPOPlanner:
@@ -19,16 +29,25 @@ class PPOPlanner:
         policy_path: str | None = Field(
             None, description="policy.pt of a training run (the main job fills it in)"
         )
+        observation: ObservationConfig | None = Field(
+            None,
+            description="what the policy was trained to observe; null = the scenario's own "
+            "observation section",
+        )
 
     def __init__(self, params: Params, ctx: BuildContext, sim: Any) -> None:
         self.sim = sim
         if params.policy_path is None:
-            raise ValueError("planner 'ppo' needs params.policy_path (a trained policy.pt)")
+            raise ValueError(
+                f"planner {type(self).__name__}: needs params.policy_path (a trained policy.pt)"
+            )
         path = Path(params.policy_path)
         if not path.is_file():
             raise FileNotFoundError(f"planner 'ppo': policy file not found: {path}")
         self.policy = torch.jit.load(str(path), map_location=str(sim.device))
         self.policy.eval()
+        cfg = params.observation
+        self.observer = sim.observer if cfg is None else Observer(sim, cfg)
 
     def reset(self, mask: torch.Tensor) -> None:
         pass
@@ -36,6 +55,16 @@ class PPOPlanner:
     @torch.no_grad()
     def act(self) -> torch.Tensor:
         sim = self.sim
-        obs = sim.observations().reshape(sim.num_envs * sim.num_uavs, -1).to(torch.float32)
+        obs = self.observer().reshape(sim.num_envs * sim.num_uavs, -1).to(torch.float32)
         raw = self.policy(obs).reshape(sim.num_envs, sim.num_uavs, 2).to(sim.dtype)
         return action_to_displacement(raw, sim.step_max_m)
+
+
+class PPOEq13Planner(PPOPlanner):
+    """A PPO policy that observes eq. (13) only (the paper's state): own and other UAVs'
+    positions and every user's, normalised by the area."""
+
+    class Params(PPOPlanner.Params):
+        observation: ObservationConfig | None = Field(
+            EQ13, description="eq. (13): positions only (do not change for this row)"
+        )

@@ -1,0 +1,134 @@
+"""The one-step look-ahead map, the observation built on it, the team rewards and ppo_eq13."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from aeronet.config import load_scenario
+from aeronet.core.lookahead import Lookahead, candidate_offsets
+from aeronet.core.simulator import Simulator
+from aeronet.envs.reward import PaperReward
+from aeronet.interfaces import Budget, SlotOutcome
+from aeronet.planners.base import make_planner
+
+SHORT = ["world.horizon_slots=6"]
+
+
+def test_candidate_offsets_hover_first_then_rings():
+    off = candidate_offsets(4, (1.0, 0.5), 16.0, torch.float64, torch.device("cpu"))
+    assert off.shape == (9, 2)
+    assert off[0].tolist() == [0.0, 0.0]
+    torch.testing.assert_close(off[1:5].norm(dim=-1), torch.full((4,), 16.0, dtype=torch.float64))
+    torch.testing.assert_close(off[5:].norm(dim=-1), torch.full((4,), 8.0, dtype=torch.float64))
+    torch.testing.assert_close(off[2], torch.tensor([0.0, 16.0], dtype=torch.float64))
+
+
+def test_scores_are_the_reward_of_the_moved_world(paper_yaml):
+    """Score c equals the reward the simulator computes for the UAV placed at candidate c."""
+    sc = load_scenario(paper_yaml, [*SHORT, "channel.csi=mean"])
+    sim = Simulator(sc, num_envs=2)
+    sim.step(torch.zeros(2, 1, 2))
+    offsets = candidate_offsets(8, (1.0,), sim.step_max_m, sim.dtype, sim.device)
+    score, blocked = Lookahead(sim, offsets).scores()
+    assert score.shape == blocked.shape == (2, 1, 9)
+    for c in (0, 3, 7):
+        uav = (sim.uav_xy_m + offsets[c]).clamp(min=0.0, max=300.0)
+        radio = sim.radio(uav, sim.mob.user_xy_m, sim.rng, mean_fading=True)
+        want = sim.reward_model(sim.outcome(radio, uav - sim.uav_xy_m))[:, 0]
+        torch.testing.assert_close(score[:, 0, c], want)
+
+
+def test_greedy_flies_the_best_unblocked_candidate(paper_yaml):
+    sim = Simulator(load_scenario(paper_yaml, SHORT), num_envs=3)
+    sim.step(torch.zeros(3, 1, 2))
+    greedy = make_planner("greedy", sim)
+    score, blocked = greedy.lookahead.scores()
+    act = greedy.act()
+    for e in range(3):
+        ok = ~blocked[e, 0]
+        best = score[e, 0][ok].max()
+        chosen = (greedy.offsets - act[e, 0]).norm(dim=-1).argmin()
+        assert bool(ok[chosen]) and torch.isclose(score[e, 0, chosen], best)
+
+
+def test_lookahead_observation_is_scores_relative_to_hover(paper_yaml):
+    sc = load_scenario(paper_yaml, [*SHORT, "observation.lookahead.enabled=true"])
+    sim = Simulator(sc, num_envs=2)
+    base = 2 + 2 * sim.num_users
+    assert sim.obs_dim == base + 16
+    obs = sim.observations()
+    assert obs.shape == (2, 1, base + 16) and bool(torch.isfinite(obs).all())
+    score, blocked = sim.observer.lookahead.scores()
+    rel = score[..., 1:] - score[..., :1]
+    feat = obs[..., base:]
+    torch.testing.assert_close(feat[~blocked[..., 1:]], rel[~blocked[..., 1:]])
+    # A blocked move never looks better than the worst open one.
+    for e in range(2):
+        bad = blocked[e, 0, 1:]
+        if bool(bad.any()) and bool((~bad).any()):
+            assert float(feat[e, 0][bad].max()) <= float(rel[e, 0][~bad].min()) + 1e-6
+
+
+def _outcome(rate_mbps, served, move_m=(0.0, 0.0)):
+    rate = torch.tensor([rate_mbps], dtype=torch.float64) * 1e6  # (1,U,K)
+    served_t = torch.tensor([served])
+    return SlotOutcome(
+        rate_bps=rate * served_t,
+        slack_bps=torch.zeros_like(rate),
+        served=served_t,
+        feasible=torch.ones(1, rate.shape[1], dtype=torch.bool),
+        displacement_m=torch.tensor([[move_m] * rate.shape[1]], dtype=torch.float64),
+        budget=Budget(20e6, 2.0, 1e6, 500e6),
+    )
+
+
+def test_cooperation_modes_by_hand():
+    # Two UAVs, three users: UAV 0 serves users 0 and 1, UAV 1 serves user 2.
+    rates = [[0.5, 3.0, 0.0], [0.0, 0.0, 2.0]]
+    served = [[True, True, False], [False, False, True]]
+    o = _outcome(rates, served)
+    eps = 0.01
+    own0 = math.log(eps + 0.5) + math.log(eps + 3.0) - 0.5
+    own1 = math.log(eps + 2.0)
+    p = PaperReward.Params(action_weight=0.0)
+    own = PaperReward(p.model_copy(update={"cooperation": "own"}))(o)[0].tolist()
+    team = PaperReward(p)(o)[0].tolist()  # the default
+    diff = PaperReward(p.model_copy(update={"cooperation": "difference"}))(o)[0].tolist()
+    assert abs(own[0] - own0) < 1e-9 and abs(own[1] - own1) < 1e-9
+    assert abs(team[0] - (own0 + own1)) < 1e-9 and abs(team[1] - (own0 + own1)) < 1e-9
+    null_user = math.log(eps) - 1.0  # an unserved user: log(eps) and a 1 Mbps shortfall
+    assert abs(diff[0] - (own0 - 2 * null_user)) < 1e-9
+    assert abs(diff[1] - (own1 - 1 * null_user)) < 1e-9
+
+
+def test_difference_reward_never_pays_for_shedding_a_user():
+    """Under `own` a UAV gains by dropping a weak user; under `difference` and `team` not."""
+    keep = _outcome([[0.2, 3.0]], [[True, True]])
+    shed = _outcome([[0.0, 3.0]], [[False, True]])
+    p = PaperReward.Params(action_weight=0.0)
+    for mode, pays in (("own", True), ("difference", False)):
+        r = PaperReward(p.model_copy(update={"cooperation": mode}))
+        assert (float(r(shed)[0, 0]) > float(r(keep)[0, 0])) is pays, mode
+
+
+def test_ppo_eq13_observes_positions_only(tmp_path, paper_yaml):
+    from aeronet.train import train_policy
+
+    sc = load_scenario(
+        paper_yaml,
+        [
+            *SHORT,
+            "train.num_envs=2",
+            "train.num_steps_per_env=4",
+            "train.save_interval=1",
+        ],
+    )
+    res = train_policy(sc, tmp_path / "p", iterations=1)
+    la = load_scenario(paper_yaml, [*SHORT, "observation.lookahead.enabled=true"])
+    sim = Simulator(la, num_envs=2)
+    planner = make_planner("ppo_eq13", sim, policy_path=str(res.policy))
+    assert planner.observer.dim == 2 + 2 * sim.num_users < sim.obs_dim
+    act = planner.act()
+    assert act.shape == (2, 1, 2) and bool(torch.isfinite(act).all())
