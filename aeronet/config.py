@@ -159,7 +159,10 @@ class LookaheadConfig(Strict):
     enabled: bool = Field(False, description="append the map to the observation")
     num_directions: int = Field(8, ge=1, le=64, description="headings per step fraction")
     step_fractions: tuple[float, ...] = Field(
-        (1.0, 0.5), min_length=1, description="candidate step lengths / (v_max * dt)"
+        (1.0, 0.5),
+        min_length=1,
+        description="candidate step lengths / (v_max * dt); values above 1 look further than "
+        "one slot can fly (a view of the map, not a reachable move)",
     )
     allocator: str | None = Field(
         "equal",
@@ -170,8 +173,8 @@ class LookaheadConfig(Strict):
     @field_validator("step_fractions")
     @classmethod
     def _fractions(cls, v: tuple[float, ...]) -> tuple[float, ...]:
-        if any(not (0.0 < f <= 1.0) for f in v):
-            raise ValueError(f"every step fraction must lie in (0, 1], got {list(v)}")
+        if any(not (0.0 < f <= 4.0) for f in v):
+            raise ValueError(f"every step fraction must lie in (0, 4], got {list(v)}")
         return v
 
 

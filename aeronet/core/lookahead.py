@@ -22,6 +22,7 @@ from typing import Any
 import torch
 
 from aeronet.core.rng import BatchedRNG, splitmix64
+from aeronet.interfaces import ChannelSample
 
 #: Salt of the look-ahead's RNG: a statistical LoS draw in a candidate world must never peek at
 #: the world's own draw for the slot.
@@ -57,8 +58,7 @@ class Lookahead:
         self.sim = sim
         self.offsets = offsets
         self.allocator = allocator
-        c, u = offsets.shape[0], sim.num_uavs
-        self.rng = BatchedRNG(sim.num_envs * u * c, sim.device)
+        self.rng = BatchedRNG(sim.num_envs, sim.device)
 
     @property
     def num_candidates(self) -> int:
@@ -70,26 +70,44 @@ class Lookahead:
         ``score[e, u, c]``: the summed reward of all UAVs when UAV u moves by ``offsets[c]``
         (clipped to the area) and the others hover. ``blocked``: that move's chord crosses a
         building at least as tall as the flight altitude (the motion rule would refuse it).
+
+        Only the moving UAV's links are new in a candidate world: LoS and path loss are
+        computed for the ``U * C`` candidate positions once, and for the others' current
+        positions once, then combined; association, allocation and reward run per world.
         """
         sim = self.sim
         e, u, k = sim.num_envs, sim.num_uavs, sim.num_users
         c = self.num_candidates
         base = sim.uav_xy_m  # (E,U,2)
-        # Candidate worlds (E, U_moving, C, U, 2): UAV j moved by offset c, the others still.
-        cand = base[:, None, None].expand(e, u, c, u, 2).clone()
-        eye = torch.eye(u, dtype=torch.bool, device=sim.device)[None, :, None, :, None]
-        moved = base[:, :, None, None, :] + self.offsets[None, None, :, None, :]
-        cand = torch.where(eye, moved.expand(e, u, c, u, 2), cand)
+        users = sim.mob.user_xy_m  # (E,K,2)
         area = torch.tensor(sim.area_m, dtype=sim.dtype, device=sim.device)
-        cand = torch.minimum(torch.maximum(cand, torch.zeros_like(area)), area)
+        moved = base[:, :, None, :] + self.offsets[None, None]  # (E,U,C,2)
+        moved = torch.minimum(torch.maximum(moved, torch.zeros_like(area)), area)
+        self.rng.key.copy_(splitmix64(sim.rng.key ^ LOOKAHEAD_SALT))
+        self.rng.counter.copy_(sim.rng.counter)
+        los_m, ch_m = sim.links(moved.reshape(e, u * c, 2), users, self.rng)  # (E,U*C,K)
+        gain_m = ch_m.pathloss_gain.reshape(e, u, c, k)
+        los_m = los_m.reshape(e, u, c, k)
+        # Candidate worlds (E, U_moving, C, U, ...): UAV j moved by offset c, the others still.
+        eye = torch.eye(u, dtype=torch.bool, device=sim.device)[None, :, None, :]  # (1,U,1,U)
+        cand = torch.where(eye[..., None], moved[:, :, :, None, :], base[:, None, None])
+        if u == 1:
+            gain, los = gain_m[:, :, :, None], los_m[:, :, :, None]  # (E,1,C,1,K)
+        else:
+            los_0, ch_0 = sim.links(base, users, self.rng)  # (E,U,K)
+            gain = torch.where(
+                eye[..., None], gain_m[:, :, :, None], ch_0.pathloss_gain[:, None, None]
+            )
+            los = torch.where(eye[..., None], los_m[:, :, :, None], los_0[:, None, None])
         rows = e * u * c
-        users = sim.mob.user_xy_m[:, None, None].expand(e, u, c, k, 2).reshape(rows, k, 2)
-        self.rng.key.copy_(splitmix64(sim.rng.key ^ LOOKAHEAD_SALT).repeat_interleave(u * c))
-        self.rng.counter.copy_(sim.rng.counter.repeat_interleave(u * c))
-        radio = sim.radio(
-            cand.reshape(rows, u, 2), users, self.rng, mean_fading=True, allocator=self.allocator
+        gain = gain.reshape(rows, u, k)
+        sample = ChannelSample(pathloss_gain=gain, fading_power=torch.ones_like(gain))
+        cand = cand.reshape(rows, u, 2)
+        users_r = users[:, None].expand(e, u * c, k, 2).reshape(rows, k, 2)
+        radio = sim.serve(
+            los.reshape(rows, u, k), sample, cand, users_r, True, allocator=self.allocator
         )
-        disp = cand.reshape(rows, u, 2) - base.repeat_interleave(u * c, 0)
+        disp = cand - base.repeat_interleave(u * c, 0)
         score = sim.reward_model(sim.outcome(radio, disp)).sum(-1).reshape(e, u, c)
         blocked = sim.city.segment_blocked(
             base.repeat_interleave(c, 1).reshape(e, u * c, 2),

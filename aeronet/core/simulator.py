@@ -35,6 +35,7 @@ from aeronet.interfaces import (
     Allocation,
     Budget,
     BuildContext,
+    ChannelSample,
     MobilityState,
     SlotOutcome,
     UserLayout,
@@ -331,7 +332,14 @@ class Simulator:
         the rates use ``E|g|^2 = 1``; otherwise the instantaneous ``|g_k|^2``. ``allocator``
         replaces the scenario's allocator (a look-ahead's cheaper stand-in).
         """
-        e, u, k = uav_xy_m.shape[0], uav_xy_m.shape[1], user_xy_m.shape[1]
+        los, sample = self.links(uav_xy_m, user_xy_m, rng)
+        return self.serve(los, sample, uav_xy_m, user_xy_m, mean_fading, allocator)
+
+    def links(
+        self, uav_xy_m: torch.Tensor, user_xy_m: torch.Tensor, rng: BatchedRNG
+    ) -> tuple[torch.Tensor, ChannelSample]:
+        """``(los (E,M,K) bool, ChannelSample (E,M,K))`` of M UAV positions ``(E,M,2)`` at the
+        flight altitude to the users ``(E,K,2)``: the LoS and channel plugins, nothing else."""
         uav_xyz = torch.cat(
             [uav_xy_m, torch.full_like(uav_xy_m[..., :1], self.scenario.uav.altitude_m)], -1
         )
@@ -339,7 +347,19 @@ class Simulator:
             [user_xy_m, torch.full_like(user_xy_m[..., :1], self.scenario.users.height_m)], -1
         )
         los = self.los_model.los(uav_xyz, user_xyz, rng)
-        sample = self.channel.sample(uav_xyz, user_xyz, los, rng)
+        return los, self.channel.sample(uav_xyz, user_xyz, los, rng)
+
+    def serve(
+        self,
+        los: torch.Tensor,
+        sample: ChannelSample,
+        uav_xy_m: torch.Tensor,
+        user_xy_m: torch.Tensor,
+        mean_fading: bool = False,
+        allocator: Any | None = None,
+    ) -> Radio:
+        """Association and allocation on given links (``(E,U,K)``); see :meth:`radio`."""
+        e, u, k = uav_xy_m.shape[0], uav_xy_m.shape[1], user_xy_m.shape[1]
         serving = self.association.associate(sample.pathloss_gain, uav_xy_m, user_xy_m)
         served = torch.nn.functional.one_hot(serving, u).permute(0, 2, 1).bool()  # (E,U,K)
         fading = sample.fading_power
