@@ -12,6 +12,8 @@ reads ``WORLD_SIZE``/``RANK``/``LOCAL_RANK``); each rank simulates its own envir
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import time
@@ -88,19 +90,25 @@ def _distributed() -> tuple[int, int, int]:
     )
 
 
-def make_runner(sim: Simulator, train: TrainConfig, device: str | None = None) -> Any:
-    """An rsl-rl ``OnPolicyRunner`` over ``sim`` (silent: AeroNet writes its own logs)."""
+def make_runner(
+    sim: Simulator, train: TrainConfig, device: str | None = None, log_dir: str | Path | None = None
+) -> Any:
+    """An rsl-rl ``OnPolicyRunner`` over ``sim``.
+
+    With ``log_dir`` rsl-rl's own logger writes TensorBoard event files there (``tensorboard
+    --logdir`` on the policy folder); without it training is silent.
+    """
     from rsl_rl.runners import OnPolicyRunner
 
     env = AeroNetVecEnv(sim, cfg={"scenario": sim.scenario.to_dict()})
     torch.manual_seed(train.seed)
-    import contextlib
-    import io
-
     # rsl-rl prints the model architectures on construction; keep the console for progress.
     with contextlib.redirect_stdout(io.StringIO()):
         runner = OnPolicyRunner(
-            env, rsl_rl_config(train), log_dir=None, device=device or str(sim.device)
+            env,
+            rsl_rl_config(train),
+            log_dir=None if log_dir is None else str(log_dir),
+            device=device or str(sim.device),
         )
     return runner
 
@@ -119,6 +127,7 @@ def train_policy(
     progress: Callable[[dict[str, float]], None] | None = None,
     resume: bool = True,
     init_from: str | Path | None = None,
+    tensorboard: bool = True,
 ) -> TrainResult:
     """Train PPO on ``scenario`` and write ``checkpoint.pt``, ``policy.pt``, the curve.
 
@@ -129,6 +138,11 @@ def train_policy(
     ``init_from`` (a ``checkpoint.pt`` of a policy with the same observation size) warm-starts
     a fresh run from those actor and critic weights, the observation normaliser included; the
     optimiser starts afresh. Used to fine-tune the paper policy for each cell of a sweep.
+
+    rsl-rl drives the whole loop (one ``runner.learn`` call); AeroNet hooks its logger to
+    write the curve, the progress and the atomic checkpoints, and replaces its per-interval
+    ``model_<it>.pt`` files with the one ``checkpoint.pt``. ``tensorboard``: rsl-rl's writer
+    puts its event files (losses, action std, collection and update times) in ``out_dir``.
     """
     train = scenario.train
     total = iterations if iterations is not None else train.iterations
@@ -143,7 +157,7 @@ def train_policy(
     sim = Simulator(
         scenario, num_envs=num_envs or train.num_envs, device=device, seed=train.seed + 7919 * rank
     )
-    runner = make_runner(sim, train, device=str(device))
+    runner = make_runner(sim, train, device=str(device), log_dir=out if tensorboard else None)
     env: AeroNetVecEnv = runner.env
     ckpt_path, curve_rows = out / CHECKPOINT, []
     start = 0
@@ -159,14 +173,14 @@ def train_policy(
             map_location=str(device),
         )
     t0 = time.time()
-    import contextlib
-    import io
+    rows_per_iteration = env.num_envs * train.num_steps_per_env
+    log_iteration = runner.logger.log
 
-    for it in range(start, total):
-        t_it = time.time()
-        with contextlib.redirect_stdout(io.StringIO()):
-            runner.learn(1)
-        runner.current_learning_iteration = it + 1
+    def on_iteration(*args: Any, **kwargs: Any) -> None:
+        """rsl-rl's logger call at the end of iteration ``it`` (0-based): log, then ours."""
+        log_iteration(*args, **kwargs)  # writes only when rsl-rl has a writer (TensorBoard)
+        it = int(kwargs["it"])
+        collect_s, update_s = float(kwargs["collect_time"]), float(kwargs["learn_time"])
         window = env.tracker.pop_window()  # this iteration's rollout, per slot
         row = {
             "iteration": it + 1,
@@ -176,18 +190,32 @@ def train_policy(
             "mean_jain": window["jain"],
             "qos_satisfaction": window["qos_satisfaction"],
             "infeasible_share": window["infeasible"],
-            "action_std": float(runner.alg.get_policy().output_std.detach().mean()),
-            "iteration_s": time.time() - t_it,
+            "action_std": float(kwargs["action_std"].detach().mean()),
+            "value_loss": float(kwargs["loss_dict"].get("value", float("nan"))),
+            "surrogate_loss": float(kwargs["loss_dict"].get("surrogate", float("nan"))),
+            "collect_s": collect_s,
+            "update_s": update_s,
+            "env_steps_per_s": rows_per_iteration / max(collect_s + update_s, 1e-9),
+            "iteration_s": collect_s + update_s,
         }
         curve_rows.append(row)
-        done = it + 1 - start
-        row["eta_s"] = (time.time() - t0) / done * (total - it - 1)
-        if rank == 0 and ((it + 1) % train.save_interval == 0 or it + 1 == total):
+        row["eta_s"] = (time.time() - t0) / (it + 1 - start) * (total - it - 1)
+        if rank == 0 and (it + 1) % train.save_interval == 0 and it + 1 < total:
             _save(runner, ckpt_path, it + 1, curve_rows, scenario)
         if progress is not None and rank == 0:
             progress({**row, "total": total})
+
+    runner.logger.log = on_iteration
+    # rsl-rl stores the git state of the code it trains with: AeroNet's, not its own.
+    runner.logger.git_status_repos = [str(Path(__file__).resolve().parent)]
+    # AeroNet's atomic checkpoint.pt (above and at the end) replaces rsl-rl's model_<it>.pt.
+    runner.save = lambda *_args, **_kwargs: None
+    if start < total:
+        with contextlib.redirect_stdout(io.StringIO()):
+            runner.learn(total - start)
+        runner.current_learning_iteration = total
     if rank == 0:
-        if start >= total and not ckpt_path.is_file():
+        if not ckpt_path.is_file() or start < total:
             _save(runner, ckpt_path, total, curve_rows, scenario)
         export_policy(runner, out / POLICY)
         write_curve(curve_rows, out / CURVE)

@@ -132,3 +132,32 @@ def test_ppo_eq13_observes_positions_only(tmp_path, paper_yaml):
     assert planner.observer.dim == 2 + 2 * sim.num_users < sim.obs_dim
     act = planner.act()
     assert act.shape == (2, 1, 2) and bool(torch.isfinite(act).all())
+
+
+def test_same_seed_same_policy_bit_for_bit(tmp_path, paper_yaml):
+    """One scenario and training seed give the same weights and the same policy.pt bytes."""
+    from aeronet.train import train_policy
+
+    sc = load_scenario(
+        paper_yaml,
+        [
+            *SHORT,
+            "train.num_envs=4",
+            "train.num_steps_per_env=6",
+            "observation.lookahead.enabled=true",
+        ],
+    )
+    a = train_policy(sc, tmp_path / "a", iterations=2)
+    b = train_policy(sc, tmp_path / "b", iterations=2)
+    wa = torch.load(a.checkpoint, weights_only=False)["actor_state_dict"]
+    wb = torch.load(b.checkpoint, weights_only=False)["actor_state_dict"]
+    assert wa.keys() == wb.keys()
+    for k in wa:
+        assert torch.equal(wa[k], wb[k]), k
+    assert a.policy.read_bytes() == b.policy.read_bytes()
+    # A different training seed gives different weights (the check above can fail).
+    c = train_policy(load_scenario(sc.to_dict(), ["train.seed=1"]), tmp_path / "c", iterations=2)
+    wc = torch.load(c.checkpoint, weights_only=False)["actor_state_dict"]
+    assert any(not torch.equal(wa[k], wc[k]) for k in wa)
+    # rsl-rl's own writer left TensorBoard event files beside the policy.
+    assert list((tmp_path / "a").glob("events.out.tfevents.*"))
