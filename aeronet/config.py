@@ -170,6 +170,13 @@ class LookaheadConfig(Strict):
         "for the scenario's own (exact scores, about 2x the cost with qos_heuristic)",
     )
 
+    best_move: bool = Field(
+        False,
+        description="also append the map's best reachable move (step fraction <= 1, not "
+        "blocked) as (dx, dy) / (v_max * dt): the look-ahead's own decision, which a policy "
+        "can follow or refine",
+    )
+
     @field_validator("step_fractions")
     @classmethod
     def _fractions(cls, v: tuple[float, ...]) -> tuple[float, ...]:

@@ -116,11 +116,22 @@ class Lookahead:
         ).reshape(e, u, c)
         return score, blocked
 
+    def best_move(self, score: torch.Tensor, blocked: torch.Tensor) -> torch.Tensor:
+        """``(E, U, 2)`` the best reachable candidate (step at most ``step_max_m``, not
+        blocked) as a displacement / ``step_max_m``; hover when none is open."""
+        reach = self.offsets.norm(dim=-1) <= self.sim.step_max_m * (1 + 1e-6)  # (C,)
+        ok = reach & ~blocked
+        best = torch.where(ok, score, torch.full_like(score, -float("inf"))).argmax(-1)
+        return self.offsets[best] / self.sim.step_max_m
+
     def features(self) -> torch.Tensor:
         """``(E, U, C - 1)`` the observation form of the map: each moving candidate's score
         minus hovering's; a blocked candidate takes the worst unblocked value of its row, so
         it never looks attractive and never stretches the observation normaliser."""
-        score, blocked = self.scores()
+        return self.map_features(*self.scores())
+
+    def map_features(self, score: torch.Tensor, blocked: torch.Tensor) -> torch.Tensor:
+        """:meth:`features` of given ``scores()``."""
         rel = score[..., 1:] - score[..., :1]
         bad = blocked[..., 1:]
         big = torch.finfo(rel.dtype).max

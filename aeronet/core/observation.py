@@ -28,7 +28,7 @@ class Observer:
        to [0, 1];
     5. ``lookahead``: the one-step look-ahead map (:mod:`aeronet.core.lookahead`), each moving
        candidate's expected reward minus hovering's (unbounded; the policy's normaliser
-       scales it).
+       scales it), then with ``best_move`` the map's best reachable move / (v_max dt).
     """
 
     def __init__(self, sim: Any, cfg: ObservationConfig) -> None:
@@ -54,7 +54,9 @@ class Observer:
 
     @property
     def dim(self) -> int:
-        extra = self.lookahead.num_candidates - 1 if self.lookahead is not None else 0
+        extra = 0
+        if self.lookahead is not None:
+            extra = self.lookahead.num_candidates - 1 + (2 if self.cfg.lookahead.best_move else 0)
         return self.bounded_dim + extra
 
     @property
@@ -87,7 +89,10 @@ class Observer:
         if self.cfg.channel:
             parts.append(self._channel_features())
         if self.lookahead is not None:
-            parts.append(self.lookahead.features().to(sim.dtype))
+            score, blocked = self.lookahead.scores()
+            parts.append(self.lookahead.map_features(score, blocked).to(sim.dtype))
+            if self.cfg.lookahead.best_move:
+                parts.append(self.lookahead.best_move(score, blocked).to(sim.dtype))
         return torch.cat(parts, -1)
 
     def _channel_features(self) -> torch.Tensor:
