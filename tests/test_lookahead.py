@@ -161,3 +161,24 @@ def test_same_seed_same_policy_bit_for_bit(tmp_path, paper_yaml):
     assert any(not torch.equal(wa[k], wc[k]) for k in wa)
     # rsl-rl's own writer left TensorBoard event files beside the policy.
     assert list((tmp_path / "a").glob("events.out.tfevents.*"))
+
+
+def test_best_move_feature_is_greedys_move(paper_yaml):
+    """With the scenario's own allocator and greedy's candidates, the best_move feature is
+    exactly greedy's decision (in units of v_max * dt)."""
+    sc = load_scenario(
+        paper_yaml,
+        [
+            *SHORT,
+            "observation.lookahead.enabled=true",
+            "observation.lookahead.best_move=true",
+            "observation.lookahead.allocator=null",
+        ],
+    )
+    sim = Simulator(sc, num_envs=4)
+    greedy = make_planner("greedy", sim)
+    for _ in range(3):
+        best = sim.observations()[..., -2:]
+        act = greedy.act()
+        torch.testing.assert_close(best * sim.step_max_m, act)
+        sim.step(act)
