@@ -276,6 +276,7 @@ class SlotOutcome:
     feasible: torch.Tensor  # (E, U) bool
     displacement_m: torch.Tensor  # (E, U, 2)
     budget: Budget
+    uav_xy_m: torch.Tensor | None = None  # (E, U, 2) UAV positions after the move
 
 
 @runtime_checkable

@@ -219,6 +219,7 @@ _BUILTINS: dict[str, dict[str, str]] = {
     },
     "reward": {
         "paper": "aeronet.envs.reward:PaperReward",
+        "fly_to_point": "aeronet.envs.reward:FlyToPoint",
     },
 }
 for _kind, _items in _BUILTINS.items():

@@ -108,7 +108,7 @@ class Lookahead:
             los.reshape(rows, u, k), sample, cand, users_r, True, allocator=self.allocator
         )
         disp = cand - base.repeat_interleave(u * c, 0)
-        score = sim.reward_model(sim.outcome(radio, disp)).sum(-1).reshape(e, u, c)
+        score = sim.reward_model(sim.outcome(radio, disp, cand)).sum(-1).reshape(e, u, c)
         blocked = sim.city.segment_blocked(
             base.repeat_interleave(c, 1).reshape(e, u * c, 2),
             (base[:, :, None] + self.offsets[None, None]).reshape(e, u * c, 2),

@@ -378,7 +378,11 @@ class Simulator:
         )
         return Radio(los, sample.pathloss_gain, sample.fading_power, serving, served, shaped)
 
-    def outcome(self, radio: Radio, displacement_m: torch.Tensor) -> SlotOutcome:
+    def outcome(
+        self, radio: Radio, displacement_m: torch.Tensor, uav_xy_m: torch.Tensor | None = None
+    ) -> SlotOutcome:
+        """What the reward sees: the allocation, the move ``(E,U,2)`` and where the UAVs are
+        (``uav_xy_m (E,U,2)``, default the simulator's current positions)."""
         a = radio.allocation
         return SlotOutcome(
             rate_bps=a.rate_bps,
@@ -387,6 +391,7 @@ class Simulator:
             feasible=a.feasible,
             displacement_m=displacement_m,
             budget=self.budget,
+            uav_xy_m=self.uav_xy_m if uav_xy_m is None else uav_xy_m,
         )
 
     def _record(self, radio: Radio, reward: torch.Tensor, displacement_m: torch.Tensor) -> None:

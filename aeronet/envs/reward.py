@@ -93,3 +93,36 @@ class PaperReward:
                 outcome.feasible.shape[0], dtype=torch.bool, device=outcome.feasible.device
             )
         return ~outcome.feasible.all(-1)
+
+
+class FlyToPoint:
+    """A sanity task, not the paper's: ``-||q - target|| / diagonal`` per UAV and slot.
+
+    The first rung of the learning ladder: a PPO policy that observes its own position must
+    learn to fly to a fixed point within a few dozen iterations. If it cannot, the learner's
+    plumbing (observations, actions, rewards, bootstrapping) is broken, whatever the radio.
+    """
+
+    class Params(PluginParams):
+        target_m: tuple[float, float] = Field((250.0, 250.0), description="target (x, y) [m]")
+        scale: float = Field(1.0, gt=0, description="multiplies the reward")
+
+    def __init__(self, params: Params | None = None, ctx: BuildContext | None = None) -> None:
+        self.params = params or self.Params()
+        area = ctx.world.area_m if ctx is not None else (300.0, 300.0)
+        self.diagonal_m = math.hypot(*area)
+
+    def __call__(self, outcome: SlotOutcome) -> torch.Tensor:
+        """``(E, U)`` in ``[-scale, 0]``."""
+        if outcome.uav_xy_m is None:
+            raise ValueError("fly_to_point needs outcome.uav_xy_m (the UAV positions)")
+        target = torch.tensor(
+            self.params.target_m, dtype=outcome.uav_xy_m.dtype, device=outcome.uav_xy_m.device
+        )
+        d = (outcome.uav_xy_m - target).norm(dim=-1)
+        return -self.params.scale * d / self.diagonal_m
+
+    def terminates(self, outcome: SlotOutcome) -> torch.Tensor:
+        return torch.zeros(
+            outcome.feasible.shape[0], dtype=torch.bool, device=outcome.feasible.device
+        )
