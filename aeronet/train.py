@@ -16,6 +16,7 @@ import contextlib
 import io
 import json
 import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -203,8 +204,10 @@ def train_policy(
         if rank == 0 and (it + 1) % train.save_interval == 0 and it + 1 < total:
             _save(runner, ckpt_path, it + 1, curve_rows, scenario)
         if progress is not None and rank == 0:
-            progress({**row, "total": total})
+            with contextlib.redirect_stdout(console):  # rsl-rl's prints are muted, not ours
+                progress({**row, "total": total})
 
+    console = sys.stdout
     runner.logger.log = on_iteration
     # rsl-rl stores the git state of the code it trains with: AeroNet's, not its own.
     runner.logger.git_status_repos = [str(Path(__file__).resolve().parent)]
@@ -259,7 +262,6 @@ def main(argv: list[str] | None = None) -> int:
     distributed mode (gradients averaged across ranks); rank 0 writes the files.
     """
     import argparse
-    import sys
 
     from aeronet.config import load_scenario
     from aeronet.errors import AeroNetError
