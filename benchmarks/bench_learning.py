@@ -1,0 +1,198 @@
+"""The learned planner against its baselines, over several training seeds, paired over seeds.
+
+For each training seed, PPO is trained on the scenario (its own ``observation`` section: by
+default eq. (13) plus the one-step look-ahead map) and, with ``--eq13``, a second PPO on eq. (13)
+alone; then every planner flies the same held-out evaluation seeds. Printed side by side:
+
+- mean reward per slot of each planner (mean and spread over the training seeds for PPO);
+- PPO - greedy per evaluation seed (paired), its mean and 95 % confidence interval, pooled
+  over training seeds (seed-level means; the CI is a t-interval over the evaluation seeds);
+- the headroom share ``(ppo - hover) / (greedy - hover)``;
+- training wall time, training env-steps/s and PPO's update time per iteration;
+- the cost of one decision per UAV and slot for ppo and greedy, batched at E = 100 and E = 1.
+
+    python benchmarks/bench_learning.py scenarios/paper.yaml --train-seeds 0 1 2 --eq13
+    python benchmarks/bench_learning.py scenarios/paper.yaml --set channel.csi=instantaneous
+
+Nothing else may run beside it (2 cores: a second busy process slows torch 10-26x).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from aeronet.config import load_scenario, with_overrides
+from aeronet.core.simulator import Simulator
+from aeronet.experiments.evaluate import rollout
+from aeronet.planners.base import make_planner
+from aeronet.planners.ppo import EQ13
+from aeronet.train import train_policy
+
+T_975 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 10: 2.23, 20: 2.09, 30: 2.04}
+
+
+def t_quantile(dof: int) -> float:
+    """Two-sided 95 % Student-t quantile (table; 1.96 beyond 30 degrees of freedom)."""
+    for d in sorted(T_975):
+        if dof <= d:
+            return T_975[d]
+    return 1.96
+
+
+def paired_ci(diff: np.ndarray) -> tuple[float, float]:
+    """Mean and 95 % half-width of per-seed differences ``(S,)``."""
+    n = len(diff)
+    half = t_quantile(n - 1) * float(diff.std(ddof=1)) / math.sqrt(n) if n > 1 else float("nan")
+    return float(diff.mean()), half
+
+
+def per_seed_reward(scenario, planner: str, seeds: list[int], **params) -> np.ndarray:
+    """``(S,)`` mean reward per slot (summed over UAVs) of each evaluation episode."""
+    ro = rollout(scenario, planner, seeds, num_envs=min(100, len(seeds)), planner_params=params)
+    r = ro.arrays["reward"].astype(np.float64).sum(-1)  # (S, N)
+    alive = ro.arrays["alive"].astype(bool)
+    return (r * alive).sum(-1) / np.maximum(alive.sum(-1), 1)
+
+
+def decision_cost_ms(scenario, planner: str, num_envs: int, repeats: int, **params) -> float:
+    """Milliseconds per decision per UAV and slot, batched over ``num_envs`` worlds."""
+    sim = Simulator(scenario, num_envs=num_envs)
+    agent = make_planner(planner, sim, **params)
+    with torch.no_grad():
+        sim.step(agent.act())
+        t = time.perf_counter()
+        for _ in range(repeats):
+            agent.act()
+        dt = (time.perf_counter() - t) / repeats
+    return dt * 1e3 / (num_envs * sim.num_uavs)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scenario")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--train-seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--iterations", type=int, default=None, help="default: the scenario's")
+    ap.add_argument("--num-envs", type=int, default=None, help="default: the scenario's")
+    ap.add_argument("--eval-seeds", type=int, default=None, help="default: the scenario's")
+    ap.add_argument("--eq13", action="store_true", help="also train and fly ppo_eq13")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--out", type=Path, default=None, help="policies folder (default: temp)")
+    ap.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    base = load_scenario(args.scenario, args.overrides)
+    ev = base.evaluation
+    n_eval = args.eval_seeds or ev.num_seeds
+    seeds = list(range(ev.seed_start, ev.seed_start + n_eval))
+    out = args.out or Path(tempfile.mkdtemp(prefix="bench_learning_"))
+    print(f"scenario {base.name} {args.overrides}: {len(seeds)} evaluation seeds", flush=True)
+
+    rows: dict[str, list[np.ndarray]] = {"ppo": [], "ppo_eq13": []}
+    train_info: dict[str, list[dict]] = {"ppo": [], "ppo_eq13": []}
+    policies: dict[str, list[Path]] = {"ppo": [], "ppo_eq13": []}
+    variants = [("ppo", [])]
+    if args.eq13:
+        variants.append(
+            (
+                "ppo_eq13",
+                [
+                    f"observation.frame={EQ13.frame}",
+                    f"observation.channel={str(EQ13.channel).lower()}",
+                    "observation.lookahead.enabled=false",
+                ],
+            )
+        )
+    for name, extra in variants:
+        for ts in args.train_seeds:
+            sc = with_overrides(base, [*extra, f"train.seed={ts}"])
+            t = time.time()
+            res = train_policy(
+                sc,
+                out / f"{name}_seed{ts}",
+                iterations=args.iterations,
+                num_envs=args.num_envs,
+                resume=False,
+            )
+            wall = time.time() - t
+            curve = res.curve
+            steps = sum(r["env_steps_per_s"] * r["iteration_s"] for r in curve)
+            info = {
+                "train_seed": ts,
+                "wall_s": wall,
+                "iterations": len(curve),
+                "env_steps_per_s": steps / max(sum(r["iteration_s"] for r in curve), 1e-9),
+                "collect_s_per_it": statistics.mean(r["collect_s"] for r in curve),
+                "update_s_per_it": statistics.mean(r["update_s"] for r in curve),
+                "final_action_std": curve[-1]["action_std"],
+            }
+            train_info[name].append(info)
+            policies[name].append(res.policy)
+            rows[name].append(per_seed_reward(base, name, seeds, policy_path=str(res.policy)))
+            print(
+                f"  trained {name} seed {ts}: {wall:.0f} s, {info['env_steps_per_s']:.0f} "
+                f"env-steps/s, update {info['update_s_per_it'] * 1e3:.0f} ms/it, "
+                f"reward/slot {rows[name][-1].mean():.4f}",
+                flush=True,
+            )
+    base_rows = {p: per_seed_reward(base, p, seeds) for p in ("kmeans_hover", "greedy")}
+    hover, greedy = base_rows["kmeans_hover"], base_rows["greedy"]
+
+    print(
+        "\nplanner          reward/slot (mean over eval seeds; PPO: mean +- std over training seeds)"
+    )
+    summary: dict[str, dict] = {}
+    for name in ("ppo", "ppo_eq13"):
+        if not rows[name]:
+            continue
+        means = [float(r.mean()) for r in rows[name]]
+        pooled = np.mean(np.stack(rows[name]), 0)  # (S,) averaged over training seeds
+        d, half = paired_ci(pooled - greedy)
+        per_seed_ci = [paired_ci(r - greedy) for r in rows[name]]
+        head = [(m - hover.mean()) / (greedy.mean() - hover.mean()) for m in means]
+        spread = statistics.stdev(means) if len(means) > 1 else 0.0
+        summary[name] = {
+            "reward_per_slot": means,
+            "headroom_share": head,
+            "minus_greedy": d,
+            "minus_greedy_ci95": half,
+            "minus_greedy_per_training_seed": per_seed_ci,
+            "training": train_info[name],
+        }
+        print(
+            f"{name:14s}   {statistics.mean(means):.4f} +- {spread:.4f}   "
+            f"headroom {statistics.mean(head):.3f} (per seed {', '.join(f'{h:.3f}' for h in head)})"
+            f"   vs greedy {d:+.4f} +- {half:.4f} (95 % CI, paired)"
+        )
+    for p, r in base_rows.items():
+        summary[p] = {"reward_per_slot": float(r.mean())}
+        print(f"{p:14s}   {r.mean():.4f}")
+
+    print("\ndecision cost per UAV and slot [ms] (CPU, batched)")
+    cost: dict[str, dict[int, float]] = {}
+    for name, params in (
+        ("ppo", {"policy_path": str(policies["ppo"][0])}),
+        ("greedy", {}),
+    ) + ((("ppo_eq13", {"policy_path": str(policies["ppo_eq13"][0])}),) if args.eq13 else ()):
+        cost[name] = {
+            e: decision_cost_ms(base, name, e, 20 if e == 1 else 5, **params) for e in (100, 1)
+        }
+        print(f"{name:14s}   E=100 {cost[name][100]:.3f}   E=1 {cost[name][1]:.3f}")
+    summary["decision_cost_ms"] = cost
+    if args.json is not None:
+        args.json.write_text(json.dumps(summary, indent=2, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
