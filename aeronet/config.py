@@ -114,6 +114,18 @@ class AllocationConfig(Strict):
     fronthaul_bps: float = Field(500e6, gt=0, description="HAP fronthaul capacity C_f [bit/s]")
 
 
+class WarmStartConfig(Strict):
+    """Behaviour cloning of a teacher planner before PPO (``aeronet.warm_start``); off unless
+    ``planner`` is set. PPO still trains the final policy."""
+
+    planner: str | None = Field(None, description="teacher planner, e.g. greedy; null = off")
+    slots: int = Field(120, ge=1, description="slots of teacher rollouts on every world")
+    epochs: int = Field(20, ge=1)
+    mini_batches: int = Field(8, ge=1)
+    learning_rate: float = Field(1e-3, gt=0)
+    critic: bool = Field(True, description="also fit the critic to the rollouts' returns")
+
+
 class TrainConfig(Strict):
     """PPO (rsl-rl-lib) training budget and hyper-parameters."""
 
@@ -138,6 +150,7 @@ class TrainConfig(Strict):
     obs_normalization: bool = True
     torch_threads: int = Field(2, ge=1)
     seed: int = 0
+    warm_start: WarmStartConfig = Field(default_factory=WarmStartConfig)
 
 
 class EvalConfig(Strict):

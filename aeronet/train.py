@@ -173,6 +173,10 @@ def train_policy(
             load_cfg={"actor": True, "critic": True, "optimizer": False, "iteration": False},
             map_location=str(device),
         )
+    elif train.warm_start.planner is not None:
+        from aeronet.warm_start import warm_start
+
+        warm_start(runner, train)
     t0 = time.time()
     rows_per_iteration = env.num_envs * train.num_steps_per_env
     log_iteration = runner.logger.log
