@@ -218,6 +218,18 @@ class ObservationConfig(Strict):
     )
 
 
+class ActionConfig(Strict):
+    """How a raw policy action becomes a UAV displacement (``aeronet.envs.actions``)."""
+
+    deadzone: float = Field(
+        0.0,
+        ge=0.0,
+        lt=1.0,
+        description="raw actions shorter than this fraction of the unit disc hover exactly; "
+        "longer ones are rescaled so that full speed is still reached at norm 1",
+    )
+
+
 class StudySpec(Strict):
     """One study of the run (a figure): its type and parameters (checked by the study)."""
 
@@ -241,6 +253,7 @@ class Scenario(Strict):
     allocation: AllocationConfig = Field(default_factory=AllocationConfig)
     reward: PluginSpec = _spec("paper")
     observation: ObservationConfig = Field(default_factory=ObservationConfig)
+    action: ActionConfig = Field(default_factory=ActionConfig)
     train: TrainConfig = Field(default_factory=TrainConfig)
     evaluation: EvalConfig = Field(default_factory=EvalConfig)
     studies: dict[str, StudySpec] = Field(default_factory=dict)

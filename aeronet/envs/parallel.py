@@ -96,7 +96,11 @@ class AeroNetParallelEnv(ParallelEnv):
         for i, agent in enumerate(self.possible_agents):
             if agent in actions and actions[agent] is not None:
                 raw[0, i] = torch.as_tensor(np.asarray(actions[agent], dtype=np.float32))
-        res = self.sim.step(action_to_displacement(raw, self.sim.step_max_m).to(self.sim.device))
+        res = self.sim.step(
+            action_to_displacement(raw, self.sim.step_max_m, self.scenario.action.deadzone).to(
+                self.sim.device
+            )
+        )
         obs = self._observations()
         reward = res.reward[0].cpu().numpy()
         term, trunc = bool(res.terminated[0]), bool(res.truncated[0])

@@ -109,7 +109,9 @@ class AeroNetVecEnv(VecEnv):
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         """``actions (E*U, 2)`` raw policy outputs -> obs, rewards ``(E*U,)``, dones, extras."""
         e, u = self.sim.num_envs, self.num_uavs
-        disp = action_to_displacement(actions.reshape(e, u, 2), self.sim.step_max_m)
+        disp = action_to_displacement(
+            actions.reshape(e, u, 2), self.sim.step_max_m, self.sim.scenario.action.deadzone
+        )
         res = self.sim.step(disp)
         metrics = self.sim.metrics()
         done = res.terminated | res.truncated

@@ -57,7 +57,7 @@ class PPOPlanner:
         sim = self.sim
         obs = self.observer().reshape(sim.num_envs * sim.num_uavs, -1).to(torch.float32)
         raw = self.policy(obs).reshape(sim.num_envs, sim.num_uavs, 2).to(sim.dtype)
-        return action_to_displacement(raw, sim.step_max_m)
+        return action_to_displacement(raw, sim.step_max_m, sim.scenario.action.deadzone)
 
 
 class PPOEq13Planner(PPOPlanner):
