@@ -189,7 +189,7 @@ def test_action_deadzone_hovers_inside_and_is_continuous():
 
     a = torch.tensor([[0.1, 0.0], [0.2, 0.0], [0.6, 0.0], [1.0, 0.0], [3.0, 4.0]])
     d = action_to_displacement(a, 16.0, deadzone=0.2)
-    torch.testing.assert_close(d[:, 1], torch.zeros(5))
+    torch.testing.assert_close(d[:4, 1], torch.zeros(4))
     torch.testing.assert_close(d[:, 0][:4], torch.tensor([0.0, 0.0, 8.0, 16.0]))
     torch.testing.assert_close(d[4], torch.tensor([0.6, 0.8]) * 16.0)
     # No deadzone: the identity inside the unit disc.
