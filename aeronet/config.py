@@ -118,6 +118,18 @@ class AllocationConfig(Strict):
     fronthaul_bps: float = Field(500e6, gt=0, description="HAP fronthaul capacity C_f [bit/s]")
 
 
+class WarmStartConfig(Strict):
+    """Behaviour cloning of a teacher planner before PPO (``aeronet.warm_start``); off unless
+    ``planner`` is set. PPO still trains the final policy."""
+
+    planner: str | None = Field(None, description="teacher planner, e.g. greedy; null = off")
+    slots: int = Field(120, ge=1, description="slots of teacher rollouts on every world")
+    epochs: int = Field(20, ge=1)
+    mini_batches: int = Field(8, ge=1)
+    learning_rate: float = Field(1e-3, gt=0)
+    critic: bool = Field(True, description="also fit the critic to the rollouts' returns")
+
+
 class TrainConfig(Strict):
     """PPO (rsl-rl-lib) training budget and hyper-parameters."""
 
@@ -142,6 +154,7 @@ class TrainConfig(Strict):
     obs_normalization: bool = True
     torch_threads: int = Field(2, ge=1)
     seed: int = 0
+    warm_start: WarmStartConfig = Field(default_factory=WarmStartConfig)
 
 
 class EvalConfig(Strict):
@@ -157,6 +170,38 @@ class EvalConfig(Strict):
     )
 
 
+class LookaheadConfig(Strict):
+    """The one-step look-ahead map as an observation (``aeronet.core.lookahead``)."""
+
+    enabled: bool = Field(False, description="append the map to the observation")
+    num_directions: int = Field(8, ge=1, le=64, description="headings per step fraction")
+    step_fractions: tuple[float, ...] = Field(
+        (1.0, 0.5),
+        min_length=1,
+        description="candidate step lengths / (v_max * dt); values above 1 look further than "
+        "one slot can fly (a view of the map, not a reachable move)",
+    )
+    allocator: str | None = Field(
+        "equal",
+        description="allocator of the candidate worlds: a registered allocator name, or null "
+        "for the scenario's own (exact scores, about 2x the cost with qos_heuristic)",
+    )
+
+    best_move: bool = Field(
+        False,
+        description="also append the map's best reachable move (step fraction <= 1, not "
+        "blocked) as (dx, dy) / (v_max * dt): the look-ahead's own decision, which a policy "
+        "can follow or refine",
+    )
+
+    @field_validator("step_fractions")
+    @classmethod
+    def _fractions(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not (0.0 < f <= 4.0) for f in v):
+            raise ValueError(f"every step fraction must lie in (0, 4], got {list(v)}")
+        return v
+
+
 class ObservationConfig(Strict):
     """What the policy sees (eq. 13 by default)."""
 
@@ -169,6 +214,23 @@ class ObservationConfig(Strict):
         False,
         description="append, per user, the last slot's LoS flag and large-scale gain to the "
         "UAV (log10 beta mapped to [0, 1]): the CSI a base station has, beyond eq. (13)",
+    )
+    lookahead: LookaheadConfig = Field(
+        default_factory=LookaheadConfig,
+        description="append the one-step look-ahead map: each candidate move's expected "
+        "reward minus hovering's (what positions alone cannot tell a policy)",
+    )
+
+
+class ActionConfig(Strict):
+    """How a raw policy action becomes a UAV displacement (``aeronet.envs.actions``)."""
+
+    deadzone: float = Field(
+        0.0,
+        ge=0.0,
+        lt=1.0,
+        description="raw actions shorter than this fraction of the unit disc hover exactly; "
+        "longer ones are rescaled so that full speed is still reached at norm 1",
     )
 
 
@@ -201,6 +263,7 @@ class WorldScenario(Strict):
     allocation: AllocationConfig = Field(default_factory=AllocationConfig)
     reward: PluginSpec = _spec("paper")
     observation: ObservationConfig = Field(default_factory=ObservationConfig)
+    action: ActionConfig = Field(default_factory=ActionConfig)
 
     @field_validator("device")
     @classmethod

@@ -287,6 +287,7 @@ _BUILTINS: dict[str, dict[str, str]] = {
     },
     "planner": {
         "ppo": "aeronet.planners.ppo:PPOPlanner",
+        "ppo_eq13": "aeronet.planners.ppo:PPOEq13Planner",
         "kmeans_hover": "aeronet.planners.baselines:KMeansHover",
         "centroid": "aeronet.planners.baselines:Centroid",
         "greedy": "aeronet.planners.greedy:Greedy",
@@ -294,6 +295,7 @@ _BUILTINS: dict[str, dict[str, str]] = {
     },
     "reward": {
         "paper": "aeronet.envs.reward:PaperReward",
+        "fly_to_point": "aeronet.envs.reward:FlyToPoint",
     },
     "study": {
         "trajectories": "aeronet.experiments.fig3:TrajectoryStudy",

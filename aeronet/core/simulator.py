@@ -29,6 +29,7 @@ from aeronet.config import PluginSpec, Scenario, WorldScenario, load_scenario
 from aeronet.core.kinematics import clip_to_disc
 from aeronet.core.kmeans import kmeans
 from aeronet.core.motion import move, points_blocked
+from aeronet.core.observation import Observer
 from aeronet.core.rng import BatchedRNG, salted, splitmix64
 from aeronet.core.state import SlotRecord
 from aeronet.errors import DeviceError
@@ -36,6 +37,7 @@ from aeronet.interfaces import (
     Allocation,
     Budget,
     BuildContext,
+    ChannelSample,
     CsiMode,
     MobilityState,
     RadioSpec,
@@ -181,6 +183,7 @@ class Simulator:
         self.budget = self.radio_spec.budget
         self.noise_psd_w_per_hz = self.radio_spec.noise_psd_w_per_hz
         self.rng = BatchedRNG(num_envs, self.device)
+        self._observer: Observer | None = None
         self.env_ids = torch.arange(num_envs, dtype=torch.int64, device=self.device)
         self.episode_count = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
         self.episode_seed = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
@@ -353,14 +356,23 @@ class Simulator:
         user_xy_m: torch.Tensor,
         rng: BatchedRNG,
         csi: CsiMode | None = None,
+        allocator: Any | None = None,
     ) -> Radio:
         """LoS, gains, association and allocation for UAVs ``(E,U,2)`` and users ``(E,K,2)``.
 
         The allocator and the rates see the fading as the CSI mode says (``csi``, default the
         scenario's ``channel.csi``; the planners' look-ahead passes ``"mean"``), through
-        :func:`aeronet.channel.rate.gain_hz_per_w`.
+        :func:`aeronet.channel.rate.gain_hz_per_w`. ``allocator`` replaces the scenario's
+        allocator (a look-ahead's cheaper stand-in).
         """
-        e, u, k = uav_xy_m.shape[0], uav_xy_m.shape[1], user_xy_m.shape[1]
+        los, sample = self.links(uav_xy_m, user_xy_m, rng)
+        return self.serve(los, sample, uav_xy_m, user_xy_m, csi, allocator)
+
+    def links(
+        self, uav_xy_m: torch.Tensor, user_xy_m: torch.Tensor, rng: BatchedRNG
+    ) -> tuple[torch.Tensor, ChannelSample]:
+        """``(los (E,M,K) bool, ChannelSample (E,M,K))`` of M UAV positions ``(E,M,2)`` at the
+        flight altitude to the users ``(E,K,2)``: the LoS and channel plugins, nothing else."""
         uav_xyz = torch.cat(
             [uav_xy_m, torch.full_like(uav_xy_m[..., :1], self.world.altitude_m)], -1
         )
@@ -368,7 +380,19 @@ class Simulator:
             [user_xy_m, torch.full_like(user_xy_m[..., :1], self.world.user_height_m)], -1
         )
         los = self.los_model.los(uav_xyz, user_xyz, rng)
-        sample = self.channel.sample(uav_xyz, user_xyz, los, rng)
+        return los, self.channel.sample(uav_xyz, user_xyz, los, rng)
+
+    def serve(
+        self,
+        los: torch.Tensor,
+        sample: ChannelSample,
+        uav_xy_m: torch.Tensor,
+        user_xy_m: torch.Tensor,
+        csi: CsiMode | None = None,
+        allocator: Any | None = None,
+    ) -> Radio:
+        """Association and allocation on given links (``(E,U,K)``); see :meth:`radio`."""
+        e, u, k = uav_xy_m.shape[0], uav_xy_m.shape[1], user_xy_m.shape[1]
         serving = self.association.associate(sample.pathloss_gain, uav_xy_m, user_xy_m)
         served = torch.nn.functional.one_hot(serving, u).permute(0, 2, 1).bool()  # (E,U,K)
         gain = gain_hz_per_w(
@@ -377,7 +401,7 @@ class Simulator:
             self.noise_psd_w_per_hz,
             self.radio_spec.csi if csi is None else csi,
         )
-        alloc = self.allocator.allocate(
+        alloc = (allocator or self.allocator).allocate(
             gain.reshape(e * u, k), served.reshape(e * u, k), self.budget
         )
         shaped = Allocation(
@@ -389,7 +413,11 @@ class Simulator:
         )
         return Radio(los, sample.pathloss_gain, sample.fading_power, serving, served, shaped)
 
-    def outcome(self, radio: Radio, displacement_m: torch.Tensor) -> SlotOutcome:
+    def outcome(
+        self, radio: Radio, displacement_m: torch.Tensor, uav_xy_m: torch.Tensor | None = None
+    ) -> SlotOutcome:
+        """What the reward sees: the allocation, the move ``(E,U,2)`` and where the UAVs are
+        (``uav_xy_m (E,U,2)``, default the simulator's current positions)."""
         a = radio.allocation
         return SlotOutcome(
             rate_bps=a.rate_bps,
@@ -398,6 +426,7 @@ class Simulator:
             feasible=a.feasible,
             displacement_m=displacement_m,
             budget=self.budget,
+            uav_xy_m=self.uav_xy_m if uav_xy_m is None else uav_xy_m,
         )
 
     def _record(self, radio: Radio, reward: torch.Tensor, displacement_m: torch.Tensor) -> None:
@@ -421,45 +450,21 @@ class Simulator:
 
     # -- views -----------------------------------------------------------------------------
     def observations(self) -> torch.Tensor:
-        """Eq. (13), normalised by the area: ``(E, U, 2U + 2K)`` per UAV.
+        """``(E, U, D)`` observations per UAV as the scenario's ``observation`` section says:
+        eq. (13) normalised by the area, and the optional extensions
+        (:class:`aeronet.core.observation.Observer` documents the layout)."""
+        return self.observer()
 
-        Row u holds UAV u's position, then the other UAVs' (in index order), then every
-        user's, each coordinate divided by the area side so it lies in [0, 1]. With
-        ``observation.frame: relative`` the others' and the users' positions are taken
-        relative to UAV u (in [-1, 1]); the same information, easier for an MLP to use.
-        """
-        scale = torch.tensor(self.area_m, dtype=self.dtype, device=self.device)
-        uav = self.uav_xy_m / scale  # (E,U,2)
-        users = (self.mob.user_xy_m / scale)[:, None]  # (E,1,K,2)
-        u = self.num_uavs
-        relative = self.scenario.observation.frame == "relative"
-        if relative:
-            users = users - uav[:, :, None]  # (E,U,K,2)
-        users = users.expand(-1, u, -1, -1).reshape(self.num_envs, u, -1)
-        parts = [uav, users]
-        if self.scenario.observation.channel:
-            parts.append(self._channel_features())
-        if u == 1:
-            return torch.cat(parts, -1)
-        # Others of UAV i in index order: row i of the (U, U-1) table below.
-        idx = torch.tensor([[j for j in range(u) if j != i] for i in range(u)], device=self.device)
-        others = uav[:, idx]  # (E,U,U-1,2)
-        if relative:
-            others = others - uav[:, :, None]
-        return torch.cat([uav, others.reshape(self.num_envs, u, -1), *parts[1:]], -1)
-
-    def _channel_features(self) -> torch.Tensor:
-        """``(E, U, 2K)``: per user, LoS of the last slot and log10(beta) mapped from
-        [-16, -6] to [0, 1] (zeros before the first slot of an episode)."""
-        los = self.record.los.to(self.dtype)
-        gain = self.record.pathloss_gain.clamp(min=1e-30).log10()
-        gain = ((gain + 16.0) / 10.0).clamp(0.0, 1.0) * (self.slot > 0)[:, None, None]
-        return torch.stack([los, gain], -1).reshape(self.num_envs, self.num_uavs, -1)
+    @property
+    def observer(self) -> Observer:
+        """The :class:`~aeronet.core.observation.Observer` of the scenario (built on first use)."""
+        if self._observer is None:
+            self._observer = Observer(self, self.scenario.observation)
+        return self._observer
 
     @property
     def obs_dim(self) -> int:
-        extra = 2 * self.num_users if self.scenario.observation.channel else 0
-        return 2 * self.num_uavs + 2 * self.num_users + extra
+        return int(self.observer.dim)
 
     def metrics(self) -> dict[str, torch.Tensor]:
         """Per-environment metrics of the last slot, ``(E,)`` each."""
