@@ -35,7 +35,7 @@ def test_scores_are_the_reward_of_the_moved_world(paper_yaml):
     assert score.shape == blocked.shape == (2, 1, 9)
     for c in (0, 3, 7):
         uav = (sim.uav_xy_m + offsets[c]).clamp(min=0.0, max=300.0)
-        radio = sim.radio(uav, sim.mob.user_xy_m, sim.rng, mean_fading=True)
+        radio = sim.radio(uav, sim.mob.user_xy_m, sim.rng, csi="mean")
         want = sim.reward_model(sim.outcome(radio, uav - sim.uav_xy_m))[:, 0]
         torch.testing.assert_close(score[:, 0, c], want)
 
