@@ -56,15 +56,21 @@ allocation:
 
 reward:
   name: paper
-  params: {scale: 0.05}
+  # The task is cooperative: every UAV is paid the team's reward (the sum over UAVs). With
+  # `own` (each UAV's users only) PPO's UAVs flee to the corners (docs/learning.md).
+  params: {scale: 0.05, cooperation: team}
+
+observation:                    # eq. (13) plus the look-ahead map (docs/learning.md)
+  lookahead: {enabled: true, step_fractions: [1.0, 2.0], allocator: equal, best_move: true}
 
 train:
-  num_envs: 128                 # x 3 UAVs = 384 policy rows
-  iterations: 100
+  num_envs: 64                  # x 3 UAVs = 192 policy rows
+  iterations: 150
 
 evaluation:
   num_seeds: 20
   num_envs: 20
+  planners: [{name: ppo}, {name: ppo_eq13}, {name: kmeans_hover}, {name: centroid}, {name: greedy}, {name: random}]
 
 studies:
   fig3:                         # trajectories of all three UAVs and the 60 users

@@ -62,15 +62,29 @@ reward:
     terminate_on_infeasible: false
     scale: 0.05                 # keeps returns near unit scale for PPO's value function
 
-# Budgets sized so that the whole job fits in ~15 minutes on a 2-core CPU (measured: README).
+# What the learned planner observes (SPEC 5): eq. (13) plus the one-step look-ahead map, the
+# expected reward of candidate moves computed with the scenario's own LoS model. On eq. (13)
+# alone PPO stays at the hover baseline (docs/learning.md); `ppo_eq13` keeps that row.
+observation:
+  frame: absolute
+  lookahead:
+    enabled: true
+    num_directions: 8
+    step_fractions: [0.5, 1.0, 2.0]   # 2.0 looks one slot further than the UAV can fly
+    allocator: equal                  # cheap stand-in in the candidate worlds (half the cost)
+    best_move: true                   # also the map's best reachable move
+
+# Budgets sized so that the whole job fits in ~20 minutes on a 2-core CPU (measured: README).
 train:
-  iterations: 150               # the main policy: 150 x 256 envs x 24 steps (~1.1 s/iteration here)
+  num_envs: 128
+  iterations: 150               # the main policy: 150 x 128 envs x 24 steps
   torch_threads: 1              # as fast as 2 here, and 2 threads slow down ~50x on a busy machine
 
 evaluation:                     # the planner comparison
   seed_start: 10000             # held-out seeds 10000..10099 (training never sees them)
   num_seeds: 100
   num_envs: 100
+  planners: [{name: ppo}, {name: ppo_eq13}, {name: kmeans_hover}, {name: centroid}, {name: greedy}, {name: random}]
 
 # The paper's figures (Section V), run by the pipeline after training (aeronet.experiments.studies).
 # Every policy is trained first (cached by config), then the evaluation cells run on --executor.

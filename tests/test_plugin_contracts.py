@@ -83,7 +83,11 @@ def _ppo_policy(tmp_path: Path) -> dict[str, Any]:
 
 
 #: Parameters for plugins whose Params have required fields (or need a file).
-_PARAMS = {("city", "geojson"): _geojson_city, ("planner", "ppo"): _ppo_policy}
+_PARAMS = {
+    ("city", "geojson"): _geojson_city,
+    ("planner", "ppo"): _ppo_policy,
+    ("planner", "ppo_eq13"): _ppo_policy,
+}
 
 
 def _all_plugins() -> list[Any]:

@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from aeronet.config import load_scenario
+from aeronet.core.simulator import Simulator
 from aeronet.experiments.evaluate import rollout, summarize
 from aeronet.train import load_policy, rsl_rl_config, train_policy
 
@@ -31,7 +32,7 @@ def test_two_iterations_checkpoint_export_and_resume(paper_yaml, tmp_path):
     assert res.checkpoint.is_file() and res.policy.is_file()
     assert (tmp_path / "training_curve.csv").is_file() and len(res.curve) == 2
     policy = load_policy(res.policy)
-    out = policy(torch.zeros(3, 2 + 2 * 22))
+    out = policy(torch.zeros(3, Simulator(s).obs_dim))
     assert out.shape == (3, 2) and torch.isfinite(out).all()
     # Resume: a longer budget continues from iteration 2, it does not start again.
     res2 = train_policy(s, tmp_path, iterations=3)
@@ -49,32 +50,31 @@ def test_trained_policy_flies_as_a_planner(paper_yaml, tmp_path):
 
 
 @pytest.mark.slow
-def test_short_training_beats_the_untrained_policy(paper_yaml, tmp_path):
-    # A small world where position matters a lot: the UAV starts at a random spot, so a policy
-    # that learned to fly toward the users gains; the untrained one hovers where it starts.
+def test_short_training_beats_hover_by_half_the_greedy_gap(paper_yaml, tmp_path):
+    """The learned planner learns: on a short paper-world episode at mean CSI, a small PPO
+    budget flies at least half of the way from the hover baseline to greedy (paired seeds).
+
+    Beating the untrained policy is not enough: a near-random policy moves too, and hover is
+    the baseline that eq. (13)-only PPO could not leave (docs/learning.md)."""
     s = load_scenario(
         paper_yaml,
         [
-            "world.horizon_slots=20",
-            "users.num_users=6",
-            "users.num_groups=1",
-            "users.group_size=3",
-            "uav.init=random",
-            "uav.altitude_m=60",
-            "allocation.allocator.name=equal",
+            "world.horizon_slots=30",
+            "channel.csi=mean",
             "train.num_envs=64",
-            "train.num_steps_per_env=20",
-            "train.hidden_dims=[64, 64]",
+            "train.num_steps_per_env=24",
             "train.save_interval=100",
         ],
     )
-    untrained = train_policy(s, tmp_path / "untrained", iterations=0)
-    trained = train_policy(s, tmp_path / "trained", iterations=25)
-    seeds = range(500, 532)
+    assert s.observation.lookahead.enabled  # the design under test (paper.yaml's default)
+    trained = train_policy(s, tmp_path / "trained", iterations=30, tensorboard=False)
+    seeds = list(range(500, 524))
 
-    def reward(policy):
-        ro = rollout(s, "ppo", seeds, planner_params={"policy_path": str(policy)})
-        return summarize(ro)["mean_reward"]
+    def reward(planner, **params):
+        return summarize(rollout(s, planner, seeds, planner_params=params or None))["mean_reward"]
 
-    before, after = reward(untrained.policy), reward(trained.policy)
-    assert after > before + 0.05 * abs(before), (before, after)
+    ppo = reward("ppo", policy_path=str(trained.policy))
+    hover, greedy = reward("kmeans_hover"), reward("greedy")
+    assert greedy > hover  # the task has headroom at all
+    share = (ppo - hover) / (greedy - hover)
+    assert share >= 0.5, (ppo, hover, greedy, share)

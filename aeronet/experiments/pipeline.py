@@ -33,6 +33,7 @@ from aeronet.config import PluginSpec, Scenario, with_overrides
 from aeronet.core.simulator import build_city, resolve_device
 from aeronet.errors import ConfigError
 from aeronet.experiments.evaluate import rollout, save_traces, summarize
+from aeronet.experiments.paired import add_paired_comparison, per_seed_reward
 from aeronet.experiments.policy_cache import PolicyCache, training_key
 
 #: What ``--quick`` changes: the whole pipeline on a tiny budget (tests use it).
@@ -100,6 +101,7 @@ class RunOptions:
 class RunSummary:
     out_dir: Path
     planners: dict[str, dict[str, float]] = field(default_factory=dict)
+    per_seed_reward: dict[str, Any] = field(default_factory=dict)  # name -> (S,) array
     studies: list[Any] = field(default_factory=list)
     timings_s: dict[str, float] = field(default_factory=dict)
 
@@ -141,8 +143,13 @@ def _write_meta(out_dir: Path, scenario: Scenario, status: str, extra: dict | No
     tmp.replace(out_dir / "run.json")
 
 
+#: The learned planners the run trains itself (when no ``policy_path`` is given): ``ppo``
+#: observes the scenario's ``observation`` section, ``ppo_eq13`` eq. (13) alone.
+LEARNED = ("ppo", "ppo_eq13")
+
+
 def _planner_needs_policy(spec: PluginSpec) -> bool:
-    return spec.name == "ppo" and "policy_path" not in spec.params
+    return spec.name in LEARNED and "policy_path" not in spec.params
 
 
 class TrainProgress:
@@ -184,6 +191,7 @@ class Run:
     t0: float = field(default_factory=time.time)
     city: Any = None
     policy_path: Path | None = None
+    eq13_policy_path: Path | None = None
 
     @property
     def out(self) -> Path:
@@ -201,8 +209,31 @@ class Run:
             for name in ("checkpoint.pt", "policy.pt", "training_curve.csv", "complete.json"):
                 if (folder / name).is_file():
                     shutil.copy2(folder / name, dst / name)
+            for events in folder.glob("events.out.tfevents.*"):  # rsl-rl's TensorBoard files
+                shutil.copy2(events, dst / events.name)
             self.summary.timings_s["train"] = time.time() - t
         return self.policy_path
+
+    def eq13_policy(self) -> Path:
+        """The ``ppo_eq13`` row's policy: PPO on the same world observing eq. (13) alone
+        (copied to ``policy_eq13/``)."""
+        if self.eq13_policy_path is None:
+            from aeronet.planners.ppo import EQ13_OVERRIDES
+
+            t = time.time()
+            sc = with_overrides(self.scenario, list(EQ13_OVERRIDES))
+            self.eq13_policy_path = self.cache.policy_for(sc)
+            dst = self.out / "policy_eq13"
+            dst.mkdir(exist_ok=True)
+            for name in ("policy.pt", "training_curve.csv", "complete.json"):
+                if (self.eq13_policy_path.parent / name).is_file():
+                    shutil.copy2(self.eq13_policy_path.parent / name, dst / name)
+            self.summary.timings_s["train_eq13"] = time.time() - t
+        return self.eq13_policy_path
+
+    def learned_policy(self, spec: PluginSpec) -> Path:
+        """The policy a learned planner row flies (see :data:`LEARNED`)."""
+        return self.eq13_policy() if spec.name == "ppo_eq13" else self.main_policy()
 
     def policy_for(
         self, sc: Scenario, it: int | None = None, init_from: Path | None = None
@@ -261,12 +292,13 @@ def write_world(run: Run) -> None:
 
 
 def train_policy(run: Run) -> None:
-    """Stage 1: the PPO planner's policy, if a planner to evaluate needs one."""
-    if run.opts.evaluate and any(
-        _planner_needs_policy(p) for p in run.scenario.evaluation.planners
-    ):
-        run.log(f"stage 1: PPO policy (key {training_key(run.scenario)})")
-        run.main_policy()
+    """Stage 1: the learned planners' policies, if a planner to evaluate needs one."""
+    if not run.opts.evaluate:
+        return
+    for spec in run.scenario.evaluation.planners:
+        if _planner_needs_policy(spec):
+            run.log(f"stage 1: {spec.name} policy")
+            run.learned_policy(spec)
 
 
 def evaluate_planners(run: Run) -> None:
@@ -279,7 +311,9 @@ def evaluate_planners(run: Run) -> None:
     seeds = list(range(ev.seed_start, ev.seed_start + ev.num_seeds))
     log(f"stage 2: evaluating {len(ev.planners)} planners on {len(seeds)} held-out seeds")
     for spec in ev.planners:
-        params = {"policy_path": str(run.main_policy())} if _planner_needs_policy(spec) else {}
+        params = {}
+        if _planner_needs_policy(spec):
+            params = {"policy_path": str(run.learned_policy(spec))}
         n_slots = scenario.world.horizon_slots * -(-len(seeds) // min(ev.num_envs, len(seeds)))
         bar = progress_bar(total=n_slots, desc=f"eval {spec.name}")
         ro = rollout(
@@ -293,11 +327,13 @@ def evaluate_planners(run: Run) -> None:
         bar.close()
         save_traces(ro, run.out / "traces")
         run.summary.planners[spec.name] = s = summarize(ro)
+        run.summary.per_seed_reward[spec.name] = per_seed_reward(ro)
         log(
             f"  {spec.name:>14}: reward {s['mean_reward']:.3f}  sum-rate "
             f"{s['mean_sum_rate_mbps']:.1f} Mbps  Jain {s['jain']:.3f}  QoS "
             f"{s['qos_satisfaction']:.3f}  infeasible {s['infeasible_share']:.3f}"
         )
+    add_paired_comparison(run.summary.planners, run.summary.per_seed_reward)
     _write_planner_table(run.summary.planners, run.out / "planners.csv")
     run.summary.timings_s["evaluate"] = time.time() - t
 
@@ -364,8 +400,11 @@ def _write_planner_table(rows: dict[str, dict[str, float]], path: Path) -> None:
         "qos_satisfaction",
         "infeasible_share",
         "episodes",
+        "headroom_share",
+        "minus_greedy",
+        "minus_greedy_ci95",
     ]
     lines = ["planner," + ",".join(keys)]
     for name, r in rows.items():
-        lines.append(name + "," + ",".join(f"{r[k]:.6g}" for k in keys))
+        lines.append(name + "," + ",".join(f"{r.get(k, float('nan')):.6g}" for k in keys))
     path.write_text("\n".join(lines) + "\n")

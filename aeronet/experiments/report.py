@@ -21,6 +21,10 @@ PLANNER_COLUMNS = (
 )
 
 
+def _fmt(x: float | None, fmt: str) -> str:
+    return "-" if x is None or not np.isfinite(x) else fmt.format(x)
+
+
 def _training_section(out: Path) -> list[str]:
     curve = out / "policy" / "training_curve.csv"
     if not curve.is_file():
@@ -38,6 +42,15 @@ def _training_section(out: Path) -> list[str]:
         f"(first iteration) -> {float(last['slot_reward']):.3f} (last); training wall time "
         f"{meta.get('wall_s', float('nan')):.0f} s (the run that trained it; a cache hit costs 0)."
     )
+    if "update_s" in first:
+        collect = np.mean([float(r["collect_s"]) for r in rows])
+        update = np.mean([float(r["update_s"]) for r in rows])
+        speed = np.mean([float(r["env_steps_per_s"]) for r in rows])
+        lines.append(
+            f"Per iteration: collection {collect:.2f} s (simulator, allocation, look-ahead, policy "
+            f"inference), PPO update {update:.2f} s; {speed:.0f} env-steps/s end to end. "
+            "TensorBoard: `tensorboard --logdir policy/` (rsl-rl's own event files)."
+        )
     fig = _plot_curve(rows, out / "figures" / "training_curve.png")
     if fig is not None:
         lines += ["", f"![training curve](figures/{fig.name})"]
@@ -110,11 +123,31 @@ def write_report(scenario: Scenario, summary: Any, out: Path, city: Any) -> Path
             "| planner | " + " | ".join(c[1] for c in PLANNER_COLUMNS) + " |",
             "|---" * (len(PLANNER_COLUMNS) + 1) + "|",
         ]
+        paired = any("minus_greedy" in row for row in summary.planners.values())
+        if paired:
+            lines[-2] = lines[-2][:-1] + "| headroom share | vs greedy (95 % CI) |"
+            lines[-1] = lines[-1] + "---|---|"
         for name, row in summary.planners.items():
             cells = [fmt.format(row[key]) for key, _, fmt in PLANNER_COLUMNS]
+            if paired:
+                cells.append(_fmt(row.get("headroom_share"), "{:.3f}"))
+                d, h = row.get("minus_greedy"), row.get("minus_greedy_ci95")
+                cells.append(
+                    "-" if name == "greedy" else f"{_fmt(d, '{:+.4f}')} +- {_fmt(h, '{:.4f}')}"
+                )
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         best = max(summary.planners, key=lambda n: summary.planners[n]["mean_reward"])
-        lines += ["", f"Highest mean reward: **{best}**.", ""]
+        lines += ["", f"Highest mean reward: **{best}**."]
+        if paired:
+            lines += [
+                "",
+                "Headroom share = (planner - kmeans_hover) / (greedy - kmeans_hover) on the mean "
+                "reward (0 = hovering at the k-means start, 1 = the one-step greedy look-ahead). "
+                "'vs greedy' is the mean per-seed difference of the mean reward per slot, paired "
+                "over the same seeds, with its 95 % Student-t half-width. One training seed "
+                "(the run's); `benchmarks/bench_learning.py` measures three.",
+            ]
+        lines.append("")
     for study in summary.studies:
         lines += [f"## {study.name}", ""]
         for fig in study.figures:

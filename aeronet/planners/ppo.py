@@ -20,6 +20,12 @@ from aeronet.interfaces import BuildContext, PluginParams
 
 #: The paper's state, eq. (13): positions only, absolute frame.
 EQ13 = ObservationConfig(frame="absolute", channel=False, lookahead={"enabled": False})
+#: The scenario overrides that make a scenario's observation eq. (13) (to train ``ppo_eq13``).
+EQ13_OVERRIDES = (
+    "observation.frame=absolute",
+    "observation.channel=false",
+    "observation.lookahead.enabled=false",
+)
 
 
 class PPOPlanner:

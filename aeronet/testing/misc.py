@@ -213,6 +213,8 @@ def standard_outcome(ctx: BuildContext, num_envs: int, num_users: int, seed: int
     slack = torch.rand((num_envs, u, num_users), generator=gen) * budget.slack_max_bps * served
     feasible = torch.rand((num_envs, u), generator=gen) < 0.8
     disp = (torch.rand((num_envs, u, 2), generator=gen) - 0.5) * 40.0
+    area = torch.tensor(ctx.world.area_m, dtype=torch.float64)
+    xy = torch.rand((num_envs, u, 2), generator=gen, dtype=torch.float64) * area
     return SlotOutcome(
         rate_bps=rate.to(dev, dt),
         slack_bps=slack.to(dev, dt),
@@ -220,6 +222,7 @@ def standard_outcome(ctx: BuildContext, num_envs: int, num_users: int, seed: int
         feasible=feasible.to(dev),
         displacement_m=disp.to(dev, dt),
         budget=budget,
+        uav_xy_m=xy.to(dev, dt),
     )
 
 
@@ -231,6 +234,7 @@ def _rows(o: SlotOutcome, rows: list[int]) -> SlotOutcome:
         o.feasible[rows],
         o.displacement_m[rows],
         o.budget,
+        None if o.uav_xy_m is None else o.uav_xy_m[rows],
     )
 
 

@@ -1,7 +1,7 @@
 """Record the golden traces that ``tests/test_golden_trace.py`` compares against.
 
 Run from the repository root, only when a change of the simulator's numbers is intended (and
-say so in the commit): ``python tests/golden/record.py``. Each case is a scenario plus
+say so in the commit): ``python tests/golden/record.py [CASE ...]`` (all cases by default). Each case is a scenario plus
 overrides, stepped with seeded pseudo-random displacements; every persistent tensor of every
 slot is kept.
 """
@@ -18,11 +18,16 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 
 # name -> (scenario file, overrides, num_envs, slots)
+#: The first cases pin the observation they were recorded with (eq. (13)); `*_lookahead` cases
+#: record the look-ahead map the scenarios now enable.
+EQ13 = ("observation.lookahead.enabled=false",)
 CASES: dict[str, tuple[str, tuple[str, ...], int, int]] = {
-    "paper": ("scenarios/paper.yaml", (), 3, 25),
-    "paper_mean": ("scenarios/paper.yaml", ("channel.csi=mean",), 2, 15),
-    "paper_exact": ("scenarios/paper.yaml", ("allocation.allocator.name=exact",), 2, 15),
-    "multi_uav": ("scenarios/multi_uav.yaml", (), 2, 15),
+    "paper": ("scenarios/paper.yaml", EQ13, 3, 25),
+    "paper_mean": ("scenarios/paper.yaml", (*EQ13, "channel.csi=mean"), 2, 15),
+    "paper_exact": ("scenarios/paper.yaml", (*EQ13, "allocation.allocator.name=exact"), 2, 15),
+    "multi_uav": ("scenarios/multi_uav.yaml", EQ13, 2, 15),
+    "paper_lookahead": ("scenarios/paper.yaml", (), 2, 10),
+    "multi_uav_lookahead": ("scenarios/multi_uav.yaml", (), 1, 6),
 }
 
 
@@ -67,8 +72,10 @@ def run_case(scenario: str, overrides: tuple[str, ...], num_envs: int, slots: in
     return {k: np.stack(v) for k, v in out.items()}
 
 
-def main() -> int:
+def main(names: list[str]) -> int:
     for name, (scenario, overrides, e, t) in CASES.items():
+        if names and name not in names:
+            continue
         arrays = run_case(scenario, overrides, e, t)
         np.savez_compressed(HERE / f"{name}.npz", **arrays)
         print(f"{name}: {len(arrays)} fields, {t} slots x {e} envs")
@@ -77,4 +84,4 @@ def main() -> int:
 
 if __name__ == "__main__":
     sys.path.insert(0, str(ROOT))
-    raise SystemExit(main())
+    raise SystemExit(main(sys.argv[1:]))
