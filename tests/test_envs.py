@@ -21,6 +21,8 @@ from aeronet.interfaces import Budget, SlotOutcome
 from tests.conftest import SCENARIOS
 
 SHORT = ["world.horizon_slots=6"]
+#: Eq. (13) only: the observation layout these tests pin (the look-ahead map: test_lookahead).
+EQ13 = [*SHORT, "observation.lookahead.enabled=false"]
 
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.name)
@@ -96,7 +98,7 @@ def test_reward_reproduces_eq_14_by_hand():
 
 
 def test_vecenv_contract(paper_yaml):
-    sim = Simulator(load_scenario(paper_yaml, SHORT), num_envs=3)
+    sim = Simulator(load_scenario(paper_yaml, EQ13), num_envs=3)
     env = AeroNetVecEnv(sim)
     obs = env.get_observations()
     assert obs["policy"].shape == (3, 2 + 2 * 22) and obs["policy"].dtype == torch.float32
@@ -123,9 +125,9 @@ def test_vecenv_under_inference_mode(paper_yaml):
 
 
 def test_relative_observation_frame(paper_yaml):
-    env = aeronet.make_env(paper_yaml, overrides=[*SHORT, "observation.frame=relative"])
+    env = aeronet.make_env(paper_yaml, overrides=[*EQ13, "observation.frame=relative"])
     obs, _ = env.reset(seed=3)
-    absolute = aeronet.make_env(paper_yaml, overrides=SHORT)
+    absolute = aeronet.make_env(paper_yaml, overrides=EQ13)
     obs_abs, _ = absolute.reset(seed=3)
     o, a = obs["uav_0"], obs_abs["uav_0"]
     assert env.observation_space("uav_0").low.min() == -1.0
@@ -135,12 +137,12 @@ def test_relative_observation_frame(paper_yaml):
 
 
 def test_channel_observation_features(paper_yaml):
-    sim = Simulator(load_scenario(paper_yaml, [*SHORT, "observation.channel=true"]), num_envs=2)
+    sim = Simulator(load_scenario(paper_yaml, [*EQ13, "observation.channel=true"]), num_envs=2)
     assert sim.obs_dim == 2 + 4 * 22
     assert torch.equal(sim.observations()[..., 46:], torch.zeros(2, 1, 44))  # before slot 1
     sim.step(torch.zeros(2, 1, 2))
     feats = sim.observations()[..., 46:].reshape(2, 1, 22, 2)
     assert torch.equal(feats[..., 0], sim.record.los.to(feats.dtype))
     assert ((feats >= 0) & (feats <= 1)).all() and (feats[..., 1] > 0).all()
-    env = aeronet.make_env(paper_yaml, overrides=[*SHORT, "observation.channel=true"])
+    env = aeronet.make_env(paper_yaml, overrides=[*EQ13, "observation.channel=true"])
     parallel_api_test(env, num_cycles=5)

@@ -54,7 +54,15 @@ def test_greedy_flies_the_best_unblocked_candidate(paper_yaml):
 
 
 def test_lookahead_observation_is_scores_relative_to_hover(paper_yaml):
-    sc = load_scenario(paper_yaml, [*SHORT, "observation.lookahead.enabled=true"])
+    sc = load_scenario(
+        paper_yaml,
+        [
+            *SHORT,
+            "observation.lookahead.enabled=true",
+            "observation.lookahead.step_fractions=[1.0,0.5]",
+            "observation.lookahead.best_move=false",
+        ],
+    )
     sim = Simulator(sc, num_envs=2)
     base = 2 + 2 * sim.num_users
     assert sim.obs_dim == base + 16
@@ -120,6 +128,7 @@ def test_ppo_eq13_observes_positions_only(tmp_path, paper_yaml):
         paper_yaml,
         [
             *SHORT,
+            "observation.lookahead.enabled=false",  # eq. (13): what ppo_eq13 observes
             "train.num_envs=2",
             "train.num_steps_per_env=4",
             "train.save_interval=1",

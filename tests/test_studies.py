@@ -248,7 +248,9 @@ def test_spearman_and_csv(tmp_path: Path) -> None:
 def paper() -> Scenario:
     from aeronet.config import load_scenario
 
-    return load_scenario(ROOT / "scenarios" / "paper.yaml")
+    # The study machinery under test, on eq. (13) observations (the stub policies' size; the
+    # look-ahead map is the learner's business, tested in test_lookahead.py).
+    return load_scenario(ROOT / "scenarios" / "paper.yaml", ["observation.lookahead.enabled=false"])
 
 
 @pytest.fixture
