@@ -268,3 +268,47 @@ def test_compiled_slab_stage_matches_eager() -> None:
         geometry.set_compiled(enabled)
     # float rounding may differ in the last bit: only exactly grazing links could flip
     assert int((fused != eager).sum()) <= 1
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("city_name", ["mixed", "grid"])
+def test_candidate_index_equals_full_query(
+    dtype: torch.dtype, city_name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The LoS candidate index (aeronet.city.los_index) gives the full query's answer on every
+    link: inside and outside its grid, low and high UAVs (many links fall back, the column
+    count adapts), ends swapped, UAVs right above users."""
+    import aeronet.city.geometry as geometry
+
+    monkeypatch.setattr(geometry, "_INDEX_MIN_LINKS", 1)
+    if city_name == "mixed":
+        bs = mixed_city()
+    else:
+        gen = np.random.default_rng(3)
+        bs = [
+            Building(box(10 + 45 * i, 10 + 45 * j, 35 + 45 * i, 35 + 45 * j), gen.uniform(3, 60))
+            for i in range(6)
+            for j in range(6)
+        ]
+    geo = CityGeometry.from_buildings(bs, dtype=dtype)
+    ps = geo._pieces(-math.inf)
+    gen = np.random.default_rng(7)
+    for uav_m in (150.0, 100.0, 40.0, 15.0, 100.0, 100.0):
+        n = 4000
+        w = np.concatenate([gen.uniform(-40, 340, (n, 2)), gen.choice([0.0, 1.5], (n, 1))], 1)
+        q = np.concatenate([gen.uniform(-40, 340, (n, 2)), np.full((n, 1), uav_m)], 1)
+        q[:50, :2] = w[:50, :2]  # straight above
+        wt, qt = torch.as_tensor(w, dtype=dtype), torch.as_tensor(q, dtype=dtype)
+        want = geo._blocked(ps, wt, qt, True)
+        assert torch.equal(geo.link_blocked(wt[None], qt[None])[0], want)
+        assert torch.equal(geo.link_blocked(qt[None], wt[None])[0], want)  # ends swapped
+    if city_name == "mixed":  # and the oracle, through the index
+        w, q = random_links(3000, seed=5)
+        eps = 1e-6 if dtype == torch.float64 else 1e-3
+        hi = shapely_blocked(w, q, [b.footprint.buffer(eps, join_style="mitre") for b in bs],
+                             [b.height_m + eps for b in bs])  # fmt: skip
+        lo = shapely_blocked(w, q, [b.footprint.buffer(-eps, join_style="mitre") for b in bs],
+                             [b.height_m - eps for b in bs])  # fmt: skip
+        got = geo.link_blocked(torch.as_tensor(w, dtype=dtype)[None],
+                               torch.as_tensor(q, dtype=dtype)[None])[0].numpy()  # fmt: skip
+        assert not np.any((hi == lo) & (got != lo))

@@ -39,12 +39,15 @@ import torch
 from shapely.geometry import Polygon, box
 from shapely.geometry.polygon import orient
 
+from aeronet.city.los_index import LinkIndex
 from aeronet.interfaces import Building
 
 #: (piece x link) elements per slab-stage chunk: 5 float buffers of this size stay in cache.
 _SLAB_ELEMENTS = 1 << 18
 #: Replaces an exactly zero direction component (a perturbation far below any length here).
 _TINY = 1e-20
+#: Link queries at least this large use the candidate index (smaller ones: the full query).
+_INDEX_MIN_LINKS = 4096
 
 
 # ----------------------------------------------------------------------------------------
@@ -474,8 +477,77 @@ class CityGeometry:
         swap = q[:, 2] < w[:, 2]
         if bool(swap.any()):  # parametrise from the lower end (rare: UAVs fly above users)
             w, q = torch.where(swap[:, None], q, w), torch.where(swap[:, None], w, q)
-        out = self._blocked(self._pieces(-math.inf), w, q, True)
+        ps = self._pieces(-math.inf)
+        if ps is None or w.shape[0] < _INDEX_MIN_LINKS:
+            out = self._blocked(ps, w, q, True)
+        else:
+            out = self._blocked_indexed(ps, w, q)
         return out.reshape(user_xyz_m.shape[:-1])
+
+    def _link_index(self, ps: _PieceSet) -> LinkIndex:
+        """The LoS candidate index of ``ps`` (built on first use, cached with the city)."""
+        key = ("link_index", id(ps))
+        if key not in self._sets:
+            cols = [
+                t[:, 0].detach().double().cpu().numpy()
+                for t in (ps.x_lo, ps.x_hi, ps.y_lo, ps.y_hi, ps.h)
+            ]
+            self._sets[key] = LinkIndex.build(*cols, ps.num_rect, self.device, self.dtype)
+        return self._sets[key]
+
+    def _blocked_indexed(self, ps: _PieceSet, w: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        """:meth:`_blocked` with tops, links ``w -> q (N, 3)`` from their lower end, answered
+        from the candidate index (:mod:`aeronet.city.los_index`) where it is exact, by the full
+        query elsewhere. Same slab arithmetic, so the same answers."""
+        index = self._link_index(ps)
+        d = q - w
+        # Component-major (3, N): strided columns would make every 1-D op below slow.
+        wt, dt = w.T.contiguous(), d.T.contiguous()
+        inv = _safe_inverse(dt)
+        rows = torch.cat([torch.mul(wt, inv).neg_(), inv])  # (6, N): cx, cy, cz, ix, iy, iz
+        entry, ok, c = index.lookup(wt, dt)
+        n_links = w.shape[0]
+        out = torch.zeros(n_links, dtype=torch.bool, device=w.device)
+        table = index.table(c)
+        chunk = max(64, _SLAB_ELEMENTS // c)
+        pairs = []
+        for s in range(0, n_links, chunk):
+            e = entry[s : s + chunk]
+            n = e.shape[0]
+            r = rows[:, s : s + chunk]  # (6, n): broadcast along the candidates (c, n)
+            # One gather of every candidate column: (5 c, n), links on the fast axis.
+            x_lo, x_hi, y_lo, y_hi, h = table.index_select(1, e).view(5, c, n)
+            # _slab_margin's operations, in its order, on the gathered candidates.
+            b0 = torch.addcmul(r[0], x_lo, r[3])
+            b1 = torch.addcmul(r[0], x_hi, r[3])
+            b2 = torch.minimum(b0, b1)
+            torch.maximum(b0, b1, out=b0)
+            torch.addcmul(r[1], y_lo, r[4], out=b1)
+            b3 = torch.addcmul(r[1], y_hi, r[4])
+            b4 = torch.minimum(b1, b3)
+            torch.maximum(b1, b3, out=b1)
+            torch.maximum(b2, b4, out=b2).clamp_(min=0.0)
+            torch.minimum(b0, b1, out=b0)
+            torch.addcmul(r[2], h, r[5], out=b3)
+            torch.minimum(b0, b3, out=b0)
+            m = b0.clamp_(max=1.0).sub_(b2)  # (C, n) margins
+            if index.any_general:
+                gen = index.general[:c].index_select(1, e)  # (c, n)
+                col, link = ((m >= 0) & gen).nonzero(as_tuple=True)
+                pid = index.piece[:c].index_select(1, e)[col, link]
+                pairs.append((pid - ps.num_rect, link + s))
+                m.masked_fill_(gen, -1.0)
+            torch.ge(m.amax(0), 0, out=out[s : s + n])
+        if pairs:
+            piece, link = (torch.cat(t) for t in zip(*pairs))
+            top = (ps.h[ps.num_rect :, 0][piece] - w[link, 2]) * inv[2][link]
+            hit = _cyrus_beck(w[link, :2], d[link, :2], top, ps.normal[piece], ps.offset[piece])
+            out[link[hit]] = True
+        out &= ok
+        rest = (~ok).nonzero().squeeze(1)
+        if rest.numel():
+            out[rest] = self._blocked(ps, w[rest], q[rest], True)
+        return out
 
     def clip(self, a_m: torch.Tensor, b_m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Parameter interval of each segment inside each piece (every pair, for analysis).
