@@ -438,3 +438,52 @@ def test_contains_and_segment_blocked_match_shapely() -> None:
     assert torch.equal(
         g32.contains(torch.as_tensor(pts, dtype=torch.float32)), torch.as_tensor(inside)
     )
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("city_name", ["mixed", "grid"])
+@pytest.mark.parametrize("grow", [True, False])
+def test_segment_index_equals_full_query(
+    dtype: torch.dtype, city_name: str, grow: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Short segments (movers' steps) answered from the nearest-piece index
+    (aeronet.city.segment_index) equal the full query: along walls, at corners, outside the
+    index's grid, long ones that fall back, zero-length ones; and shapely agrees. Without
+    ``grow`` the index keeps one column (the most segments fall back)."""
+    import aeronet.city.segment_index as segment_index
+
+    if not grow:
+        monkeypatch.setattr(segment_index, "_GROW_ABOVE", 2.0)
+        monkeypatch.setattr(segment_index, "_SHRINK_BELOW", 2.0)
+    if city_name == "mixed":
+        bs = mixed_city()
+    else:
+        bs = [
+            Building(box(10 + 45 * i, 10 + 45 * j, 35 + 45 * i, 35 + 45 * j), 5.0 + i + j)
+            for i in range(6)
+            for j in range(6)
+        ]
+    geo = CityGeometry.from_buildings(bs, dtype=dtype)
+    gen = np.random.default_rng(4)
+    n = 6000
+    a = gen.uniform(-60, 360, (n, 2))
+    corners = np.array([[x, y] for b in bs for x, y in b.footprint.exterior.coords])
+    a[:2000] = corners[gen.integers(0, len(corners), 2000)] + gen.normal(0, 1.5, (2000, 2))
+    step = gen.normal(0, 1.5, (n, 2)) * gen.choice([1.0, 1.0, 1.0, 10.0, 0.0], (n, 1))
+    b = a + step
+    for min_h in (-math.inf, 9.0):
+        ps = geo._pieces(min_h)
+        if not grow:
+            geo._segment_index(ps).columns = 1
+        at, bt = torch.as_tensor(a, dtype=dtype), torch.as_tensor(b, dtype=dtype)
+        want = geo._blocked(ps, at, bt, False)
+        got = geo.segment_blocked(at[None], bt[None], min_h)[0]
+        assert torch.equal(got, want), min_h
+        assert 0.05 < float(want.double().mean()) < 0.95
+        if dtype == torch.float64:
+            tall = [x.footprint for x in bs if x.height_m >= min_h]
+            lines = shapely.linestrings(np.stack([a, b], axis=1))
+            ref = np.zeros(n, bool)
+            for fp in tall:
+                ref |= shapely.intersects(lines, fp)
+            assert np.array_equal(got.numpy(), ref)

@@ -272,15 +272,21 @@ def test_compiled_slab_stage_matches_eager() -> None:
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("city_name", ["mixed", "grid"])
+@pytest.mark.parametrize("grow", [True, False])
 def test_candidate_index_equals_full_query(
-    dtype: torch.dtype, city_name: str, monkeypatch: pytest.MonkeyPatch
+    dtype: torch.dtype, city_name: str, grow: bool, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The LoS candidate index (aeronet.city.los_index) gives the full query's answer on every
     link: inside and outside its grid, low and high UAVs (many links fall back, the column
-    count adapts), ends swapped, UAVs right above users."""
+    count adapts), ends swapped, UAVs right above users. Without ``grow`` it keeps one
+    column (the most links fall back, the thresholds decide)."""
     import aeronet.city.geometry as geometry
+    import aeronet.city.los_index as los_index
 
     monkeypatch.setattr(geometry, "_INDEX_MIN_LINKS", 1)
+    if not grow:
+        monkeypatch.setattr(los_index, "_GROW_ABOVE", 2.0)
+        monkeypatch.setattr(los_index, "_SHRINK_BELOW", 2.0)
     if city_name == "mixed":
         bs = mixed_city()
     else:
@@ -292,6 +298,8 @@ def test_candidate_index_equals_full_query(
         ]
     geo = CityGeometry.from_buildings(bs, dtype=dtype)
     ps = geo._pieces(-math.inf)
+    if not grow:
+        geo._link_index(ps).columns = 1
     gen = np.random.default_rng(7)
     for uav_m in (150.0, 100.0, 40.0, 15.0, 100.0, 100.0):
         n = 4000

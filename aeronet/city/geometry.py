@@ -40,6 +40,7 @@ from shapely.geometry import Polygon, box
 from shapely.geometry.polygon import orient
 
 from aeronet.city.los_index import LinkIndex
+from aeronet.city.segment_index import SegmentIndex
 from aeronet.interfaces import Building
 
 #: (piece x link) elements per slab-stage chunk: 5 float buffers of this size stay in cache.
@@ -48,6 +49,8 @@ _SLAB_ELEMENTS = 1 << 18
 _TINY = 1e-20
 #: Link queries at least this large use the candidate index (smaller ones: the full query).
 _INDEX_MIN_LINKS = 4096
+#: The same for segment queries (movers' steps).
+_INDEX_MIN_SEGMENTS = 256
 
 
 # ----------------------------------------------------------------------------------------
@@ -459,7 +462,12 @@ class CityGeometry:
         """
         a = a_m.reshape(-1, 2).to(self.dtype)
         b = b_m.reshape(-1, 2).to(self.dtype)
-        return self._blocked(self._pieces(min_height_m), a, b, False).reshape(a_m.shape[:-1])
+        ps = self._pieces(min_height_m)
+        if ps is None or a.shape[0] < _INDEX_MIN_SEGMENTS:
+            out = self._blocked(ps, a, b, False)
+        else:
+            out = self._blocked_indexed(ps, self._segment_index(ps), a, b, False)
+        return out.reshape(a_m.shape[:-1])
 
     def link_blocked(self, user_xyz_m: torch.Tensor, uav_xyz_m: torch.Tensor) -> torch.Tensor:
         """Exact geometric NLoS of Section II-C, ``(E, M)`` bool (True = blocked).
@@ -481,7 +489,7 @@ class CityGeometry:
         if ps is None or w.shape[0] < _INDEX_MIN_LINKS:
             out = self._blocked(ps, w, q, True)
         else:
-            out = self._blocked_indexed(ps, w, q)
+            out = self._blocked_indexed(ps, self._link_index(ps), w, q, True)
         return out.reshape(user_xyz_m.shape[:-1])
 
     def _link_index(self, ps: _PieceSet) -> LinkIndex:
@@ -495,42 +503,63 @@ class CityGeometry:
             self._sets[key] = LinkIndex.build(*cols, ps.num_rect, self.device, self.dtype)
         return self._sets[key]
 
-    def _blocked_indexed(self, ps: _PieceSet, w: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
-        """:meth:`_blocked` with tops, links ``w -> q (N, 3)`` from their lower end, answered
-        from the candidate index (:mod:`aeronet.city.los_index`) where it is exact, by the full
-        query elsewhere. Same slab arithmetic, so the same answers."""
-        index = self._link_index(ps)
-        d = q - w
-        # Component-major (3, N): strided columns would make every 1-D op below slow.
-        wt, dt = w.T.contiguous(), d.T.contiguous()
+    def _segment_index(self, ps: _PieceSet) -> SegmentIndex:
+        """The short-segment candidate index of ``ps`` (built on first use, cached)."""
+        key = ("segment_index", id(ps))
+        if key not in self._sets:
+            cols = [
+                t[:, 0].detach().double().cpu().numpy()
+                for t in (ps.x_lo, ps.x_hi, ps.y_lo, ps.y_hi)
+            ]
+            self._sets[key] = SegmentIndex.build(*cols, ps.num_rect, self.device, self.dtype)
+        return self._sets[key]
+
+    def _blocked_indexed(
+        self,
+        ps: _PieceSet,
+        index: LinkIndex | SegmentIndex,
+        a: torch.Tensor,
+        b: torch.Tensor,
+        with_top: bool,
+    ) -> torch.Tensor:
+        """:meth:`_blocked` answered from a candidate index where it is exact (links:
+        :mod:`aeronet.city.los_index`, short segments: :mod:`aeronet.city.segment_index`), by
+        the full query elsewhere. Same slab arithmetic on the gathered candidates, so the same
+        answers. ``a, b (N, 3)`` with tops (``a`` the lower end), else ``(N, 2)``."""
+        k = 3 if with_top else 2
+        d = b - a
+        # Component-major (k, N): strided columns would make every 1-D op below slow.
+        at, dt = a.T[:k].contiguous(), d.T[:k].contiguous()
         inv = _safe_inverse(dt)
-        rows = torch.cat([torch.mul(wt, inv).neg_(), inv])  # (6, N): cx, cy, cz, ix, iy, iz
-        entry, ok, c = index.lookup(wt, dt)
-        n_links = w.shape[0]
-        out = torch.zeros(n_links, dtype=torch.bool, device=w.device)
+        rows = torch.cat([torch.mul(at, inv).neg_(), inv])  # cx, cy, [cz,] ix, iy, [iz]
+        entry, ok, c = index.lookup(at, dt)
+        n_links = a.shape[0]
+        out = torch.zeros(n_links, dtype=torch.bool, device=a.device)
         table = index.table(c)
         chunk = max(64, _SLAB_ELEMENTS // c)
         pairs = []
         for s in range(0, n_links, chunk):
             e = entry[s : s + chunk]
             n = e.shape[0]
-            r = rows[:, s : s + chunk]  # (6, n): broadcast along the candidates (c, n)
-            # One gather of every candidate column: (5 c, n), links on the fast axis.
-            x_lo, x_hi, y_lo, y_hi, h = table.index_select(1, e).view(5, c, n)
+            r = rows[:, s : s + chunk]  # broadcast along the candidates (c, n)
+            # One gather of every candidate column: (F c, n), links on the fast axis.
+            f = table.index_select(1, e).view(-1, c, n)
+            cx, cy, ix, iy = r[0], r[1], r[k], r[k + 1]
             # _slab_margin's operations, in its order, on the gathered candidates.
-            b0 = torch.addcmul(r[0], x_lo, r[3])
-            b1 = torch.addcmul(r[0], x_hi, r[3])
+            b0 = torch.addcmul(cx, f[0], ix)
+            b1 = torch.addcmul(cx, f[1], ix)
             b2 = torch.minimum(b0, b1)
             torch.maximum(b0, b1, out=b0)
-            torch.addcmul(r[1], y_lo, r[4], out=b1)
-            b3 = torch.addcmul(r[1], y_hi, r[4])
+            torch.addcmul(cy, f[2], iy, out=b1)
+            b3 = torch.addcmul(cy, f[3], iy)
             b4 = torch.minimum(b1, b3)
             torch.maximum(b1, b3, out=b1)
             torch.maximum(b2, b4, out=b2).clamp_(min=0.0)
             torch.minimum(b0, b1, out=b0)
-            torch.addcmul(r[2], h, r[5], out=b3)
-            torch.minimum(b0, b3, out=b0)
-            m = b0.clamp_(max=1.0).sub_(b2)  # (C, n) margins
+            if with_top:
+                torch.addcmul(r[2], f[4], r[5], out=b3)
+                torch.minimum(b0, b3, out=b0)
+            m = b0.clamp_(max=1.0).sub_(b2)  # (c, n) margins
             if index.any_general:
                 gen = index.general[:c].index_select(1, e)  # (c, n)
                 col, link = ((m >= 0) & gen).nonzero(as_tuple=True)
@@ -540,13 +569,16 @@ class CityGeometry:
             torch.ge(m.amax(0), 0, out=out[s : s + n])
         if pairs:
             piece, link = (torch.cat(t) for t in zip(*pairs))
-            top = (ps.h[ps.num_rect :, 0][piece] - w[link, 2]) * inv[2][link]
-            hit = _cyrus_beck(w[link, :2], d[link, :2], top, ps.normal[piece], ps.offset[piece])
+            if with_top:
+                top = (ps.h[ps.num_rect :, 0][piece] - a[link, 2]) * inv[2][link]
+            else:
+                top = torch.full(link.shape, math.inf, dtype=a.dtype, device=a.device)
+            hit = _cyrus_beck(a[link, :2], d[link, :2], top, ps.normal[piece], ps.offset[piece])
             out[link[hit]] = True
         out &= ok
         rest = (~ok).nonzero().squeeze(1)
         if rest.numel():
-            out[rest] = self._blocked(ps, w[rest], q[rest], True)
+            out[rest] = self._blocked(ps, a[rest], b[rest], with_top)
         return out
 
     def clip(self, a_m: torch.Tensor, b_m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
