@@ -1,0 +1,145 @@
+"""The baseline planners and the UAV start do what their docstrings say (own oracles).
+
+- The k-means start (``uav.init: kmeans``) is the centroid of the users for one UAV, and for
+  several UAVs a fixed point of Lloyd's algorithm (each centre is the mean of the users nearest
+  to it), with no empty cluster.
+- ``centroid`` flies at full speed ``v_max dt`` toward the users' centroid, and lands on it
+  when it is within reach; with several UAVs each chases the k-means centre nearest to it.
+- ``greedy`` picks the best candidate of a hand-built case (users far east: the full step
+  east) and never a candidate whose path crosses a building taller than H.
+- ``kmeans_hover`` never moves.
+
+A city-free world (``city: explicit`` with no buildings) keeps the start off the
+"start inside a tall building" rule and every link LoS.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+import torch
+from shapely.geometry import LineString, box
+
+from aeronet.core.simulator import Simulator
+from aeronet.planners.base import make_planner
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER, MULTI = ROOT / "scenarios" / "paper.yaml", ROOT / "scenarios" / "multi_uav.yaml"
+FREE = ["city={name: explicit}", "world.horizon_slots=30"]
+V_MAX_DT_M = 16.0  # paper.yaml: v_max = 16 m/s, dt = 1 s
+
+
+def sim_of(path: Path, num_envs: int = 4, extra: tuple[str, ...] = ()) -> Simulator:
+    return Simulator.from_scenario(path, num_envs, [*FREE, *extra])
+
+
+def test_kmeans_start_of_one_uav_is_the_users_centroid() -> None:
+    sim = sim_of(PAPER)
+    want = sim.mob.user_xy_m.double().mean(1)  # (E, 2)
+    torch.testing.assert_close(sim.uav_xy_m[:, 0].double(), want, rtol=0, atol=1e-3)
+
+
+def test_kmeans_start_of_several_uavs_is_a_good_kmeans_solution() -> None:
+    sim = sim_of(MULTI, num_envs=3)
+    for e in range(sim.num_envs):
+        users = sim.mob.user_xy_m[e].double().numpy()
+        start = sim.uav_xy_m[e].double().numpy()  # (3, 2)
+        lab = ((users[:, None] - start[None]) ** 2).sum(-1).argmin(1)
+        assert sorted(set(lab.tolist())) == [0, 1, 2]  # no empty cluster
+        means = np.stack([users[lab == j].mean(0) for j in range(3)])
+        np.testing.assert_allclose(start, means, atol=0.05)  # a Lloyd fixed point
+        # Far better than one centre for all (the clusters are real).
+        one = ((users - users.mean(0)) ** 2).sum()
+        assert ((users - start[lab]) ** 2).sum() < 0.5 * one
+
+
+def test_centroid_flies_at_full_speed_toward_the_users_centroid() -> None:
+    sim = sim_of(PAPER)
+    planner = make_planner("centroid", sim)
+    sim.uav_xy_m[:] = torch.tensor([5.0, 290.0])  # far from the users' centroid
+    centroid = sim.mob.user_xy_m.double().mean(1)
+    a = planner.act().double()[:, 0]  # (E, 2)
+    torch.testing.assert_close(a.norm(dim=-1), torch.full((4,), V_MAX_DT_M, dtype=torch.float64))
+    direction = centroid - sim.uav_xy_m[:, 0].double()
+    cos = (a * direction).sum(-1) / (a.norm(dim=-1) * direction.norm(dim=-1))
+    assert bool((cos > 1 - 1e-6).all()), cos
+    before = (sim.uav_xy_m[:, 0].double() - centroid).norm(dim=-1)
+    sim.step(a)
+    after = (sim.uav_xy_m[:, 0].double() - centroid).norm(dim=-1)
+    # It got about v_max dt closer (the users' own moves shift the centroid by < 2 m).
+    assert bool((before - after > V_MAX_DT_M - 2.5).all()), before - after
+    # Within reach it lands on the centroid: the displacement is the difference itself.
+    offset = torch.tensor([6.0, -8.0], dtype=torch.float64)  # 10 m < v_max dt
+    sim.uav_xy_m[:] = (sim.mob.user_xy_m.double().mean(1) + offset)[:, None].to(sim.dtype)
+    torch.testing.assert_close(
+        planner.act().double()[:, 0], -offset.expand(4, 2), atol=1e-3, rtol=0
+    )
+    half = make_planner("centroid", sim, speed_fraction=0.5)
+    sim.uav_xy_m[:] = torch.tensor([5.0, 290.0])
+    torch.testing.assert_close(
+        half.act().double()[:, 0].norm(dim=-1), torch.full((4,), 8.0, dtype=torch.float64)
+    )
+
+
+def test_centroid_with_several_uavs_chases_the_nearest_centre() -> None:
+    """At the start the UAVs sit on the k-means centres: each UAV's nearest centre is its own,
+    so nobody moves; moved 10 m off, each UAV flies straight back to its own centre."""
+    sim = sim_of(MULTI, num_envs=2)
+    planner = make_planner("centroid", sim)
+    torch.testing.assert_close(planner.act(), torch.zeros_like(sim.uav_xy_m), atol=0.05, rtol=0)
+    start = sim.uav_xy_m.clone()
+    shift = torch.tensor([[8.0, 6.0], [-6.0, 8.0], [0.0, -10.0]])
+    sim.uav_xy_m.copy_(start + shift)
+    torch.testing.assert_close(planner.act(), -shift.expand(2, 3, 2), atol=0.05, rtol=0)
+
+
+def greedy_case(buildings: str = "[]") -> Simulator:
+    """One UAV at (150, 150); every user within 5 m of (260, 150), far east."""
+    sim = Simulator.from_scenario(
+        PAPER,
+        1,
+        ["world.horizon_slots=30", f"city={{name: explicit, params: {{buildings: {buildings}}}}}"],
+    )
+    sim.uav_xy_m[:] = torch.tensor([150.0, 150.0])
+    g = torch.Generator().manual_seed(0)
+    k = sim.num_users
+    sim.mob.user_xy_m[:] = (
+        torch.tensor([260.0, 150.0]) + (torch.rand(1, k, 2, generator=g) - 0.5) * 10
+    )
+    return sim
+
+
+def test_greedy_picks_the_full_step_toward_the_users() -> None:
+    sim = greedy_case()
+    a = make_planner("greedy", sim).act()
+    torch.testing.assert_close(a[0, 0], torch.tensor([V_MAX_DT_M, 0.0]), atol=1e-4, rtol=0)
+    # With only half steps on offer it takes the half step east.
+    a = make_planner("greedy", sim, step_fractions=[0.5]).act()
+    torch.testing.assert_close(a[0, 0], torch.tensor([V_MAX_DT_M / 2, 0.0]), atol=1e-4, rtol=0)
+
+
+def test_greedy_never_flies_through_a_tall_building() -> None:
+    """A 150 m tower (taller than H = 100 m) just east of the UAV blocks the best moves: greedy
+    takes another candidate whose path clears the tower, still not away from the users."""
+    tower = (154.0, 140.0, 175.0, 160.0)
+    sim = greedy_case(f"[{{rect: [{', '.join(map(str, tower))}], height_m: 150}}]")
+    a = make_planner("greedy", sim).act()[0, 0].double()
+    start = np.array([150.0, 150.0])
+    path = LineString([start, start + a.numpy()])
+    assert not shapely.intersects(path, box(*tower)), a
+    assert float(a[0]) > -1e-4 and float(a.norm()) > 1.0, a  # it moves, and not away
+
+
+@pytest.mark.parametrize("path", [PAPER, MULTI], ids=["paper", "multi_uav"])
+def test_kmeans_hover_never_moves(path: Path) -> None:
+    sim = sim_of(path, num_envs=2)
+    planner = make_planner("kmeans_hover", sim)
+    start = sim.uav_xy_m.clone()
+    for _ in range(8):
+        a = planner.act()
+        assert torch.equal(a, torch.zeros_like(start))
+        sim.step(a)
+        assert torch.equal(sim.uav_xy_m, start)
