@@ -1,0 +1,90 @@
+#!/usr/bin/env bash
+# Mutation testing of AeroNet's core modules with mutmut 3 (slow: not run by CI).
+#
+# Each module is mutated in its own scratch copy of the repository, and each mutant runs only
+# the tests that cover the mutated function (mutmut's coverage stats), drawn from the module's
+# fast test files below. Kill rate = (killed + timeout) / all mutants; "no tests" and
+# "survived" both count as not killed.
+#
+# Usage:  benchmarks/mutation.sh [MODULE_KEY ...]     (no key: every module, in table order)
+#         benchmarks/mutation.sh --list
+# Environment:
+#   MUTATION_DIR   scratch copies and per-module results (default /tmp/aeronet-mutation)
+#   MUTATION_JOBS  mutants run in parallel (default 1; the machine is shared)
+# Output: $MUTATION_DIR/summary.tsv (one line per module), $MUTATION_DIR/<key>/results.txt
+# (every mutant and its status) and $MUTATION_DIR/<key>/survivors.diff (diffs of survivors).
+set -euo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+OUT="${MUTATION_DIR:-/tmp/aeronet-mutation}"
+JOBS="${MUTATION_JOBS:-1}"
+
+# key | module(s) to mutate (space separated) | test files (space separated)
+MODULES=(
+  "qos_heuristic|aeronet/allocation/qos_heuristic.py|tests/test_behaviour_allocation.py tests/test_allocation_cases.py"
+  "association|aeronet/core/association.py|tests/test_behaviour_association.py"
+  "reward|aeronet/envs/reward.py|tests/test_behaviour_reward.py tests/test_envs.py"
+  "hybrid|aeronet/mobility/hybrid.py|tests/test_behaviour_mobility.py tests/test_mobility.py"
+  "planners|aeronet/planners/baselines.py aeronet/planners/greedy.py aeronet/core/kmeans.py|tests/test_behaviour_planners.py"
+  "membership|aeronet/mobility/membership.py|tests/test_mobility_membership.py tests/test_behaviour_mobility.py"
+  "motion|aeronet/mobility/motion.py|tests/test_mobility_motion.py"
+  "channel|aeronet/channel/fading.py aeronet/channel/los_geometric.py aeronet/channel/los_statistical.py aeronet/channel/rate.py|tests/test_channel.py tests/test_los.py"
+  "allocators|aeronet/allocation/equal.py aeronet/allocation/exact.py aeronet/allocation/proportional_fair.py aeronet/allocation/common.py|tests/test_allocation_cases.py tests/test_allocation_exact.py tests/test_behaviour_allocation.py"
+)
+
+if [[ "${1:-}" == "--list" ]]; then
+  for row in "${MODULES[@]}"; do echo "${row%%|*}: $(cut -d'|' -f2 <<<"$row")"; done
+  exit 0
+fi
+command -v mutmut >/dev/null || { echo "mutmut not found: pip install -e '.[test]'" >&2; exit 1; }
+
+mkdir -p "$OUT"
+SUMMARY="$OUT/summary.tsv"
+[[ -f "$SUMMARY" ]] || printf "module\tkilled\ttimeout\tsurvived\tno_tests\tother\ttotal\tkill_rate\n" >"$SUMMARY"
+
+run_one() {
+  local key="$1" sources="$2" tests="$3" dir="$OUT/$1"
+  rm -rf "$dir" && mkdir -p "$dir"
+  # A clean copy: the package, the tests, the scenarios they read, the project file.
+  cp -r "$ROOT/aeronet" "$ROOT/tests" "$ROOT/scenarios" "$ROOT/pyproject.toml" "$dir/"
+  find "$dir" -name __pycache__ -prune -exec rm -rf {} +
+  {
+    echo "[mutmut]"
+    echo "source_paths=aeronet"
+    echo "only_mutate="
+    for s in $sources; do echo "    $s"; done
+    echo "pytest_add_cli_args_test_selection="
+    for t in $tests; do echo "    $t"; done
+    echo "pytest_add_cli_args=-p no:cacheprovider"
+    echo "also_copy=scenarios"
+    # torch is not fork-safe after use: fork each mutant from a clean server process.
+    echo "process_isolation=forkserver"
+    echo "use_git_change_detection=false"
+  } >"$dir/setup.cfg"
+  echo "== $key: mutating $sources with $tests" >&2
+  (cd "$dir" && OMP_NUM_THREADS=1 nice -n 19 mutmut run --max-children "$JOBS" >"$dir/run.log" 2>&1) ||
+    echo "   mutmut exited non-zero (see $dir/run.log)" >&2
+  (cd "$dir" && mutmut results --all true >"$dir/results.txt" 2>/dev/null) || true
+  local killed timeout survived notests total other rate
+  killed=$(grep -c ': killed$' "$dir/results.txt" || true)
+  timeout=$(grep -c ': timeout$' "$dir/results.txt" || true)
+  survived=$(grep -c ': survived$' "$dir/results.txt" || true)
+  notests=$(grep -c ': no tests$' "$dir/results.txt" || true)
+  total=$(grep -c ': ' "$dir/results.txt" || true)
+  other=$((total - killed - timeout - survived - notests))
+  rate=$(awk -v k="$((killed + timeout))" -v t="$total" 'BEGIN{printf (t ? "%.1f%%" : "n/a"), 100 * k / t}')
+  printf "%s\t%s\t%s\t%s\t%s\t%s\t%s\t%s\n" "$key" "$killed" "$timeout" "$survived" "$notests" \
+    "$other" "$total" "$rate" | tee -a "$SUMMARY"
+  : >"$dir/survivors.diff"
+  grep -E ': (survived|no tests)$' "$dir/results.txt" | sed 's/^ *//; s/: [a-z ]*$//' |
+    while read -r name; do (cd "$dir" && mutmut show "$name" >>"$dir/survivors.diff" 2>&1) || true; done
+}
+
+keys=("$@")
+for row in "${MODULES[@]}"; do
+  key="${row%%|*}"
+  if [[ ${#keys[@]} -gt 0 ]] && [[ ! " ${keys[*]} " == *" $key "* ]]; then continue; fi
+  IFS='|' read -r _ sources tests <<<"$row"
+  run_one "$key" "$sources" "$tests"
+done
+echo "summary: $SUMMARY" >&2

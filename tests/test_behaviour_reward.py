@@ -1,0 +1,97 @@
+"""Eq. (14) per UAV in a two-UAV, two-world batch, computed here term by term in plain Python.
+
+``r_u = scale * (sum_{k in u} log(eps + R_k) - lambda sum_{k in u} [R_min - R_k]^+
+- eta [sum_{k in u} R_k - C_f]^+ - mu ||a_u||^2)`` with rates in Mbps: each UAV's sums run
+over the users it serves only.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from aeronet.envs.reward import PaperReward
+from aeronet.interfaces import Budget, SlotOutcome
+from aeronet.registry import get_plugin
+
+BUDGET = Budget(bandwidth_hz=20e6, power_w=2.0, rate_min_bps=1e6, fronthaul_bps=5e6)
+# (E=2, U=2, K=3) Mbps; user k is served by UAV serving[e][k].
+RATES = [[0.5, 2.0, 4.0], [3.0, 0.2, 1.5]]
+SERVING = [[0, 1, 1], [1, 1, 0]]
+SLACK = [[0.1, 0.0, 0.0], [0.0, 0.1, 0.0]]
+DISP = [[[3.0, 4.0], [0.0, 1.0]], [[6.0, 8.0], [1.0, 1.0]]]
+
+
+def outcome(feasible: list[list[bool]]) -> SlotOutcome:
+    served = torch.zeros(2, 2, 3, dtype=torch.bool)
+    rate = torch.zeros(2, 2, 3, dtype=torch.float64)
+    slack = torch.zeros(2, 2, 3, dtype=torch.float64)
+    for e in range(2):
+        for k in range(3):
+            u = SERVING[e][k]
+            served[e, u, k] = True
+            rate[e, u, k] = RATES[e][k] * 1e6
+            slack[e, u, k] = SLACK[e][k] * 1e6
+    return SlotOutcome(
+        rate_bps=rate,
+        slack_bps=slack,
+        served=served,
+        feasible=torch.tensor(feasible),
+        displacement_m=torch.tensor(DISP, dtype=torch.float64),
+        budget=BUDGET,
+    )
+
+
+def by_hand(eps, lam, eta, mu, scale, literal=False) -> list[list[float]]:
+    out = []
+    for e in range(2):
+        row = []
+        for u in range(2):
+            mine = [k for k in range(3) if SERVING[e][k] == u]
+            r = [RATES[e][k] for k in mine]
+            target = [1.0 + (SLACK[e][k] if literal else 0.0) for k in mine]
+            value = sum(math.log(eps + x) for x in r)
+            value -= lam * sum(max(t - x, 0.0) for t, x in zip(target, r))
+            value -= eta * max(sum(r) - 5.0, 0.0)
+            value -= mu * (DISP[e][u][0] ** 2 + DISP[e][u][1] ** 2)
+            row.append(scale * value)
+        out.append(row)
+    return out
+
+
+def test_each_uav_sums_over_its_own_users() -> None:
+    p = PaperReward.Params(
+        epsilon_mbps=0.05, qos_weight=2.0, fronthaul_weight=0.7, action_weight=0.01, scale=0.5
+    )
+    got = PaperReward(p)(outcome([[True, True], [True, True]]))
+    want = torch.tensor(by_hand(0.05, 2.0, 0.7, 0.01, 0.5), dtype=torch.float64)
+    assert got.shape == (2, 2)
+    torch.testing.assert_close(got.double(), want, rtol=1e-9, atol=1e-9)
+    literal = PaperReward(p.model_copy(update={"penalty_form": "literal"}))
+    want = torch.tensor(by_hand(0.05, 2.0, 0.7, 0.01, 0.5, literal=True), dtype=torch.float64)
+    torch.testing.assert_close(literal(outcome([[True, True]] * 2)).double(), want)
+
+
+def test_the_defaults_are_the_paper_scenarios_weights() -> None:
+    cls = get_plugin("reward", "paper")
+    assert cls is PaperReward
+    got = cls(None, None)(outcome([[True, True], [True, True]]))
+    want = torch.tensor(by_hand(0.01, 1.0, 1.0, 1e-3, 1.0), dtype=torch.float64)
+    torch.testing.assert_close(got.double(), want, rtol=1e-9, atol=1e-9)
+
+
+def test_infeasible_slots_cost_the_penalty_and_end_the_episode_only_when_asked() -> None:
+    feas = [[True, False], [True, True]]
+    plain = PaperReward(PaperReward.Params())
+    assert plain.terminates(outcome(feas)).tolist() == [False, False]
+    torch.testing.assert_close(
+        plain(outcome(feas)).double(), torch.tensor(by_hand(0.01, 1.0, 1.0, 1e-3, 1.0)).double()
+    )
+    strict = PaperReward(
+        PaperReward.Params(terminate_on_infeasible=True, infeasible_penalty=40.0, scale=0.1)
+    )
+    assert strict.terminates(outcome(feas)).tolist() == [True, False]
+    want = torch.tensor(by_hand(0.01, 1.0, 1.0, 1e-3, 1.0), dtype=torch.float64)
+    want[0, 1] -= 40.0
+    torch.testing.assert_close(strict(outcome(feas)).double(), 0.1 * want, rtol=1e-9, atol=1e-9)
