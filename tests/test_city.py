@@ -203,21 +203,42 @@ def test_parse_levels() -> None:
     assert parse_levels("many") is None and parse_levels("0") is None and parse_levels(None) is None
 
 
-def test_geojson_projection_within_one_percent(tmp_path: Path) -> None:
-    # 0.002 deg x 0.002 deg at 45 N: 1 deg of latitude is 111,132 m, of longitude 78,847 m (WGS84)
-    path = write(tmp_path, [feature(lonlat_rect(7.0, 45.0, 0.002, 0.002), {"height": 20})])
-    city = GeoJsonCity(GeoJsonCity.Params(path=path, origin=(7.0, 45.0)))
+def metres_per_degree(lat_deg: float) -> tuple[float, float]:
+    """(longitude, latitude) metres per degree on WGS84 from the standard Fourier series
+    (e.g. the NGA/"Length of a degree" tables; accurate to ~1 cm per degree), independent of
+    the radii-of-curvature formulas the projection uses."""
+    phi = math.radians(lat_deg)
+    lat = 111_132.92 - 559.82 * math.cos(2 * phi) + 1.175 * math.cos(4 * phi)
+    lat -= 0.0023 * math.cos(6 * phi)
+    lon = 111_412.84 * math.cos(phi) - 93.5 * math.cos(3 * phi) + 0.118 * math.cos(5 * phi)
+    return lon, lat
+
+
+@pytest.mark.parametrize(
+    ("lat_deg", "published"),
+    # Published WGS84 lengths of one degree (longitude, latitude) [m].
+    [
+        (0.0, (111_319.49, 110_574.27)),
+        (45.0, (78_846.81, 111_131.75)),
+        (60.0, (55_799.98, 111_412.24)),
+    ],
+)
+def test_geojson_projection_scale_pinned(tmp_path: Path, lat_deg: float, published) -> None:
+    """A 0.002 x 0.002 degree footprint at ``lat_deg`` projects to the WGS84 metres per degree
+    within 1e-5 relative (swapped radii, a sphere or a wrong latitude would be 1e-3 off)."""
+    lon_m, lat_m = metres_per_degree(lat_deg)
+    assert lon_m == pytest.approx(published[0], rel=1e-6)
+    assert lat_m == pytest.approx(published[1], rel=1e-6)
+    path = write(tmp_path, [feature(lonlat_rect(7.0, lat_deg, 0.002, 0.002), {"height": 20})])
+    city = GeoJsonCity(GeoJsonCity.Params(path=path, origin=(7.0, lat_deg)))
     (b,) = city.buildings((1000.0, 1000.0))
     x0, y0, x1, y1 = b.footprint.bounds
     assert (x0, y0) == (pytest.approx(0.0, abs=1e-6), pytest.approx(0.0, abs=1e-6))
-    assert x1 - x0 == pytest.approx(0.002 * 78_847.0, rel=0.01)
-    assert y1 - y0 == pytest.approx(0.002 * 111_132.0, rel=0.01)
-    # and against a haversine on the sphere (independent formula, 0.5% apart at most)
-    r = 6_371_008.8
-    east = 2 * r * math.asin(math.cos(math.radians(45.0)) * math.sin(math.radians(0.001)))
-    assert x1 - x0 == pytest.approx(east, rel=0.01)
+    assert x1 - x0 == pytest.approx(0.002 * lon_m, rel=1e-5)
+    assert y1 - y0 == pytest.approx(0.002 * lat_m, rel=1e-5)
     assert city.report["crs"] == "wgs84-lonlat"
-    assert enu_scale(0.0)[0] == pytest.approx(111_319.5, rel=1e-4)  # equator
+    sx, sy = city.report["metres_per_degree"]
+    assert sx == pytest.approx(lon_m, rel=1e-5) and sy == pytest.approx(lat_m, rel=1e-5)
 
 
 def test_geojson_heights_multipolygon_concave_holes(tmp_path: Path) -> None:

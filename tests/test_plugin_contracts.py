@@ -17,11 +17,9 @@ import pytest
 import torch
 from pydantic import BaseModel, Field
 
-from aeronet.errors import RegistryError
 from aeronet.interfaces import Allocation, Budget, Building, ChannelSample, PluginParams
 from aeronet.registry import KINDS, registry
 from aeronet.testing import (
-    DependencyMissing,
     check_allocator,
     check_association,
     check_channel,
@@ -94,28 +92,12 @@ def _all_plugins() -> list[Any]:
     ]
 
 
-def _load_or_skip(kind: str, name: str) -> type:
-    reg = registry(kind)
-    try:
-        return reg.get(name)
-    except RegistryError as exc:
-        cause = exc.__cause__
-        not_written = isinstance(cause, ModuleNotFoundError) and (cause.name or "").startswith(
-            "aeronet."
-        )
-        if reg.origin(name) == "builtin" and not_written:
-            pytest.skip(f"built-in {kind} plugin {name!r} is not written yet: {cause}")
-        raise
-
-
 @pytest.mark.parametrize(("kind", "name"), _all_plugins())
 def test_registered_plugin_contract(kind: str, name: str, tmp_path: Path) -> None:
-    _load_or_skip(kind, name)
+    # A plugin that does not load (a deleted or broken built-in module) fails here: no skips.
+    registry(kind).get(name)
     params = _PARAMS[(kind, name)](tmp_path) if (kind, name) in _PARAMS else None
-    try:
-        report = check_plugin(kind, name, params)
-    except DependencyMissing as exc:
-        pytest.skip(f"{kind} plugin {name!r}: {exc}")
+    report = check_plugin(kind, name, params)
     assert report.checks, report
 
 

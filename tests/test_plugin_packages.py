@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from aeronet.config import load_scenario
+from aeronet.core.simulator import Simulator
 from aeronet.errors import ConfigError
 from aeronet.registry import registry
 
@@ -47,24 +48,6 @@ def require(dist: str) -> None:
         )
 
 
-def scenario_or_skip(overrides: list[str]):
-    """The paper scenario with ``overrides``; skip while a built-in it names is not written."""
-    try:
-        return load_scenario(PAPER, overrides)
-    except ConfigError as exc:
-        if "could not be loaded" in str(exc) and "No module named 'aeronet." in str(exc):
-            pytest.skip(f"a built-in plugin of the paper scenario is not written yet: {exc}")
-        raise
-
-
-def simulator_or_skip(scenario, num_envs: int):
-    try:
-        from aeronet.core.simulator import Simulator
-    except ImportError as exc:
-        pytest.skip(f"the simulator does not import yet: {exc}")
-    return Simulator(scenario, num_envs=num_envs)
-
-
 @pytest.mark.parametrize(
     ("dist", "kind", "name", "target"),
     ENTRY_POINTS,
@@ -85,9 +68,9 @@ def test_discovered_by_entry_point(dist: str, kind: str, name: str, target: str)
 
 def test_random_waypoint_by_name_in_a_scenario() -> None:
     require(MOBILITY)
-    scn = scenario_or_skip(["users.mobility.name=random_waypoint", "users.mobility.params={}"])
+    scn = load_scenario(PAPER, ["users.mobility.name=random_waypoint", "users.mobility.params={}"])
     assert scn.users.mobility.name == "random_waypoint"
-    sim = simulator_or_skip(scn, num_envs=2)
+    sim = Simulator(scn, num_envs=2)
     from aeronet_mobility_extra.random_waypoint import RandomWaypoint
 
     assert isinstance(sim.mobility, RandomWaypoint)
@@ -102,16 +85,17 @@ def test_random_waypoint_by_name_in_a_scenario() -> None:
 def test_gauss_markov_and_tr36777_by_name_in_a_scenario() -> None:
     require(MOBILITY)
     require(PROPAGATION)
-    scn = scenario_or_skip(
+    scn = load_scenario(
+        PAPER,
         [
             "users.mobility.name=gauss_markov",
             "users.mobility.params={alpha: 0.9}",
             "channel.los.name=tr36777_uma",
             "channel.model.name=tr36777_uma",
             "channel.model.params={fc_ghz: 2.0}",
-        ]
+        ],
     )
-    sim = simulator_or_skip(scn, num_envs=2)
+    sim = Simulator(scn, num_envs=2)
     for _ in range(3):
         result = sim.step(torch.zeros((2, sim.num_uavs, 2)))
         assert torch.isfinite(result.reward).all()

@@ -49,7 +49,13 @@ def test_uniform_and_normal_moments():
     assert abs(u.mean().item() - 0.5) < 0.005 and abs(u.var().item() - 1 / 12) < 0.002
     n = r.normal("n", (200_000,), torch.float64)
     assert abs(n.mean().item()) < 0.01 and abs(n.std().item() - 1) < 0.01
-    assert abs(r.uniform("u", (10,), torch.float32).mean().item() - 0.5) < 0.5
+    # float32 uniforms: strictly inside (0, 1) (a log or 1/u downstream never sees 0 or 1) and
+    # with the same moments as the float64 ones.
+    u32 = r.uniform("u32", (200_000,), torch.float32)
+    assert u32.dtype == torch.float32
+    assert float(u32.min()) > 0.0 and float(u32.max()) < 1.0
+    assert abs(u32.double().mean().item() - 0.5) < 0.005
+    assert abs(u32.double().var().item() - 1 / 12) < 0.002
 
 
 def test_stream_ids_are_stable():

@@ -1,13 +1,11 @@
 """The study framework (aeronet.experiments.studies) and the Fig. 3-7 studies.
 
 Unit tests run the figure and claim functions on synthetic arrays; the integration tests run
-every study in quick mode with a stub ``policy_for`` (an untrained scripted linear policy) and
-are skipped while the simulator's plugins are not importable.
+every study in quick mode with a stub ``policy_for`` (an untrained scripted linear policy).
 """
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -31,17 +29,6 @@ from aeronet.experiments.studies import (
 from aeronet.interfaces import Building
 
 ROOT = Path(__file__).resolve().parents[1]
-_PLUGINS = ("aeronet.mobility.hybrid", "aeronet.channel.fading", "aeronet.allocation.qos_heuristic")
-
-
-def _plugins_ready() -> bool:
-    try:
-        return all(importlib.util.find_spec(m) is not None for m in _PLUGINS)
-    except ImportError:
-        return False
-
-
-needs_sim = pytest.mark.skipif(not _plugins_ready(), reason="simulator plugins not importable yet")
 
 
 def _ctx(tmp_path: Path, scenario: Scenario | None = None, **kw) -> StudyContext:
@@ -220,11 +207,11 @@ def test_timeseries_stats_trend_and_figure(tmp_path: Path) -> None:
     sweep = fig6.Sweep("uav.altitude_m", [60.0, 150.0, 300.0], series, 1.0, 0.5, stats)
     claim = fig6.trend_claim("Fig. 6", "x", sweep, "std_within_mbps", -1, "H", _ctx(tmp_path))
     assert claim.verdict == "reproduced" and "rho = -1.00" in claim.measured
-    assert fig6.height_loss_claim(sweep, _ctx(tmp_path)).verdict in (
-        "reproduced",
-        "partly",
-        "not reproduced",
-    )
+    # The best H is the one of largest mean; the verdict follows the top H's loss against it.
+    means = [st["mean_mbps"] for st in stats]
+    loss = (max(means) - means[-1]) / max(means)
+    want = "reproduced" if loss >= 0.01 else "partly" if loss > 0 else "not reproduced"
+    assert fig6.height_loss_claim(sweep, _ctx(tmp_path)).verdict == want
     paths = fig6.plot_timeseries(
         sweep, "H", " m", "std_within_mbps", "std [Mbps]", tmp_path, "f6", "t"
     )
@@ -283,6 +270,41 @@ def _check_result(res: StudyResult, name: str, out: Path, n_claims: int) -> None
         assert c.verdict in ("reproduced", "partly", "not reproduced") and c.measured
         assert any(ch.isdigit() for ch in c.measured)
     assert res.summary["runtime_s"] > 0
+    if name in ("fig6", "fig7"):
+        assert_trend_verdict(res, "H" if name == "fig6" else "K", +1 if name == "fig7" else -1)
+
+
+def assert_trend_verdict(res: StudyResult, short: str, sign: int) -> None:
+    """The first claim's verdict, recomputed here from the summary's per-value statistics
+    (scipy's Spearman rho and the documented rule: reproduced iff sign * rho >= 0.7, partly iff
+    > 0), so a wrong verdict fails whatever the quick run's numbers are."""
+    from scipy.stats import spearmanr
+
+    metric = {"H": "std_within_mbps", "K": "cv_within"}[short]
+    pairs = sorted(
+        (float(k[len(short) : -len(metric) - 1]), v)
+        for k, v in res.summary.items()
+        if k.startswith(short) and k.endswith("_" + metric)
+    )
+    assert len(pairs) >= 2, res.summary
+    rho = spearmanr([p[0] for p in pairs], [p[1] for p in pairs]).statistic
+    expected = (
+        "not reproduced"
+        if not np.isfinite(rho) or sign * rho <= 0
+        else "reproduced"
+        if sign * rho >= 0.7
+        else "partly"
+    )
+    assert res.claims[0].verdict == expected, (pairs, rho)
+    if short == "H":  # Fig. 6's second claim: the highest H >= 1% below the best H
+        means = [v for _, v in sorted(
+            (float(k[1 : -len("_mean_mbps")]), v)
+            for k, v in res.summary.items()
+            if k.startswith("H") and k.endswith("_mean_mbps")
+        )]  # fmt: skip
+        loss = (max(means) - means[-1]) / max(max(means), 1e-12)
+        want = "reproduced" if loss >= 0.01 else "partly" if loss > 0 else "not reproduced"
+        assert res.claims[1].verdict == want, (means, loss)
 
 
 STUDIES = [
@@ -294,7 +316,6 @@ STUDIES = [
 ]
 
 
-@needs_sim
 @pytest.mark.parametrize(("name", "type_", "params", "n_claims"), STUDIES)
 def test_study_quick(paper, stub_policy_for, tmp_path, name, type_, params, n_claims) -> None:
     ctx = _ctx(tmp_path, paper, quick=True, policy_for=stub_policy_for)
@@ -311,7 +332,6 @@ def test_study_quick(paper, stub_policy_for, tmp_path, name, type_, params, n_cl
         assert (tmp_path / "studies" / f"{name}.cells.jsonl").is_file()
 
 
-@needs_sim
 def test_finetuned_cells_start_from_their_parent(paper, stub_policy_for, tmp_path) -> None:
     """Full mode (tiny grids): fig4 fine-tunes the main policy per cell, fig6 fine-tunes one
     K-user policy trained from scratch per altitude; every policy before any cell runs."""
@@ -377,7 +397,6 @@ QUICK_EXEC = [
 ]
 
 
-@needs_sim
 @pytest.mark.parametrize(("name", "type_", "params"), QUICK_EXEC)
 def test_serial_and_local_executors_write_identical_tables(
     paper, stub_policy_for, tmp_path, name, type_, params
@@ -394,7 +413,6 @@ def test_serial_and_local_executors_write_identical_tables(
     assert tables["serial"] and tables["serial"] == tables["local"]
 
 
-@needs_sim
 def test_interrupted_study_computes_only_the_missing_cells(
     paper, stub_policy_for, tmp_path
 ) -> None:
@@ -423,7 +441,6 @@ def test_interrupted_study_computes_only_the_missing_cells(
     assert again.ran == []
 
 
-@needs_sim
 def test_fig5_exact_dominates(paper, tmp_path) -> None:
     """Where every allocator meets every QoS target without slack, no one beats the optimum."""
     sc = with_overrides(paper, ["world.horizon_slots=15"])
@@ -439,7 +456,6 @@ def test_fig5_exact_dominates(paper, tmp_path) -> None:
             assert np.all(r["sum_rate_bps"][both] <= ex[both] * (1 + 1e-3) + 1e3), name
 
 
-@needs_sim
 def test_fig5_deterministic(paper) -> None:
     sc = with_overrides(paper, ["world.horizon_slots=5"])
     a = fig5.record_channels(sc, "centroid", {}, [3])[0]
