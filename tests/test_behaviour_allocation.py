@@ -189,3 +189,95 @@ def test_an_impossible_cell_is_flagged_and_serves_the_cheapest_users_first() -> 
     assert bool((r[0, :-2] >= 0.9 * RMIN_BPS * (1 - 1e-9)).all()), r
     assert bool((r[0, -2:] < 0.9 * RMIN_BPS).all())
     assert bool(torch.isfinite(out.rate_bps).all() and torch.isfinite(out.power_w).all())
+
+
+def alg1_reference(a: list[float], cf: float, imax: int, db: float = 0.2e6, ds: float = 1e4):
+    """Algorithm 1 exactly as printed in the paper, one ``delta_b`` / ``delta_s`` step at a
+    time in plain Python floats (slow, obviously right); slack capped at R_min/10 (SPEC 4).
+
+    Returns ``(b, p, rates)`` lists in SI units, or None when a slack would pass R_min/10.
+    Ties in argmin / argmax go to the lowest index; a band never drops below 1e-12 B.
+    """
+    k_all = range(len(a))
+    b, s, smax = [B_HZ / len(a)] * len(a), [0.0] * len(a), RMIN_BPS / 10.0
+
+    def p_min(k: int) -> float:  # eq. (9) with R_hat = R_min - s
+        return (2.0 ** ((RMIN_BPS - s[k]) / b[k]) - 1.0) * b[k] / a[k]
+
+    def chi(k: int) -> float:  # eq. (10)
+        return a[k] / (2.0 ** ((RMIN_BPS - s[k]) / b[k]) - 1.0)
+
+    def add_slack() -> bool:
+        k = min(k_all, key=lambda j: (chi(j), j))
+        if s[k] >= smax * (1 - 1e-12):
+            return False
+        s[k] = min(s[k] + ds, smax)
+        return True
+
+    while sum(RMIN_BPS - x for x in s) > cf * (1 + 1e-12):  # lines 4-6
+        if not add_slack():
+            return None
+    for _ in range(imax):  # lines 2-13
+        if sum(p_min(k) for k in k_all) <= P_W * (1 + 1e-12):
+            break
+        k1 = min(k_all, key=lambda j: (chi(j), j))
+        k2 = max(k_all, key=lambda j: (chi(j), -j))
+        b[k1] += db
+        b[k2] = max(b[k2] - db, 1e-12 * B_HZ)
+        total = sum(b)
+        b = [x * B_HZ / total for x in b]
+    while sum(p_min(k) for k in k_all) > P_W * (1 + 1e-12):  # lines 14-16
+        if not add_slack():
+            return None
+    p0 = [p_min(k) for k in k_all]
+    rem = P_W - sum(p0)
+
+    def extra(mu: float) -> list[float]:  # eq. (12)
+        return [max(mu - b[k] / a[k], 0.0) for k in k_all]
+
+    def rates(mu: float) -> list[float]:
+        return [b[k] * math.log2(1 + a[k] * (p0[k] + d) / b[k]) for k, d in zip(k_all, extra(mu))]
+
+    lo, hi = 0.0, rem + max(b[k] / a[k] for k in k_all)
+    for _ in range(200):  # the largest mu with sum dp <= P_rem and sum R <= C_f
+        mid = 0.5 * (lo + hi)
+        if sum(extra(mid)) <= rem and sum(rates(mid)) <= cf:
+            lo = mid
+        else:
+            hi = mid
+    return b, [x + d for x, d in zip(p0, extra(lo))], rates(lo)
+
+
+STAIR = [1e10, 8e9, 6e9, 4.5e9, 3e9, 2e9, 1.5e9]
+REFERENCE_CASES = {
+    # the weak user needs the band of the strongest ones (the Delta-b loop runs ~7 times)
+    "bandwidth transfer": ([*STAIR, 3.8e5], 500e6, 200),
+    # three Delta-b steps are not enough: the power slack loop (lines 14-16) finishes the job
+    "power slack": ([*STAIR, 3.8e5], 500e6, 3),
+    # sum R_min = 6 Mbps over C_f: the fronthaul slack loop gives the weakest user 50 kbit/s
+    "fronthaul slack": ([1e10, 5e9, 2e9, 1e9, 4e8, 2e8], 5.95e6, 200),
+    "fronthaul slack, close gains": ([1e10, 9e9, 8e9, 7e9, 6e9, 5e9], 5.97e6, 200),
+    # an easy cell: equal band, water-filling alone, then capped by C_f
+    "water-filling": ([1e10, 6e9, 3e9, 1.5e9, 7e8], 500e6, 200),
+    "water-filling under C_f": ([1e10, 6e9, 3e9, 1.5e9, 7e8], 60e6, 200),
+}
+
+
+@pytest.mark.parametrize("case", sorted(REFERENCE_CASES))
+def test_heuristic_matches_a_literal_step_by_step_algorithm_1(case: str) -> None:
+    a, cf, imax = REFERENCE_CASES[case]
+    ref = alg1_reference(a, cf, imax)
+    assert ref is not None
+    b, p, r = ref
+    gain = torch.tensor([a], dtype=torch.float64)
+    out = allocate("qos_heuristic", gain, cf, max_iters=imax)
+    assert bool(out.feasible[0])
+    torch.testing.assert_close(
+        out.bandwidth_hz[0], torch.tensor(b, dtype=torch.float64), rtol=1e-9, atol=1e-3
+    )
+    torch.testing.assert_close(
+        out.power_w[0], torch.tensor(p, dtype=torch.float64), rtol=1e-6, atol=1e-9
+    )
+    torch.testing.assert_close(
+        out.rate_bps[0], torch.tensor(r, dtype=torch.float64), rtol=1e-6, atol=1e-3
+    )
