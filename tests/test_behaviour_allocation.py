@@ -257,6 +257,8 @@ REFERENCE_CASES = {
     # sum R_min = 6 Mbps over C_f: the fronthaul slack loop gives the weakest user 50 kbit/s
     "fronthaul slack": ([1e10, 5e9, 2e9, 1e9, 4e8, 2e8], 5.95e6, 200),
     "fronthaul slack, close gains": ([1e10, 9e9, 8e9, 7e9, 6e9, 5e9], 5.97e6, 200),
+    # 30 kbit/s of fronthaul slack first, then the band still has to move to the weak user
+    "fronthaul slack, then transfer": ([*STAIR, 3.8e5], 7.97e6, 200),
     # an easy cell: equal band, water-filling alone, then capped by C_f
     "water-filling": ([1e10, 6e9, 3e9, 1.5e9, 7e8], 500e6, 200),
     "water-filling under C_f": ([1e10, 6e9, 3e9, 1.5e9, 7e8], 60e6, 200),
@@ -281,3 +283,60 @@ def test_heuristic_matches_a_literal_step_by_step_algorithm_1(case: str) -> None
     torch.testing.assert_close(
         out.rate_bps[0], torch.tensor(r, dtype=torch.float64), rtol=1e-6, atol=1e-3
     )
+
+
+def test_cells_no_split_can_serve_get_the_least_violating_allocation() -> None:
+    """Rows whose wideband power floor ``sum_k 0.9 R_min ln2 / a_k`` exceeds P_max (SPEC: no
+    allocation serves them) keep the equal band; at 0.9 R_min on it, users are served at their
+    p_min cheapest first while the power lasts, the others share the rest in proportion to
+    their p_min; the power budget is used exactly. Computed here by hand, in a batch with
+    ordinary rows and an inactive user, so the rows must not leak into each other."""
+    strong = [1e10, 5e9, 2e9, 1e9]
+    impossible = [[1e10, 5e9, 1e5, 5e4, 0.0], [1e10, 2e9, 1e9, 3e5, 0.0]]
+    gain = torch.tensor([[*strong, 0.0]] * 4 + impossible, dtype=torch.float64)
+    active = torch.ones_like(gain, dtype=torch.bool)
+    active[:, -1] = False
+    out = get_plugin("allocator", "qos_heuristic")().allocate(
+        gain, active, Budget(B_HZ, P_W, RMIN_BPS, 500e6)
+    )
+    # the floors, by hand: 6.2 W + 12.5 W, and 2.1 W + ... (> P_max) for the two last rows
+    for row in impossible:
+        assert sum(0.9 * RMIN_BPS * math.log(2) / a for a in row[:4]) > P_W
+    assert out.feasible.tolist() == [True] * 4 + [False, False]
+    for i, row in zip((4, 5), impossible):
+        share = B_HZ / 4
+        p_min = [share * (2.0 ** (0.9 * RMIN_BPS / share) - 1.0) / a for a in row[:4]]
+        order = sorted(range(4), key=lambda k: p_min[k])
+        want, used = [0.0] * 5, 0.0
+        for n, k in enumerate(order):
+            if used + p_min[k] > P_W:
+                rest = [order[j] for j in range(n, 4)]
+                frac = (P_W - used) / sum(p_min[j] for j in rest)
+                for j in rest:
+                    want[j] = p_min[j] * frac
+                break
+            want[k], used = p_min[k], used + p_min[k]
+        torch.testing.assert_close(
+            out.bandwidth_hz[i], torch.tensor([share] * 4 + [0.0], dtype=torch.float64)
+        )
+        torch.testing.assert_close(
+            out.power_w[i], torch.tensor(want, dtype=torch.float64), rtol=1e-9, atol=1e-12
+        )
+        assert float(out.power_w[i].sum()) == pytest.approx(P_W, rel=1e-9)
+        assert float(out.rate_bps[i, -1]) == 0.0
+    # the ordinary rows are untouched by their neighbours
+    alone = get_plugin("allocator", "qos_heuristic")().allocate(
+        gain[:1], active[:1], Budget(B_HZ, P_W, RMIN_BPS, 500e6)
+    )
+    torch.testing.assert_close(out.power_w[:4], alone.power_w.expand(4, -1))
+
+
+def test_a_cell_with_no_users_is_empty_and_feasible() -> None:
+    gain = torch.zeros(3, 0, dtype=torch.float32)
+    out = get_plugin("allocator", "qos_heuristic")().allocate(
+        gain, torch.zeros(3, 0, dtype=torch.bool), Budget(B_HZ, P_W, RMIN_BPS, 500e6)
+    )
+    for field in ("bandwidth_hz", "power_w", "slack_bps", "rate_bps"):
+        t = getattr(out, field)
+        assert t.shape == (3, 0) and t.dtype == torch.float32, field
+    assert out.feasible.tolist() == [True, True, True]
