@@ -19,12 +19,14 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 OUT="${MUTATION_DIR:-/tmp/aeronet-mutation}"
 JOBS="${MUTATION_JOBS:-1}"
 
-# key | module(s) to mutate (space separated) | test files (space separated)
+# key | module(s) to mutate (space separated) | test files (space separated). The selections
+# are the fast behavioural tests: slow suites (tests/test_mobility.py's 500-slot run,
+# tests/test_envs.py's env API checks) would multiply the run time for little gain.
 MODULES=(
   "qos_heuristic|aeronet/allocation/qos_heuristic.py|tests/test_behaviour_allocation.py tests/test_allocation_cases.py"
   "association|aeronet/core/association.py|tests/test_behaviour_association.py"
-  "reward|aeronet/envs/reward.py|tests/test_behaviour_reward.py tests/test_envs.py"
-  "hybrid|aeronet/mobility/hybrid.py|tests/test_behaviour_mobility.py tests/test_mobility.py"
+  "reward|aeronet/envs/reward.py|tests/test_behaviour_reward.py"
+  "hybrid|aeronet/mobility/hybrid.py|tests/test_behaviour_mobility.py"
   "planners|aeronet/planners/baselines.py aeronet/planners/greedy.py aeronet/core/kmeans.py|tests/test_behaviour_planners.py"
   "membership|aeronet/mobility/membership.py|tests/test_mobility_membership.py tests/test_behaviour_mobility.py"
   "motion|aeronet/mobility/motion.py|tests/test_mobility_motion.py"

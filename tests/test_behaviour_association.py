@@ -100,3 +100,11 @@ def test_strongest_gain_breaks_ties_to_the_lowest_index() -> None:
     gain = torch.tensor([[[2e-9, 1e-9], [2e-9, 3e-9], [1e-9, 3e-9]]])
     got = cls(cls.Params(), None).associate(gain, torch.zeros(1, 3, 2), torch.zeros(1, 2, 2))
     assert got.tolist() == [[0, 1]]
+
+
+@pytest.mark.parametrize("rule", ["strongest_gain", "nearest"])
+def test_the_rules_keep_their_params(rule: str) -> None:
+    cls = get_plugin("association", rule)
+    p = cls.Params()
+    assert cls(p, None).params is p
+    assert cls(None, None).params == cls.Params()

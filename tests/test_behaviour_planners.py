@@ -143,3 +143,30 @@ def test_kmeans_hover_never_moves(path: Path) -> None:
         assert torch.equal(a, torch.zeros_like(start))
         sim.step(a)
         assert torch.equal(sim.uav_xy_m, start)
+
+
+def test_random_planner_is_uniform_in_the_speed_disc_and_seeded_per_episode() -> None:
+    """Displacements uniform in the disc of radius v_max dt: (r / v_max dt)^2 ~ U[0, 1] and
+    heading ~ U(-pi, pi] (Kolmogorov-Smirnov); the same episode seeds give the same draws."""
+    from scipy import stats
+
+    sim = sim_of(PAPER, num_envs=64)
+    planner = make_planner("random", sim)
+    draws = torch.stack([planner.act() for _ in range(40)]).double().reshape(-1, 2)
+    r2 = ((draws**2).sum(-1) / V_MAX_DT_M**2).numpy()
+    assert r2.max() <= 1.0 + 1e-6
+    assert stats.kstest(r2, stats.uniform(0.0, 1.0).cdf).pvalue > 1e-3
+    heading = torch.atan2(draws[:, 1], draws[:, 0]).numpy()
+    assert stats.kstest(heading, stats.uniform(-np.pi, 2 * np.pi).cdf).pvalue > 1e-3
+    # Reproducible per episode and independent across environments.
+    again = make_planner("random", sim)
+    first = again.act()
+    assert torch.equal(first, draws.reshape(40, 64, 1, 2)[0].to(first.dtype))
+    assert not torch.equal(first[0], first[1])
+    # A new episode (new seeds) gives new draws; resetting the planner restarts its stream.
+    sim.reset(seeds=torch.arange(64) + 1000)
+    planner.reset(torch.ones(64, dtype=torch.bool))
+    fresh = planner.act()
+    assert not torch.equal(fresh, first)
+    other = make_planner("random", sim)
+    assert torch.equal(other.act(), fresh)
