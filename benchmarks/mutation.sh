@@ -11,6 +11,10 @@
 # Environment:
 #   MUTATION_DIR   scratch copies and per-module results (default /tmp/aeronet-mutation)
 #   MUTATION_JOBS  mutants run in parallel (default 1; the machine is shared)
+#   MUTATION_SAMPLE  run every Nth mutant only (default 1: all), a deterministic sample by
+#                  mutant name for the big modules on a busy machine; say so when quoting it
+#   MUTATION_TIMEOUT_MULTIPLIER  mutmut's timeout_multiplier (default 50: a loaded machine
+#                  makes the default 15 kill slow-but-correct runs as "timeouts")
 # Output: $MUTATION_DIR/summary.tsv (one line per module), $MUTATION_DIR/<key>/results.txt
 # (every mutant and its status) and $MUTATION_DIR/<key>/survivors.diff (diffs of survivors).
 set -euo pipefail
@@ -18,6 +22,8 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 OUT="${MUTATION_DIR:-/tmp/aeronet-mutation}"
 JOBS="${MUTATION_JOBS:-1}"
+SAMPLE="${MUTATION_SAMPLE:-1}"
+TMULT="${MUTATION_TIMEOUT_MULTIPLIER:-50}"
 
 # key | module(s) to mutate (space separated) | test files (space separated). The selections
 # are the fast behavioural tests: slow suites (tests/test_mobility.py's 500-slot run,
@@ -62,11 +68,26 @@ run_one() {
     # torch is not fork-safe after use: fork each mutant from a clean server process.
     echo "process_isolation=forkserver"
     echo "use_git_change_detection=false"
+    echo "timeout_multiplier=$TMULT"
   } >"$dir/setup.cfg"
-  echo "== $key: mutating $sources with $tests" >&2
-  (cd "$dir" && OMP_NUM_THREADS=1 nice -n 19 mutmut run --max-children "$JOBS" >"$dir/run.log" 2>&1) ||
+  echo "== $key: mutating $sources with $tests (every ${SAMPLE}th mutant)" >&2
+  local names=()
+  if [[ "$SAMPLE" -gt 1 ]]; then
+    # Generate the mutants and the coverage stats without running any, then pick the sample.
+    (cd "$dir" && OMP_NUM_THREADS=1 nice -n 19 mutmut run "no.such.mutant*" >"$dir/prepare.log" 2>&1) || true
+    (cd "$dir" && mutmut results --all true 2>/dev/null) | sed 's/^ *//; s/: [a-z ]*$//' | sort >"$dir/all.txt"
+    mapfile -t names < <(awk -v n="$SAMPLE" 'NR % n == 1 || n == 1' "$dir/all.txt")
+  fi
+  (cd "$dir" && OMP_NUM_THREADS=1 nice -n 19 mutmut run --max-children "$JOBS" "${names[@]}" >"$dir/run.log" 2>&1) ||
     echo "   mutmut exited non-zero (see $dir/run.log)" >&2
-  (cd "$dir" && mutmut results --all true >"$dir/results.txt" 2>/dev/null) || true
+  (cd "$dir" && mutmut results --all true 2>/dev/null) >"$dir/results.all.txt" || true
+  if [[ ${#names[@]} -gt 0 ]]; then
+    printf '%s\n' "${names[@]}" >"$dir/sample.txt"
+    awk 'NR == FNR { keep[$0] = 1; next } { n = $1; sub(/:$/, "", n) } n in keep' \
+      "$dir/sample.txt" "$dir/results.all.txt" >"$dir/results.txt"
+  else
+    cp "$dir/results.all.txt" "$dir/results.txt"
+  fi
   local killed timeout survived notests total other rate
   killed=$(grep -c ': killed$' "$dir/results.txt" || true)
   timeout=$(grep -c ': timeout$' "$dir/results.txt" || true)
