@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from aeronet.config import Scenario, StudySpec, load_scenario
-from aeronet.experiments import fig6, fig7
+from aeronet.experiments import fig6, timeseries
 from aeronet.experiments.studies import StudyContext, run_study
 from tests.conftest import ROOT
 
@@ -27,10 +27,10 @@ def alternating(mean: float, amp: float, seeds: int = 3, slots: int = 40) -> np.
     return np.tile(mean + amp * (-1.0) ** n, (seeds, 1))
 
 
-def sweep_with_cv(cvs: list[float], mean: float = 50.0) -> fig6.Sweep:
+def sweep_with_cv(cvs: list[float], mean: float = 50.0) -> timeseries.Sweep:
     series = [alternating(mean, cv * mean) for cv in cvs]
-    stats = [fig6.series_stats(s, 0.5) for s in series]
-    return fig6.Sweep("users.num_users", K_VALUES, series, 1.0, 0.5, stats)
+    stats = [timeseries.series_stats(s, 0.5) for s in series]
+    return timeseries.Sweep("users.num_users", K_VALUES, series, 1.0, 0.5, stats)
 
 
 def ctx(tmp_path: Path) -> StudyContext:
@@ -38,7 +38,7 @@ def ctx(tmp_path: Path) -> StudyContext:
 
 
 def test_synthetic_series_have_the_intended_statistics() -> None:
-    st = fig6.series_stats(alternating(80.0, 8.0), 0.5)
+    st = timeseries.series_stats(alternating(80.0, 8.0), 0.5)
     assert st["mean_mbps"] == pytest.approx(80.0)
     assert st["std_within_mbps"] == pytest.approx(8.0)
     assert st["cv_within"] == pytest.approx(0.1)
@@ -57,7 +57,7 @@ CASES = [
 
 @pytest.mark.parametrize(("cvs", "rho", "verdict"), CASES)
 def test_fig7_trend_claim_verdicts(tmp_path: Path, cvs, rho, verdict) -> None:
-    claim = fig6.trend_claim(
+    claim = timeseries.trend_claim(
         "Fig. 7", "smaller K smoother", sweep_with_cv(cvs), "cv_within", +1, "K", ctx(tmp_path)
     )
     assert claim.verdict == verdict
@@ -68,7 +68,7 @@ def test_fig7_trend_claim_verdicts(tmp_path: Path, cvs, rho, verdict) -> None:
 def test_fig7_study_claims_from_its_sweep(tmp_path: Path, monkeypatch, cvs, rho, verdict) -> None:
     """The Fig. 7 study itself (its choice of metric, sign and label), on a synthetic sweep:
     the evaluation is replaced, the claim logic is not."""
-    monkeypatch.setattr(fig7, "run_sweep", lambda *a, **k: sweep_with_cv(cvs))
+    monkeypatch.setattr(timeseries, "sweep_of", lambda *a, **k: sweep_with_cv(cvs))
 
     sc = load_scenario(ROOT / "scenarios" / "paper.yaml")
     c = StudyContext(scenario=sc, out_dir=tmp_path, log=lambda _m: None)
@@ -89,6 +89,6 @@ def test_fig7_study_claims_from_its_sweep(tmp_path: Path, monkeypatch, cvs, rho,
 )
 def test_fig6_height_loss_verdicts(tmp_path: Path, means, verdict) -> None:
     series = [alternating(m, 1.0) for m in means]
-    stats = [fig6.series_stats(s, 0.5) for s in series]
-    sweep = fig6.Sweep("uav.altitude_m", [60.0, 150.0, 300.0], series, 1.0, 0.5, stats)
+    stats = [timeseries.series_stats(s, 0.5) for s in series]
+    sweep = timeseries.Sweep("uav.altitude_m", [60.0, 150.0, 300.0], series, 1.0, 0.5, stats)
     assert fig6.height_loss_claim(sweep, ctx(tmp_path)).verdict == verdict

@@ -2,7 +2,8 @@
 
 ``r_u = scale * (sum_{k in u} log(eps + R_k) - lambda sum_{k in u} [R_min - R_k]^+
 - eta [sum_{k in u} R_k - C_f]^+ - mu ||a_u||^2)`` with rates in Mbps: each UAV's sums run
-over the users it serves only.
+over the users it serves only (``cooperation: own``); the default ``team`` pays every UAV the
+sum of those over the UAVs of its world.
 """
 
 from __future__ import annotations
@@ -60,9 +61,18 @@ def by_hand(eps, lam, eta, mu, scale, literal=False) -> list[list[float]]:
     return out
 
 
+def team(rows: list[list[float]]) -> list[list[float]]:
+    return [[sum(r)] * len(r) for r in rows]
+
+
 def test_each_uav_sums_over_its_own_users() -> None:
     p = PaperReward.Params(
-        epsilon_mbps=0.05, qos_weight=2.0, fronthaul_weight=0.7, action_weight=0.01, scale=0.5
+        epsilon_mbps=0.05,
+        qos_weight=2.0,
+        fronthaul_weight=0.7,
+        action_weight=0.01,
+        scale=0.5,
+        cooperation="own",
     )
     got = PaperReward(p)(outcome([[True, True], [True, True]]))
     want = torch.tensor(by_hand(0.05, 2.0, 0.7, 0.01, 0.5), dtype=torch.float64)
@@ -77,19 +87,21 @@ def test_the_defaults_are_the_paper_scenarios_weights() -> None:
     cls = get_plugin("reward", "paper")
     assert cls is PaperReward
     got = cls(None, None)(outcome([[True, True], [True, True]]))
-    want = torch.tensor(by_hand(0.01, 1.0, 1.0, 1e-3, 1.0), dtype=torch.float64)
+    want = torch.tensor(team(by_hand(0.01, 1.0, 1.0, 1e-3, 1.0)), dtype=torch.float64)
     torch.testing.assert_close(got.double(), want, rtol=1e-9, atol=1e-9)
 
 
 def test_infeasible_slots_cost_the_penalty_and_end_the_episode_only_when_asked() -> None:
     feas = [[True, False], [True, True]]
-    plain = PaperReward(PaperReward.Params())
+    plain = PaperReward(PaperReward.Params(cooperation="own"))
     assert plain.terminates(outcome(feas)).tolist() == [False, False]
     torch.testing.assert_close(
         plain(outcome(feas)).double(), torch.tensor(by_hand(0.01, 1.0, 1.0, 1e-3, 1.0)).double()
     )
     strict = PaperReward(
-        PaperReward.Params(terminate_on_infeasible=True, infeasible_penalty=40.0, scale=0.1)
+        PaperReward.Params(
+            terminate_on_infeasible=True, infeasible_penalty=40.0, scale=0.1, cooperation="own"
+        )
     )
     assert strict.terminates(outcome(feas)).tolist() == [True, False]
     want = torch.tensor(by_hand(0.01, 1.0, 1.0, 1e-3, 1.0), dtype=torch.float64)

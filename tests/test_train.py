@@ -61,13 +61,14 @@ def test_short_training_beats_hover_by_half_the_greedy_gap(paper_yaml, tmp_path)
         [
             "world.horizon_slots=30",
             "channel.csi=mean",
-            "train.num_envs=64",
+            "train.num_envs=128",
             "train.num_steps_per_env=24",
             "train.save_interval=100",
         ],
     )
     assert s.observation.lookahead.enabled  # the design under test (paper.yaml's default)
-    trained = train_policy(s, tmp_path / "trained", iterations=30, tensorboard=False)
+    # Measured: share 0.94 after 40 iterations (0.64 with 60 x 64 envs), about 35 s here.
+    trained = train_policy(s, tmp_path / "trained", iterations=40, tensorboard=False)
     seeds = list(range(500, 524))
 
     def reward(planner, **params):
