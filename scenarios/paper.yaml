@@ -42,7 +42,8 @@ channel:
     name: rician_rayleigh
     params: {beta0_db: -50.0, alpha_los: 2.2, alpha_nlos: 3.5, kappa_db: 10.0}
   noise_psd_dbm_per_hz: -170.0
-  csi: instantaneous
+  csi: mean                     # the paper's P2 plans on the mean gain g-bar (SPEC 4);
+                                # scenarios/paper_fading.yaml keeps per-slot |g|^2 (instantaneous)
 
 allocation:
   allocator: {name: qos_heuristic}

@@ -20,13 +20,13 @@ ROOT = HERE.parents[1]
 # name -> (scenario file, overrides, num_envs, slots)
 #: The first cases pin the observation they were recorded with (eq. (13)); `*_lookahead` cases
 #: record the look-ahead map the scenarios now enable.
-EQ13 = ("observation.lookahead.enabled=false",)
+EQ13 = ("observation.lookahead.enabled=false", "channel.csi=instantaneous")
 CASES: dict[str, tuple[str, tuple[str, ...], int, int]] = {
     "paper": ("scenarios/paper.yaml", EQ13, 3, 25),
     "paper_mean": ("scenarios/paper.yaml", (*EQ13, "channel.csi=mean"), 2, 15),
     "paper_exact": ("scenarios/paper.yaml", (*EQ13, "allocation.allocator.name=exact"), 2, 15),
     "multi_uav": ("scenarios/multi_uav.yaml", EQ13, 2, 15),
-    "paper_lookahead": ("scenarios/paper.yaml", (), 2, 10),
+    "paper_lookahead": ("scenarios/paper.yaml", ("channel.csi=instantaneous",), 2, 10),
     "multi_uav_lookahead": ("scenarios/multi_uav.yaml", (), 1, 6),
 }
 
