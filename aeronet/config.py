@@ -93,9 +93,10 @@ class ChannelConfig(Strict):
     model: PluginSpec = _spec("rician_rayleigh")
     noise_psd_dbm_per_hz: float = Field(-170.0, description="N0 [dBm/Hz]")
     csi: CsiMode = Field(
-        "instantaneous",
-        description="what the allocator and the rates see of the fading: instantaneous |g|^2 "
-        "or its mean 1",
+        "mean",
+        description="what the allocator and the rates see of the fading (SPEC section 4): "
+        "mean (the paper: plan and rate on g-bar = 1), statistical (plan on g-bar, deliver "
+        "min(plan, rate on |g|^2), outages counted) or instantaneous (plan and rate on |g|^2)",
     )
 
     @property

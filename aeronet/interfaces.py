@@ -74,10 +74,12 @@ class WorldSpec:
     user_height_m: float = 0.0
 
 
-#: How the allocator (and the delivered rates) see the small-scale fading (``channel.csi``):
-#: ``instantaneous`` uses ``|g_k|^2``, ``mean`` its mean ``E|g|^2 = 1``. The one place a mode is
-#: applied is :func:`aeronet.channel.rate.gain_hz_per_w`.
-CsiMode = Literal["instantaneous", "mean"]
+#: How the allocator and the delivered rates see the small-scale fading (``channel.csi``,
+#: SPEC section 4): ``mean`` (the paper) plans and rates with ``g-bar = E|g|^2 = 1``;
+#: ``statistical`` plans with ``g-bar`` and delivers ``min(planned, b log2(1 + p beta |g|^2 /
+#: (b N0)))`` (outages counted); ``instantaneous`` plans and rates with the slot's ``|g_k|^2``.
+#: Applied only in :mod:`aeronet.channel.rate` (``gain_hz_per_w``, ``delivered_rate_bps``).
+CsiMode = Literal["mean", "statistical", "instantaneous"]
 CSI_MODES: tuple[str, ...] = get_args(CsiMode)
 
 

@@ -21,14 +21,14 @@ record = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(record)
 
 # Fields compared exactly (discrete, or positions that only add/compare floats).
-EXACT = {"los", "serving_uav", "user_group", "terminated", "truncated", "feasible"}
+EXACT = {"los", "serving_uav", "user_group", "terminated", "truncated", "feasible", "outage"}
 
 
 @pytest.mark.parametrize("name", sorted(record.CASES))
 def test_trace_matches_recording(name: str) -> None:
     scenario, overrides, num_envs, slots = record.CASES[name]
     want = np.load(HERE / f"{name}.npz")
-    got = record.run_case(scenario, overrides, num_envs, slots)
+    got = record.run_case(scenario, overrides, num_envs, slots, record.CASE_FIELDS.get(name, ()))
     assert sorted(got) == sorted(want.files)
     for field in want.files:
         a, b = got[field], want[field]

@@ -23,7 +23,7 @@ from typing import Any
 
 import torch
 
-from aeronet.channel.rate import gain_hz_per_w
+from aeronet.channel.rate import delivered_rate_bps, gain_hz_per_w, outage
 from aeronet.city.geometry import CityGeometry
 from aeronet.config import PluginSpec, Scenario, WorldScenario, load_scenario
 from aeronet.core.kinematics import clip_to_disc
@@ -129,7 +129,9 @@ class Radio:
     fading_power: torch.Tensor
     serving_uav: torch.Tensor  # (E, K)
     served: torch.Tensor  # bool
-    allocation: Allocation  # fields (E, U, K); feasible (E, U)
+    allocation: Allocation  # fields (E, U, K); feasible (E, U); rate_bps = delivered rate
+    planned_rate_bps: torch.Tensor | None = None  # the allocator's rate (None: = delivered)
+    outage: torch.Tensor | None = None  # bool: plan met QoS, delivery did not (statistical CSI)
 
 
 @dataclass
@@ -395,23 +397,45 @@ class Simulator:
         e, u, k = uav_xy_m.shape[0], uav_xy_m.shape[1], user_xy_m.shape[1]
         serving = self.association.associate(sample.pathloss_gain, uav_xy_m, user_xy_m)
         served = torch.nn.functional.one_hot(serving, u).permute(0, 2, 1).bool()  # (E,U,K)
+        mode = self.radio_spec.csi if csi is None else csi
         gain = gain_hz_per_w(
-            sample.pathloss_gain,
-            sample.fading_power,
-            self.noise_psd_w_per_hz,
-            self.radio_spec.csi if csi is None else csi,
+            sample.pathloss_gain, sample.fading_power, self.noise_psd_w_per_hz, mode
         )
         alloc = (allocator or self.allocator).allocate(
             gain.reshape(e * u, k), served.reshape(e * u, k), self.budget
         )
+        bandwidth = alloc.bandwidth_hz.reshape(e, u, k).to(self.dtype)
+        power = alloc.power_w.reshape(e, u, k).to(self.dtype)
+        slack = alloc.slack_bps.reshape(e, u, k).to(self.dtype)
+        planned = alloc.rate_bps.reshape(e, u, k).to(self.dtype)
+        # statistical CSI: the plan (on g-bar) meets the slot's |g|^2; elsewhere delivered = plan
+        delivered = delivered_rate_bps(
+            planned,
+            bandwidth,
+            power,
+            sample.pathloss_gain,
+            sample.fading_power,
+            self.noise_psd_w_per_hz,
+            mode,
+        )
+        missed = outage(planned, delivered, slack, served, self.budget.rate_min_bps)
         shaped = Allocation(
-            bandwidth_hz=alloc.bandwidth_hz.reshape(e, u, k).to(self.dtype),
-            power_w=alloc.power_w.reshape(e, u, k).to(self.dtype),
-            slack_bps=alloc.slack_bps.reshape(e, u, k).to(self.dtype),
-            rate_bps=alloc.rate_bps.reshape(e, u, k).to(self.dtype),
+            bandwidth_hz=bandwidth,
+            power_w=power,
+            slack_bps=slack,
+            rate_bps=delivered,
             feasible=alloc.feasible.reshape(e, u),
         )
-        return Radio(los, sample.pathloss_gain, sample.fading_power, serving, served, shaped)
+        return Radio(
+            los,
+            sample.pathloss_gain,
+            sample.fading_power,
+            serving,
+            served,
+            shaped,
+            planned_rate_bps=planned,
+            outage=missed,
+        )
 
     def outcome(
         self, radio: Radio, displacement_m: torch.Tensor, uav_xy_m: torch.Tensor | None = None
@@ -444,6 +468,12 @@ class Simulator:
         r.power_w.copy_(per_user(a.power_w))
         r.slack_bps.copy_(per_user(a.slack_bps))
         r.rate_bps.copy_(per_user(a.rate_bps))
+        planned = a.rate_bps if radio.planned_rate_bps is None else radio.planned_rate_bps
+        r.planned_rate_bps.copy_(per_user(planned))
+        if radio.outage is None:
+            r.outage.zero_()
+        else:
+            r.outage.copy_((radio.outage & radio.served).any(1))
         r.feasible.copy_(a.feasible)
         r.reward.copy_(reward)
         r.displacement_m.copy_(displacement_m)
@@ -477,5 +507,7 @@ class Simulator:
             "jain": jain,
             "qos_satisfaction": qos,
             "infeasible": (~self.record.feasible.all(-1)).to(self.dtype),
+            # share of users whose plan met QoS but whose delivery missed it (statistical CSI)
+            "outage": self.record.outage.to(self.dtype).mean(-1),
             "reward": self.record.reward.mean(-1),
         }

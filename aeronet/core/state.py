@@ -22,7 +22,11 @@ class SlotRecord:
         fading_power: ``(E,U,K)`` |g_k|^2.
         serving_uav: ``(E,K)`` int64 index of the UAV serving each user.
         bandwidth_hz, power_w, slack_bps, rate_bps: ``(E,K)`` allocation of each user by its
-            serving UAV.
+            serving UAV; ``rate_bps`` is the delivered rate.
+        planned_rate_bps: ``(E,K)`` the allocator's rate (= ``rate_bps`` except under
+            ``statistical`` CSI, where ``rate_bps = min(planned, rate on |g|^2)``).
+        outage: ``(E,K)`` bool, the plan met the user's QoS target and the delivery did not
+            (only under ``statistical`` CSI).
         feasible: ``(E,U)`` bool, every served user of the UAV met ``R >= R_min - s``.
         reward: ``(E,U)`` reward of the slot.
         displacement_m: ``(E,U,2)`` the UAV move actually made (after all motion rules).
@@ -36,6 +40,8 @@ class SlotRecord:
     power_w: torch.Tensor
     slack_bps: torch.Tensor
     rate_bps: torch.Tensor
+    planned_rate_bps: torch.Tensor
+    outage: torch.Tensor
     feasible: torch.Tensor
     reward: torch.Tensor
     displacement_m: torch.Tensor
@@ -58,6 +64,8 @@ class SlotRecord:
             power_w=z(e, k),
             slack_bps=z(e, k),
             rate_bps=z(e, k),
+            planned_rate_bps=z(e, k),
+            outage=z(e, k, dt=torch.bool),
             feasible=torch.ones((e, u), dtype=torch.bool, device=device),
             reward=z(e, u),
             displacement_m=z(e, u, 2),

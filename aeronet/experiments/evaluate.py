@@ -32,7 +32,9 @@ TRACE_FIELDS = (
     "bandwidth_hz",  # (K,)
     "power_w",  # (K,)
     "slack_bps",  # (K,)
-    "rate_bps",  # (K,)
+    "rate_bps",  # (K,) delivered
+    "planned_rate_bps",  # (K,) the allocator's rate (= rate_bps except under statistical CSI)
+    "outage",  # (K,) bool, plan met QoS, delivery did not (statistical CSI)
     "feasible",  # () bool, every UAV's allocation met QoS (with slack)
     "reward",  # (U,)
     "alive",  # () bool, the episode had not terminated before this slot
@@ -67,6 +69,7 @@ def scenario_scalars(scenario: Scenario) -> dict[str, Any]:
         "rate_min_bps": a.rate_min_bps,
         "fronthaul_bps": a.fronthaul_bps,
         "noise_psd_w_per_hz": scenario.channel.noise_psd_w_per_hz,
+        "csi": scenario.channel.csi,  # a 0-d unicode array in the .npz (no pickle needed)
     }
 
 
@@ -90,6 +93,8 @@ def _snapshot(sim: Simulator, alive: torch.Tensor) -> dict[str, torch.Tensor]:
         "power_w": r.power_w.clone(),
         "slack_bps": r.slack_bps.clone(),
         "rate_bps": r.rate_bps.clone(),
+        "planned_rate_bps": r.planned_rate_bps.clone(),
+        "outage": r.outage.clone(),
         "feasible": r.feasible.all(-1),
         "reward": r.reward.clone(),
         "alive": alive.clone(),
@@ -140,7 +145,8 @@ def rollout(
 
 
 def summarize(ro: Rollout) -> dict[str, float]:
-    """Means over seeds and live slots: reward, sum rate, Jain, QoS satisfaction, infeasible."""
+    """Means over seeds and live slots: reward, sum rate, Jain, QoS satisfaction, infeasible
+    slot share, outage share (of users per slot)."""
     alive = ro.arrays["alive"].astype(bool)  # (S,N)
     rate = ro.arrays["rate_bps"].astype(np.float64)  # (S,N,K)
     k = rate.shape[-1]
@@ -159,6 +165,8 @@ def summarize(ro: Rollout) -> dict[str, float]:
         "jain": mean(jain),
         "qos_satisfaction": mean(qos),
         "infeasible_share": mean(1.0 - ro.arrays["feasible"].astype(np.float64)),
+        # users per slot whose plan met QoS but whose delivery missed it (statistical CSI)
+        "outage_share": mean(ro.arrays["outage"].astype(np.float64).mean(-1)),
         "episodes": float(len(ro.seeds)),
     }
 

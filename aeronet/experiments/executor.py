@@ -70,7 +70,7 @@ def run_cell(cell: Cell) -> dict[str, Any]:
     """Run one cell in this process: ``{"id", "key", "summary", "series"}``.
 
     ``series`` holds per-slot means over the cell's seeds (sum rate in Mbps, Jain, QoS share,
-    feasible share), for time-series figures.
+    feasible share, outage share of users, alive share), for time-series figures.
     """
     import numpy as np
     import torch
@@ -101,6 +101,8 @@ def run_cell(cell: Cell) -> dict[str, Any]:
             "jain": jain.mean(0).tolist(),
             "qos_satisfaction": qos.mean(0).tolist(),
             "feasible": ro.arrays["feasible"].astype(np.float64).mean(0).tolist(),
+            "outage": ro.arrays["outage"].astype(np.float64).mean((0, 2)).tolist(),
+            "alive": ro.arrays["alive"].astype(np.float64).mean(0).tolist(),
         },
     }
 

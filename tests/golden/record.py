@@ -18,15 +18,31 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 
 # name -> (scenario file, overrides, num_envs, slots)
+# The `paper` and `paper_exact` recordings predate paper.yaml's default `channel.csi: mean`
+# (issue 11): they pin the instantaneous CSI they were recorded with, so they stay valid.
 CASES: dict[str, tuple[str, tuple[str, ...], int, int]] = {
-    "paper": ("scenarios/paper.yaml", (), 3, 25),
+    "paper": ("scenarios/paper.yaml", ("channel.csi=instantaneous",), 3, 25),
     "paper_mean": ("scenarios/paper.yaml", ("channel.csi=mean",), 2, 15),
-    "paper_exact": ("scenarios/paper.yaml", ("allocation.allocator.name=exact",), 2, 15),
+    "paper_exact": (
+        "scenarios/paper.yaml",
+        ("channel.csi=instantaneous", "allocation.allocator.name=exact"),
+        2,
+        15,
+    ),
+    "paper_statistical": ("scenarios/paper.yaml", ("channel.csi=statistical",), 2, 15),
     "multi_uav": ("scenarios/multi_uav.yaml", (), 2, 15),
 }
+#: Fields recorded only for the cases that have them (added after the first recordings).
+CASE_FIELDS: dict[str, tuple[str, ...]] = {"paper_statistical": ("planned_rate_bps", "outage")}
 
 
-def run_case(scenario: str, overrides: tuple[str, ...], num_envs: int, slots: int) -> dict:
+def run_case(
+    scenario: str,
+    overrides: tuple[str, ...],
+    num_envs: int,
+    slots: int,
+    extra_fields: tuple[str, ...] = (),
+) -> dict:
     """Step ``num_envs`` worlds for ``slots`` slots; return ``{field: (T, ...) array}``."""
     from aeronet.core.simulator import Simulator
 
@@ -62,14 +78,18 @@ def run_case(scenario: str, overrides: tuple[str, ...], num_envs: int, slots: in
             "feasible",
             "reward",
             "displacement_m",
+            *extra_fields,
         ):
             keep(f, getattr(sim.record, f))
     return {k: np.stack(v) for k, v in out.items()}
 
 
-def main() -> int:
+def main(only: list[str]) -> int:
+    """Record every case, or only the named ones (``python tests/golden/record.py NAME``)."""
     for name, (scenario, overrides, e, t) in CASES.items():
-        arrays = run_case(scenario, overrides, e, t)
+        if only and name not in only:
+            continue
+        arrays = run_case(scenario, overrides, e, t, CASE_FIELDS.get(name, ()))
         np.savez_compressed(HERE / f"{name}.npz", **arrays)
         print(f"{name}: {len(arrays)} fields, {t} slots x {e} envs")
     return 0
@@ -77,4 +97,4 @@ def main() -> int:
 
 if __name__ == "__main__":
     sys.path.insert(0, str(ROOT))
-    raise SystemExit(main())
+    raise SystemExit(main(sys.argv[1:]))
