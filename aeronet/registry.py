@@ -303,6 +303,7 @@ _BUILTINS: dict[str, dict[str, str]] = {
         "allocation_comparison": "aeronet.experiments.fig5:AllocationStudy",
         "altitude_timeseries": "aeronet.experiments.fig6:AltitudeTimeseriesStudy",
         "users_timeseries": "aeronet.experiments.fig7:UsersTimeseriesStudy",
+        "robustness": "aeronet.experiments.robustness:RobustnessStudy",
     },
 }
 for _kind, _items in _BUILTINS.items():

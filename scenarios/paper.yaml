@@ -89,11 +89,11 @@ studies:
       num_seeds: 8
       finetune: true            # each cell fine-tunes the main policy (same observation size)
       train_iterations: 8       # ... for this many PPO iterations (25 cells)
-  fig5:                         # allocators on identical channels, C_f = 500 and 200 Mbps
+  fig5:                         # allocators on identical channels: (a) C_f = 500 Mbps, (b) a C_f sweep
     type: allocation_comparison
     params:
-      fronthaul_bps: [500.0e6, 200.0e6]
-      allocators: [qos_heuristic, dual_ascent, exact]
+      fronthaul_bps: [500.0e6, 200.0e6, 150.0e6, 100.0e6]   # panel (b): a sweep to a cap that binds
+      allocators: [qos_heuristic, dual_ascent, exact]   # dual_ascent = the paper's benchmark
       trajectory_planner: centroid
       num_seeds: 4
   fig6:                         # throughput vs time per altitude, K = 20: one K = 20 policy from
@@ -102,3 +102,17 @@ studies:
   fig7:                         # throughput vs time per K, H = 100 m; one policy per K from scratch
     type: users_timeseries
     params: {num_users: [20, 30, 40, 50], altitude_m: 100.0, planner: ppo, num_seeds: 8, train_iterations: 60}
+  robustness:                   # the planner comparison and each figure's headline number under other
+    type: robustness            # regimes (reduced grids; aeronet/experiments/robustness.py)
+    params:
+      regimes:
+        mean: []                                     # the scenario as it is (the paper's g-bar)
+        instantaneous: [channel.csi=instantaneous]
+        statistical: [channel.csi=statistical]
+        alpha_nlos_3: [channel.model.params.alpha_nlos=3.0]
+      planners: [ppo, greedy, kmeans_hover, centroid, random]
+      num_seeds: 4
+      finetune_iterations: 5    # the main policy fine-tuned per regime
+      altitudes_m: [50.0, 100.0, 150.0, 200.0, 300.0]
+      num_users: [20, 35, 50]
+      sweep_seeds: 3

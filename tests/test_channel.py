@@ -124,8 +124,10 @@ def test_gain_hz_per_w() -> None:
     assert n0 == pytest.approx(1e-20)
     beta = torch.tensor([1e-9, 1e-12])
     g2 = torch.tensor([0.5, 2.0])
-    assert gain_hz_per_w(beta, g2, n0).tolist() == pytest.approx([5e10, 2e8])
+    inst = gain_hz_per_w(beta, g2, n0, csi="instantaneous")
+    assert inst.tolist() == pytest.approx([5e10, 2e8])
     assert gain_hz_per_w(beta, g2, n0, csi="mean").tolist() == pytest.approx([1e11, 1e8])
+    assert gain_hz_per_w(beta, g2, n0).tolist() == pytest.approx([1e11, 1e8])  # default: mean
     with pytest.raises(ValueError):
         gain_hz_per_w(beta, g2, 0.0)
     with pytest.raises(ValueError):

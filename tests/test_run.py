@@ -18,6 +18,8 @@ TRACE_KEYS_NK = (
     "power_w",
     "slack_bps",
     "rate_bps",
+    "planned_rate_bps",
+    "outage",
     "los",
     "pathloss_gain",
     "fading_power",
@@ -34,6 +36,7 @@ SCALARS = (
     "rate_min_bps",
     "fronthaul_bps",
     "noise_psd_w_per_hz",
+    "csi",
 )
 
 
@@ -101,12 +104,25 @@ def test_traces_obey_schema_and_physics(quick_run):
         assert (p.sum(1) <= t["power_max_w"] * (1 + 1e-5)).all()
         assert (r.sum(1) <= t["fronthaul_bps"] * (1 + 1e-4)).all()
         assert (s >= -1e-6).all() and (s <= t["rate_min_bps"] / 10 * (1 + 1e-5)).all()
-        # Rates recomputed from b, p and the gains (delivered <= Shannon, QoS where feasible).
-        gain = t["pathloss_gain"] * t["fading_power"] / t["noise_psd_w_per_hz"]
-        shannon = np.where(b > 0, b * np.log2(1 + gain * p / np.maximum(b, 1e-30)), 0.0)
-        assert (r <= shannon * (1 + 1e-3) + 1.0).all()
+        # Rates recomputed from b, p and the gains as the trace's CSI mode says (README):
+        # planned <= Shannon on the planning gain, delivered = planned or, under statistical
+        # CSI, min(planned, Shannon on |g|^2); QoS of the plan where feasible.
+        csi = str(t["csi"])
+        fading = t["fading_power"] if csi == "instantaneous" else np.ones_like(t["fading_power"])
+
+        def shannon(g2: np.ndarray, t=t, b=b, p=p) -> np.ndarray:
+            gain = t["pathloss_gain"] * g2 / t["noise_psd_w_per_hz"]
+            return np.where(b > 0, b * np.log2(1 + gain * p / np.maximum(b, 1e-30)), 0.0)
+
+        planned = t["planned_rate_bps"]
+        assert (planned <= shannon(fading) * (1 + 1e-3) + 1.0).all()
+        if csi == "statistical":
+            want = np.minimum(planned, shannon(t["fading_power"]))
+            np.testing.assert_allclose(r, want, rtol=1e-3, atol=1.0)
+        else:
+            np.testing.assert_array_equal(r, planned)
         ok = t["feasible"]
-        assert (r[ok] >= (t["rate_min_bps"] - s[ok]) * (1 - 1e-3)).all()
+        assert (planned[ok] >= (t["rate_min_bps"] - s[ok]) * (1 - 1e-3)).all()
         # UAV speed and the area.
         step = np.linalg.norm(np.diff(t["uav_xy"], axis=0), axis=-1)
         assert (step <= t["v_max_mps"] * t["dt_s"] * (1 + 1e-4)).all()

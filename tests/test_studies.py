@@ -173,11 +173,12 @@ def _fake_comparison(n: int = 30) -> dict:
     exact = 150 + 20 * np.sin(6 * t)
     ok = np.ones((1, n), bool)
 
-    def entry(rate: np.ndarray, qos: np.ndarray = ok) -> dict:
+    def entry(rate: np.ndarray, qos: np.ndarray = ok, cap_mbps: float = 500.0) -> dict:
         return {
             "sum_rate_bps": rate * 1e6,
             "qos_ok": qos,
             "feasible": qos,
+            "at_cap": rate >= cap_mbps * (1 - 1e-3),
             "ms_per_cell": np.asarray(0.1),
         }
 
@@ -186,29 +187,48 @@ def _fake_comparison(n: int = 30) -> dict:
         "dual_ascent": entry(exact * 0.97),
         "exact": entry(exact),
     }
-    capped = np.minimum(exact, 200.0)
+    capped = np.minimum(exact, 150.0)  # binds in about half of the slots
     bad = ok.copy()
     bad[0, ::3] = False
     lo = {
-        "qos_heuristic": entry(capped * 0.99),
-        "dual_ascent": entry(capped * 0.6, bad),
-        "exact": entry(capped),
+        "qos_heuristic": entry(capped * 0.99, cap_mbps=150.0),
+        "dual_ascent": entry(capped * 0.6, bad, cap_mbps=150.0),
+        "exact": entry(capped, cap_mbps=150.0),
     }
-    return {500e6: hi, 200e6: lo}
+    return {500e6: hi, 150e6: lo}
 
 
 def test_allocation_summary_claims_and_figure(tmp_path: Path) -> None:
     res = _fake_comparison()
     s = fig5.summarize_comparison(res, "exact")
     assert s["cf500_exact_gap_to_exact"] == 0.0
-    assert s["cf200_dual_ascent_gap_to_exact"] == pytest.approx(0.4)
-    assert s["cf200_dual_ascent_qos_met_share"] == pytest.approx(2 / 3)
-    claims = fig5.make_claims(s, fig5.AllocationStudy.Params(), _ctx(tmp_path))
+    assert s["cf150_dual_ascent_gap_to_exact"] == pytest.approx(0.4)
+    assert s["cf150_dual_ascent_qos_met_share"] == pytest.approx(2 / 3)
+    assert s["cf150_dual_ascent_binding_gap_to_exact"] == pytest.approx(0.4)
+    assert 0.4 < s["cf150_exact_at_cf_share"] < 0.6
+    params = fig5.AllocationStudy.Params(fronthaul_bps=(500e6, 150e6))
+    claims = fig5.make_claims(s, params, _ctx(tmp_path))
     assert [c.verdict for c in claims] == ["reproduced", "reproduced"]
-    assert "40.00%" in claims[1].measured
+    assert "40.00%" in claims[1].measured and "binds" in claims[1].measured
     assert all(p.exists() for p in fig5.plot_allocation(res, "exact", 1.0, tmp_path, "f5"))
     rows = fig5.slot_rows(res, [7], 1.0, "exact")
     assert len(rows) == 2 * 3 * 30 and rows[0]["seed"] == 7
+    # a dual ascent at the optimum is not "poor"; a sweep whose caps never bind is not judged
+    good = {cf: {**per, "dual_ascent": per["exact"]} for cf, per in res.items()}
+    s_good = fig5.summarize_comparison(good, "exact")
+    assert fig5.make_claims(s_good, params, _ctx(tmp_path))[1].verdict == "not reproduced"
+    loose = fig5.make_claims(s, fig5.AllocationStudy.Params(fronthaul_bps=(500e6,)), _ctx(tmp_path))
+    assert loose[1].verdict == "not reproduced" and "no cap of the sweep binds" in loose[1].measured
+    # the heuristic 22 % below the optimum: a finding, and "not reproduced" against dual ascent
+    far = {
+        cf: {
+            **per,
+            "qos_heuristic": {**per["exact"], "sum_rate_bps": per["exact"]["sum_rate_bps"] * 0.78},
+        }
+        for cf, per in good.items()
+    }
+    c5a = fig5.make_claims(fig5.summarize_comparison(far, "exact"), params, _ctx(tmp_path))[0]
+    assert c5a.verdict == "not reproduced" and "finding" in c5a.reason and "22.0%" in c5a.reason
 
 
 def test_timeseries_stats_trend_and_figure(tmp_path: Path) -> None:
@@ -291,6 +311,7 @@ STUDIES = [
     ("fig5", "allocation_comparison", {"num_seeds": 2}, 2),
     ("fig6", "altitude_timeseries", {"num_seeds": 2}, 2),
     ("fig7", "users_timeseries", {"num_seeds": 2}, 1),
+    ("robustness", "robustness", {"num_seeds": 2, "sweep_seeds": 2, "fig5_seeds": 1}, 6),
 ]
 
 
@@ -304,7 +325,12 @@ def test_study_quick(paper, stub_policy_for, tmp_path, name, type_, params, n_cl
         assert (tmp_path / "figures" / "fig3.gif").read_bytes()[:3] == b"GIF"
     # quick runs skip fine-tuning: fig4 reuses the main policy, fig6 the K = 20 base policy;
     # fig7 trains each K from scratch (the capped budget); K = 20 -> 42 inputs, K = 22 -> 46
-    expected = {"fig4": [(46, None)], "fig6": [(42, 2)], "fig7": [(42, 2), (62, 2)]}
+    expected = {
+        "fig4": [(46, None)],
+        "fig6": [(42, 2)],
+        "fig7": [(42, 2), (62, 2)],
+        "robustness": [(46, None)],  # quick: the main policy in every regime
+    }
     if name in expected:
         assert stub_policy_for.calls == expected[name]
         assert not any(stub_policy_for.parents)

@@ -1,4 +1,12 @@
-"""Fig. 5: sum rate vs time of the allocators (heuristic, dual ascent, exact), C_f = 500/200 Mbps.
+"""Fig. 5: the allocators (heuristic, dual ascent, exact) on identical channels, and a C_f sweep.
+
+As the paper frames it (issue 11): panel (a) is the sum rate vs time at the largest C_f of
+``qos_heuristic`` (Algorithm 1) beside ``dual_ascent`` (the paper's "optimal benchmark",
+``benchmark``) with ``exact`` (KKT, the true optimum, ``reference``) added; panel (b) sweeps C_f
+(default 500, 200, 150, 100 Mbps) and shows each allocator's mean sum rate and the share of
+slots where the cap binds (the optimum's sum rate reaches C_f). "Dual ascent poor under a tight
+cap" is judged on the slots where the cap binds, at the caps where it binds in at least
+:data:`BINDING_MIN` of the slots.
 
 The paper scenario is flown along one fixed trajectory (``trajectory_planner``, default
 ``centroid``) per seed, and every slot's channel gains ``a_k = beta_k |g_k|^2 / N0`` and
@@ -41,15 +49,25 @@ NEAR_OPTIMAL_GAP = 0.03
 POOR_GAP = 0.10
 #: Rate tolerance of the QoS test, as in :meth:`Simulator.metrics`.
 QOS_TOL = 1e-4
+#: Share of slots in which the optimum sits at C_f from which a cap counts as binding.
+BINDING_MIN = 0.5
 
 
 class AllocationStudy(StagedStudy):
     """Type ``allocation_comparison``: allocators on identical per-slot channels."""
 
     class Params(StudyParams):
-        fronthaul_bps: tuple[PositiveFloat, ...] = Field((500e6, 200e6), min_length=1, max_length=6)
+        fronthaul_bps: tuple[PositiveFloat, ...] = Field(
+            (500e6, 200e6, 150e6, 100e6),
+            min_length=1,
+            max_length=8,
+            description="the C_f sweep of panel (b) [bit/s]; panel (a) shows the largest",
+        )
         allocators: tuple[str, ...] = Field(("qos_heuristic", "dual_ascent", "exact"), min_length=1)
         reference: str = Field("exact", description="the optimum gaps are measured to")
+        benchmark: str = Field(
+            "dual_ascent", description="the paper's 'optimal benchmark' the heuristic is held to"
+        )
         seed: int | None = Field(None, description="episode seed (default evaluation.seed_start)")
         num_seeds: int = Field(
             4, ge=1, le=1000, description="trajectories in the summary; the figure shows the first"
@@ -238,6 +256,16 @@ def summarize_comparison(
             for flag, what in (("qos_ok", "qos_met"), ("over_cap", "over_cf"), ("at_cap", "at_cf")):
                 out[f"{key}_{what}_share"] = float(np.mean(r.get(flag, False)))
             out[f"{key}_ms_per_cell"] = float(r["ms_per_cell"])
+            # on the slots where the cap binds for the reference (its sum rate at C_f)
+            bind = np.asarray(per[reference].get("at_cap", np.zeros_like(ref, bool)), bool)
+            if bind.any():
+                out[f"{key}_binding_gap_to_{reference}"] = float(
+                    1.0 - r["sum_rate_bps"][bind].mean() / ref[bind].mean()
+                )
+                out[f"{key}_binding_qos_met_share"] = float(np.mean(r["qos_ok"][bind]))
+            else:
+                out[f"{key}_binding_gap_to_{reference}"] = float("nan")
+                out[f"{key}_binding_qos_met_share"] = float("nan")
     return out
 
 
@@ -285,35 +313,64 @@ def plot_allocation(
     note: str | None = None,
     seed_index: int = 0,
 ) -> list[Path]:
-    """One panel per C_f: sum rate vs time of seed ``seed_index``, one line per allocator;
-    crosses mark slots where the allocator could not meet every user's QoS."""
+    """(a) Sum rate vs time of seed ``seed_index`` at the largest C_f, one line per allocator
+    (the reference dashed; crosses: slots where the allocator did not meet every user's QoS);
+    (b) the C_f sweep: each allocator's mean sum rate vs C_f and the share of slots where the
+    cap binds for the reference (right axis)."""
     plt = plotting.pyplot()
-    caps = list(res)
-    fig, axes = plt.subplots(1, len(caps), figsize=(5.2 * len(caps), 4.4), squeeze=False)
-    for j, (ax, cf) in enumerate(zip(axes[0], caps)):
-        per = res[cf]
-        ref = per[reference]["sum_rate_bps"]
-        for i, (alloc, r) in enumerate(per.items()):
-            y = r["sum_rate_bps"][seed_index] / 1e6
-            t = dt_s * np.arange(1, y.size + 1)
-            gap = 1.0 - r["sum_rate_bps"].mean() / ref.mean()
-            label = alloc if alloc == reference else f"{alloc} (gap {100 * gap:+.1f}%)"
-            style = {"lw": 2.2, "ls": "--"} if alloc == reference else {"lw": 1.3}
-            ax.plot(t, y, color=plotting.colour(alloc, i), label=label, **style)
-            bad = ~r["qos_ok"][seed_index]
-            if bad.any():
-                ax.plot(t[bad], y[bad], "x", color=plotting.colour(alloc, i), ms=5)
-        top = max(float(np.nanmax(r["sum_rate_bps"][seed_index])) for r in per.values()) / 1e6
-        if cf / 1e6 <= 1.25 * top:  # draw the cap only where it is near the curves
-            ax.axhline(cf / 1e6, color="0.5", lw=0.8, ls=":", label="fronthaul $C_f$")
-        ax.set_title(f"({chr(ord('a') + j)}) $C_f$ = {cf / 1e6:g} Mbps")
-        ax.set_xlabel("time [s]")
-        if j == 0:
-            ax.set_ylabel("system sum rate [Mbps]")
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, fontsize=7)
-    fig.suptitle("Sum rate of the bandwidth-power allocators (x: QoS of some user not met)")
+    caps = sorted(res)
+    hi = caps[-1]
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11.0, 4.6), gridspec_kw={"width_ratios": [1.5, 1]})
+    per = res[hi]
+    ref = per[reference]["sum_rate_bps"]
+    for i, (alloc, r) in enumerate(per.items()):
+        y = r["sum_rate_bps"][seed_index] / 1e6
+        t = dt_s * np.arange(1, y.size + 1)
+        gap = 1.0 - r["sum_rate_bps"].mean() / ref.mean()
+        label = f"{alloc} (optimum)" if alloc == reference else f"{alloc} (gap {100 * gap:+.1f}%)"
+        style = {"lw": 2.2, "ls": "--"} if alloc == reference else {"lw": 1.3}
+        ax.plot(t, y, color=plotting.colour(alloc, i), label=label, **style)
+        bad = ~r["qos_ok"][seed_index]
+        if bad.any():
+            ax.plot(t[bad], y[bad], "x", color=plotting.colour(alloc, i), ms=5)
+    top = max(float(np.nanmax(r["sum_rate_bps"][seed_index])) for r in per.values()) / 1e6
+    if hi / 1e6 <= 1.25 * top:  # draw the cap only where it is near the curves
+        ax.axhline(hi / 1e6, color="0.5", lw=0.8, ls=":", label="fronthaul $C_f$")
+    ax.set_title(f"(a) sum rate vs time, $C_f$ = {hi / 1e6:g} Mbps")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("system sum rate [Mbps]")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, fontsize=7)
+    x = np.asarray(caps, float) / 1e6
+    for i, alloc in enumerate(res[hi]):
+        y = [res[cf][alloc]["sum_rate_bps"].mean() / 1e6 for cf in caps]
+        style = {"lw": 2.0, "ls": "--"} if alloc == reference else {"lw": 1.3}
+        bx.plot(x, y, marker="o", color=plotting.colour(alloc, i), label=alloc, ms=4, **style)
+    bx.plot(x, x, ":", color="0.5", lw=0.8, label="$C_f$")
+    bx.set_ylim(0, 1.15 * max(res[hi][reference]["sum_rate_bps"].mean() / 1e6, 1e-9))
+    bx.set_xlabel("fronthaul capacity $C_f$ [Mbps]")
+    bx.set_ylabel("mean sum rate [Mbps]")
+    bx2 = bx.twinx()
+    share = [float(np.mean(res[cf][reference].get("at_cap", np.zeros(1, bool)))) for cf in caps]
+    bx2.bar(x, share, width=0.08 * (x.max() - x.min() + 1.0), color="0.85", zorder=0)
+    bx2.set_ylim(0, 1.05)
+    bx2.set_ylabel(f"share of slots where $C_f$ binds ({reference}, bars)")
+    bx2.grid(False)
+    bx.set_zorder(bx2.get_zorder() + 1)
+    bx.patch.set_visible(False)
+    bx.set_title("(b) the $C_f$ sweep")
+    bx.legend(fontsize=7, loc="lower right")
+    fig.suptitle("Bandwidth-power allocators on identical channels (x: QoS of some user not met)")
     fig.tight_layout()
     return plotting.savefig(fig, out_dir, name, note=note)
+
+
+def binding_caps(summary: dict[str, float], caps: tuple[float, ...], reference: str) -> list[float]:
+    """The caps (tightest first) where the optimum sits at C_f in >= :data:`BINDING_MIN` slots."""
+    return sorted(
+        cf
+        for cf in caps
+        if summary.get(f"cf{cf / 1e6:g}_{reference}_at_cf_share", 0.0) >= BINDING_MIN
+    )
 
 
 def make_claims(
@@ -321,7 +378,7 @@ def make_claims(
 ) -> list[Claim]:
     """The two claims of Fig. 5, from the measured gaps (nothing here is tuned)."""
     ref, caps = params.reference, params.fronthaul_bps
-    hi, lo = max(caps), min(caps)
+    hi = max(caps)
 
     def get(cf: float, alloc: str, what: str) -> float:
         return summary.get(f"cf{cf / 1e6:g}_{alloc}_{what}", float("nan"))
@@ -332,55 +389,91 @@ def make_claims(
 
     claims = []
     heur, dual = "qos_heuristic", "dual_ascent"
-    rate_ref = {cf: get(cf, ref, "mean_sum_rate_mbps") for cf in (hi, lo)}
-    q_ref = {cf: get(cf, ref, "qos_met_share") for cf in (hi, lo)}
+    bench = params.benchmark if params.benchmark in params.allocators else ref
+    shares = ", ".join(
+        f"{cf / 1e6:g}: {100 * get(cf, ref, 'at_cf_share'):.0f}%" for cf in sorted(caps)
+    )
     if heur in params.allocators and heur != ref:
-        g, worst = get(hi, heur, f"gap_to_{ref}"), get(hi, heur, f"max_gap_to_{ref}")
+        g_ref, worst = get(hi, heur, f"gap_to_{ref}"), get(hi, heur, f"max_gap_to_{ref}")
+        rate = {a: get(hi, a, "mean_sum_rate_mbps") for a in (heur, bench, ref)}
+        g = 1.0 - rate[heur] / rate[bench] if rate[bench] > 0 else float("nan")
+        finding = (
+            f"; finding: Algorithm 1 is {100 * g_ref:.1f}% below the optimum because it keeps "
+            "the equal split whenever QoS holds (its water-filling spends only the leftover "
+            "power): a faithful property of the algorithm, not a bug"
+            if g_ref > NEAR_OPTIMAL_GAP
+            else ""
+        )
         claims.append(
             Claim(
                 figure="Fig. 5a",
-                paper_claim=f"the QoS heuristic is near-optimal at C_f = {hi / 1e6:g} Mbps",
+                paper_claim=(
+                    f"the QoS heuristic is close to the optimal benchmark ({bench}) at "
+                    f"C_f = {hi / 1e6:g} Mbps"
+                ),
                 measured=(
-                    f"gap to {ref} {100 * g:.2f}% of the mean rate "
-                    f"(worst slot {100 * worst:.1f}%): "
-                    f"{get(hi, heur, 'mean_sum_rate_mbps'):.1f} vs {rate_ref[hi]:.1f} Mbps; "
+                    f"gap to {bench} {100 * g:.2f}% of the mean rate "
+                    f"({rate[heur]:.1f} vs {rate[bench]:.1f} Mbps); to the optimum ({ref}, "
+                    f"{rate[ref]:.1f} Mbps) {100 * g_ref:.2f}% (worst slot {100 * worst:.1f}%); "
                     f"QoS met in {100 * get(hi, heur, 'qos_met_share'):.0f}% of slots "
-                    f"vs {100 * q_ref[hi]:.0f}%" + over(hi, heur)
+                    f"vs {100 * get(hi, ref, 'qos_met_share'):.0f}%" + over(hi, heur)
                 ),
                 verdict=verdict_of(g <= NEAR_OPTIMAL_GAP, g <= 2 * NEAR_OPTIMAL_GAP),
                 reason=quick_reason(
-                    ctx, f"near-optimal = gap <= {100 * NEAR_OPTIMAL_GAP:g}% (partly: 2x)"
+                    ctx,
+                    f"close = gap to the benchmark <= {100 * NEAR_OPTIMAL_GAP:g}% (partly: 2x)"
+                    + finding,
                 ),
             )
         )
     if dual in params.allocators and dual != ref:
-        g_lo, g_hi = get(lo, dual, f"gap_to_{ref}"), get(hi, dual, f"gap_to_{ref}")
-        q_lo = get(lo, dual, "qos_met_share")
-        g_heur = get(lo, heur, f"gap_to_{ref}") if heur in params.allocators else float("nan")
-        rate_poor, qos_poor = g_lo >= POOR_GAP, (q_ref[lo] - q_lo) >= POOR_GAP
-        worse = bool(np.isnan(g_heur) or g_lo > g_heur + 0.01)
-        degrades = g_lo > g_hi + 0.01
-        note = "; a negative gap is a rate above the optimum, bought by missed QoS" * (g_lo < 0)
+        binding = binding_caps(summary, caps, ref)
+        if not binding:
+            claims.append(
+                Claim(
+                    figure="Fig. 5b",
+                    paper_claim="dual ascent performs poorly under a tight fronthaul cap",
+                    measured=(
+                        f"no cap of the sweep binds: share of slots where {ref} reaches C_f by "
+                        f"C_f [Mbps] = {shares}"
+                    ),
+                    verdict="not reproduced",
+                    reason=quick_reason(
+                        ctx,
+                        f"judged only where the cap binds (>= {100 * BINDING_MIN:g}% of slots); "
+                        "add a smaller C_f to the sweep",
+                    ),
+                )
+            )
+            return claims
+        parts, poor = [], []
+        for cf in binding:
+            g = get(cf, dual, f"binding_gap_to_{ref}")
+            q, q_ref = get(cf, dual, "binding_qos_met_share"), get(cf, ref, "binding_qos_met_share")
+            g_h = get(cf, heur, f"binding_gap_to_{ref}")
+            poor.append(g >= POOR_GAP or (q_ref - q) >= POOR_GAP)
+            parts.append(
+                f"C_f = {cf / 1e6:g} Mbps: dual ascent {100 * g:.2f}% below {ref}, "
+                f"QoS met in {100 * q:.0f}% vs {100 * q_ref:.0f}% (heuristic {100 * g_h:.2f}%)"
+                + over(cf, dual)
+            )
         claims.append(
             Claim(
                 figure="Fig. 5b",
-                paper_claim=f"dual ascent performs poorly at C_f = {lo / 1e6:g} Mbps",
+                paper_claim="dual ascent performs poorly under a tight fronthaul cap",
                 measured=(
-                    f"gap to {ref} {100 * g_lo:.2f}% of the mean rate at {lo / 1e6:g} Mbps: "
-                    f"{get(lo, dual, 'mean_sum_rate_mbps'):.1f} vs {rate_ref[lo]:.1f} Mbps "
-                    f"(gap {100 * g_hi:.2f}% at {hi / 1e6:g} Mbps; heuristic {100 * g_heur:.2f}%); "
-                    f"QoS met in {100 * q_lo:.0f}% of slots vs {100 * q_ref[lo]:.0f}% for {ref}"
-                    f"; C_f binds for {ref} in {100 * get(lo, ref, 'at_cf_share'):.0f}% of slots"
-                    + over(lo, dual)
+                    "on the slots where the cap binds: "
+                    + "; ".join(parts)
+                    + f". Binding share by C_f [Mbps] = {shares}"
                 ),
-                verdict=verdict_of(
-                    rate_poor and worse, rate_poor or qos_poor or (worse and degrades)
-                ),
+                verdict=verdict_of(all(poor), any(poor)),
                 reason=quick_reason(
                     ctx,
-                    f"reproduced = sum-rate gap >= {100 * POOR_GAP:g}% and worse than the "
-                    f"heuristic; partly = QoS met {100 * POOR_GAP:g} points less often than {ref}"
-                    f", or a smaller rate loss; dual ascent runs with its default steps{note}",
+                    f"poor = a sum-rate gap >= {100 * POOR_GAP:g}% or QoS met "
+                    f"{100 * POOR_GAP:g} points less often than {ref}, on the slots where the "
+                    f"cap binds, at every cap binding in >= {100 * BINDING_MIN:g}% of slots "
+                    "(partly: at some); our dual ascent converges (issue 11 point 3), so it "
+                    "stays near the optimum where the paper's did not",
                 ),
             )
         )
@@ -404,7 +497,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-seeds", type=int, default=4)
     p.add_argument("--trajectory-planner", default="centroid")
     p.add_argument("--policy", default=None, help="policy.pt for --trajectory-planner ppo")
-    p.add_argument("--fronthaul-mbps", type=float, nargs="+", default=[500.0, 200.0])
+    p.add_argument("--fronthaul-mbps", type=float, nargs="+", default=[500.0, 200.0, 150.0, 100.0])
     p.add_argument("--allocators", nargs="+", default=["qos_heuristic", "dual_ascent", "exact"])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--device", default=None)

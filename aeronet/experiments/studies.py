@@ -8,7 +8,8 @@ registry, so a typo in a study fails before anything runs.
 
 Types (one module each): ``trajectories`` (Fig. 3, :mod:`.fig3`), ``altitude_speed_grid``
 (Fig. 4, :mod:`.fig4`), ``allocation_comparison`` (Fig. 5, :mod:`.fig5`),
-``altitude_timeseries`` (Fig. 6, :mod:`.fig6`), ``users_timeseries`` (Fig. 7, :mod:`.fig7`).
+``altitude_timeseries`` (Fig. 6, :mod:`.fig6`), ``users_timeseries`` (Fig. 7, :mod:`.fig7`),
+``robustness`` (the claims under other CSI modes and channel constants, :mod:`.robustness`).
 
 Every study writes ``out_dir/figures/<name>.png`` and ``.pdf`` and ``out_dir/studies/<name>*.csv``
 and returns :class:`Claim` s: the paper's statement, what this run measured (numbers computed

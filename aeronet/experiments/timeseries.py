@@ -6,12 +6,16 @@ cell per value and seed (each episode's own series is needed for its within-epis
 curve is the sum rate per slot averaged over seeds [Mbps]. "After convergence" is the last
 ``1 - settle_fraction`` of the episode (default: the second half); there each episode's temporal
 std and coefficient of variation (CV = std / mean), averaged over seeds, and the mean
-throughput are measured. A figure module (:mod:`.fig6`, :mod:`.fig7`) says what is swept and how
+throughput are measured over the *feasible* slots (SPEC section 6: the paper ends an episode at
+an infeasible slot, so it never records throughput in one), with the infeasible share beside
+them; the same statistics over every slot (``*_all``) and under the paper's rule, each episode
+cut at its first infeasible slot (``*_terminated``), are reported beside them. A figure module (:mod:`.fig6`, :mod:`.fig7`) says what is swept and how
 its policies are trained (:meth:`TimeseriesStudy.points`), the labels, and its trend claim.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -74,20 +78,49 @@ def settled(series: np.ndarray, settle_fraction: float) -> np.ndarray:
 
 
 def series_stats(series: np.ndarray, settle_fraction: float) -> dict[str, float]:
-    """Statistics of ``(S, N)`` per-seed throughput [Mbps] over the settled window."""
+    """Statistics of ``(S, N)`` per-seed throughput [Mbps] over the settled window.
+
+    NaN entries (slots left out: infeasible, or after the episode ended) are ignored; a seed
+    with no slot left in the window counts in no mean (all NaN: every statistic NaN)."""
     w = settled(series, settle_fraction)
-    curve = np.nanmean(w, 0)
-    per_mean = np.nanmean(w, 1)
-    per_std = np.nanstd(w, 1)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with warnings.catch_warnings(), np.errstate(divide="ignore", invalid="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows / columns
+        curve = np.nanmean(w, 0)
+        per_mean = np.nanmean(w, 1)
+        per_std = np.nanstd(w, 1)
         cv = np.where(per_mean > 0, per_std / per_mean, np.nan)
+        level = np.nanmean(curve)
+        return {
+            "mean_mbps": float(level),
+            "std_within_mbps": float(np.nanmean(per_std)),
+            "cv_within": float(np.nanmean(cv)),
+            "std_curve_mbps": float(np.nanstd(curve)),
+            "cv_curve": float(np.nanstd(curve) / max(level, 1e-12)),
+            "window_slots": float(w.shape[1]),
+            "counted_slot_share": float(np.isfinite(w).mean()),
+        }
+
+
+#: The slot sets the fluctuation statistics are computed on (suffix of the stats' keys):
+#: "" feasible slots (SPEC section 6, the judged one), "_all" every slot, "_terminated" the
+#: paper's rule: an episode ends at its first infeasible slot (``terminate_on_infeasible``).
+SLOT_SETS = ("", "_all", "_terminated")
+
+
+def slot_sets(total: np.ndarray, feasible: np.ndarray) -> dict[str, np.ndarray]:
+    """``(S, N)`` throughput with the slots outside each of :data:`SLOT_SETS` set to NaN.
+
+    ``feasible (S, N)`` bool: the slot was feasible and the episode had not ended (a scenario
+    with ``terminate_on_infeasible`` marks the slots after its end dead). The paper's rule is
+    applied to the same episodes, cut at their first infeasible slot: termination changes no
+    trajectory (planners act on observations, users do not react), so the slots before the cut
+    are exactly those of a terminating run.
+    """
+    ended = np.cumsum(~feasible, axis=1) > 0
     return {
-        "mean_mbps": float(np.nanmean(curve)),
-        "std_within_mbps": float(np.nanmean(per_std)),
-        "cv_within": float(np.nanmean(cv)),
-        "std_curve_mbps": float(np.nanstd(curve)),
-        "cv_curve": float(np.nanstd(curve) / max(np.nanmean(curve), 1e-12)),
-        "window_slots": float(w.shape[1]),
+        "": np.where(feasible, total, np.nan),
+        "_all": total,
+        "_terminated": np.where(ended, np.nan, total),
     }
 
 
@@ -104,13 +137,21 @@ def sweep_of(
     series, stats = [], []
     for v, rows in zip(values, results):
         total = np.asarray([r["series"]["sum_rate_mbps"] for r in rows], float)  # (S,N)
-        infeasible = 1.0 - np.asarray([r["series"]["feasible"] for r in rows], float)
+        feasible = np.asarray([r["series"]["feasible"] for r in rows], float) >= 0.5
+        if all("alive" in r["series"] for r in rows):  # cells cached before issue 11 lack it
+            feasible &= np.asarray([r["series"]["alive"] for r in rows], float) >= 0.5
         series.append(total)
-        stats.append(series_stats(total, settle_fraction))
-        stats[-1]["infeasible_share"] = float(np.nanmean(settled(infeasible, settle_fraction)))
+        st: dict[str, float] = {}
+        for suffix, x in slot_sets(total, feasible).items():
+            st.update({f"{k}{suffix}": val for k, val in series_stats(x, settle_fraction).items()})
+        st["infeasible_share"] = float(np.mean(~settled(feasible, settle_fraction)))
+        # the share of episodes the paper's rule ends before the window's last slot
+        st["ended_share"] = float(np.mean(~feasible.all(1)))
+        stats.append(st)
         ctx.log(
-            f"{name}: {key}={v:g}: mean {stats[-1]['mean_mbps']:.1f} Mbps, "
-            f"std {stats[-1]['std_within_mbps']:.2f} Mbps, CV {stats[-1]['cv_within']:.3f}"
+            f"{name}: {key}={v:g}: mean {st['mean_mbps']:.1f} Mbps, "
+            f"std {st['std_within_mbps']:.2f} Mbps, CV {st['cv_within']:.3f} (feasible slots; "
+            f"infeasible share {st['infeasible_share']:.3f}; all slots: CV {st['cv_within_all']:.3f})"
         )
     return Sweep(key, list(values), series, ctx.scenario.world.dt_s, settle_fraction, stats)
 
@@ -203,13 +244,24 @@ def trend_claim(
 
     ys, rho = trend(metric)
     ok = np.isfinite(rho)
+    infeasible = [st.get("infeasible_share", float("nan")) for st in sweep.stats]
     measured = (
-        f"{metric} by {label} ({plotting.fmt_list(sweep.values, 0)}) = "
-        f"{plotting.fmt_list(ys, 3)}, Spearman rho = {rho:+.2f}"
+        f"over feasible slots, {metric} by {label} ({plotting.fmt_list(sweep.values, 0)}) = "
+        f"{plotting.fmt_list(ys, 3)}, Spearman rho = {rho:+.2f}; infeasible share = "
+        f"{plotting.fmt_list(infeasible, 3)}"
     )
     if also:
         ys2, rho2 = trend(also)
         measured += f"; {also} = {plotting.fmt_list(ys2, 3)}, rho = {rho2:+.2f}"
+    if f"{metric}_terminated" in sweep.stats[0]:
+        yt, rt = trend(f"{metric}_terminated")
+        ya, ra = trend(f"{metric}_all")
+        ended = [st["ended_share"] for st in sweep.stats]
+        measured += (
+            f"; paper's rule (episode ends at its first infeasible slot, episodes ended "
+            f"{plotting.fmt_list(ended, 2)}): {plotting.fmt_list(yt, 3)}, rho = {rt:+.2f}"
+            f"; all slots: {plotting.fmt_list(ya, 3)}, rho = {ra:+.2f}"
+        )
     return Claim(
         figure=figure,
         paper_claim=paper_claim,
@@ -219,8 +271,9 @@ def trend_claim(
             ctx,
             (
                 f"trend = |rho| >= {TREND_RHO:g} with the right sign (partly: right sign only) "
-                f"on {metric}; window = last {100 * (1 - sweep.settle_fraction):.0f}% of the "
-                "episode (QoS-infeasible slot shares per value: the summary CSV)"
+                f"on {metric} over the feasible slots of the window (SPEC section 6); window = "
+                f"last {100 * (1 - sweep.settle_fraction):.0f}% of the episode; the paper's "
+                "rule and all slots are reported beside it, not judged"
             )
             + ("" if len(sweep.values) >= 3 else "; fewer than 3 values"),
         ),
@@ -239,7 +292,9 @@ def sweep_note(ctx: StudyContext, params: TimeseriesParams, what: str, how: str 
 def sweep_summary(sweep: Sweep, short: str) -> dict[str, float]:
     out: dict[str, float] = {}
     for v, st in zip(sweep.values, sweep.stats):
-        out.update({f"{short}{v:g}_{k}": val for k, val in st.items() if k != "window_slots"})
+        out.update(
+            {f"{short}{v:g}_{k}": val for k, val in st.items() if not k.startswith("window_slots")}
+        )
     return out
 
 
