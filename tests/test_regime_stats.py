@@ -65,3 +65,34 @@ def test_all_infeasible_value_gives_nan_not_error(tmp_path: Path) -> None:
     st = sweep.stats[0]
     assert np.isnan(st["cv_within"]) and st["infeasible_share"] == 1.0
     assert st["cv_within_all"] == 0.0
+
+
+def test_robustness_names_the_regimes_where_a_result_holds() -> None:
+    from aeronet.experiments.robustness import _where
+
+    assert _where({"mean": True, "statistical": True}) == (
+        "reproduced",
+        "holds in every regime (mean, statistical)",
+    )
+    verdict, reason = _where({"mean": True, "statistical": False, "instantaneous": False})
+    assert verdict == "partly" and reason.startswith("holds only in mean;")
+    assert "not in statistical, instantaneous" in reason
+    assert _where({"mean": False})[0] == "not reproduced"
+
+
+def test_robustness_rejects_a_bad_regime_override() -> None:
+    from aeronet.config import ConfigError
+
+    with pytest.raises((ConfigError, ValueError), match=r"regime 'bad'.*alpha_nlos_typo"):
+        load_scenario(
+            ROOT / "scenarios/paper.yaml",
+            ["studies.robustness.params.regimes.bad=[channel.model.params.alpha_nlos_typo=3]"],
+        )
+
+
+def test_spearman_leaves_nan_out() -> None:
+    from aeronet.experiments.plotting import spearman
+
+    # a NaN (no feasible slot at that value) must not be ranked as the largest value
+    assert spearman([1, 2, 3, 4], [0.3, 0.2, 0.1, float("nan")]) == pytest.approx(-1.0)
+    assert np.isnan(spearman([1, 2], [0.3, float("nan")]))

@@ -127,9 +127,13 @@ def _fmt(v: Any) -> Any:
 
 
 def spearman(x: Iterable[float], y: Iterable[float]) -> float:
-    """Spearman rank correlation (average ranks for ties); NaN if fewer than 2 points or a
-    constant series. Used to call a trend (e.g. 'higher H fluctuates less') from a sweep."""
+    """Spearman rank correlation (average ranks for ties) over the pairs where both values are
+    finite (a NaN, e.g. a sweep value without a feasible slot, is left out, not ranked); NaN if
+    fewer than 2 such points or a constant series. Used to call a trend (e.g. 'higher H
+    fluctuates less') from a sweep."""
     xa, ya = np.asarray(list(x), float), np.asarray(list(y), float)
+    keep = np.isfinite(xa) & np.isfinite(ya)
+    xa, ya = xa[keep], ya[keep]
     if xa.size < 2 or np.ptp(xa) == 0 or np.ptp(ya) == 0:
         return float("nan")
     rx, ry = _ranks(xa), _ranks(ya)

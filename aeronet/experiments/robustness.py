@@ -418,7 +418,8 @@ def regime_claims(
             per,
             holds,
             f"holds = Spearman |rho| >= {timeseries.TREND_RHO:g} with the right sign, over "
-            f"feasible slots of the second half; {params.hover_planner}, "
+            f"feasible slots of the second half (nan: no feasible slot, left out of rho); "
+            f"{params.hover_planner}, "
             f"{params.sweep_seeds} seed(s)",
         )
     return claims
