@@ -252,7 +252,9 @@ class RobustnessStudy(StagedStudy):
         a.set_xticks(x + width * (len(params.planners) - 1) / 2, d.names, fontsize=8)
         a.set_ylabel("mean sum rate [Mbps]")
         a.set_title("(a) planners by regime")
-        a.legend(fontsize=7)
+        a.legend(
+            fontsize=7, ncol=len(params.planners), loc="upper center", bbox_to_anchor=(0.5, -0.1)
+        )
         for i, r in enumerate(d.names):
             sw = d.h[r]
             b.plot(
@@ -330,10 +332,15 @@ def regime_claims(
         for r in d.names:
             rates = {p: s["mean_sum_rate_mbps"] for p, s in d.planners[r].items()}
             best_base = max((p for p in rates if p != "ppo"), key=rates.__getitem__)
-            out = d.planners[r]["ppo"].get("outage_share", 0.0)
+            outages = {p: s.get("outage_share", 0.0) for p, s in d.planners[r].items()}
             per[r] = (
                 ", ".join(f"{p} {v:.1f}" for p, v in rates.items())
-                + f" Mbps; outage share (ppo) {out:.3f}"
+                + " Mbps"
+                + (
+                    "; outage share " + ", ".join(f"{p} {v:.3f}" for p, v in outages.items())
+                    if any(v > 0 for v in outages.values())
+                    else ""
+                )
             )
             holds[r] = rates["ppo"] >= rates[best_base] * 0.99
         add(
