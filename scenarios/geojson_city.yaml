@@ -49,7 +49,7 @@ channel:
     name: rician_rayleigh
     params: {beta0_db: -50.0, alpha_los: 2.2, alpha_nlos: 3.5, kappa_db: 10.0}
   noise_psd_dbm_per_hz: -170.0
-  csi: instantaneous
+  csi: mean                     # the paper's g-bar (SPEC 4); statistical | instantaneous
 
 allocation:
   allocator: {name: qos_heuristic}
