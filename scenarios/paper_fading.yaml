@@ -1,12 +1,9 @@
-# The paper's scenario in the fading regime of the earlier SPEC: allocation and rates on each
-# slot's instantaneous |g_k|^2 instead of the paper's mean gain (SPEC 4). With Rayleigh NLoS
-# fading about a third of the slots cannot meet every user's QoS wherever the UAV flies.
-# Everything else is scenarios/paper.yaml.
-# The paper's scenario (Qiu et al., "Online UAV Trajectory Planning Under QoS Constraints to
-# Mobile Users in Urban Environments", Section V), with the values SPEC.md fixes where the
-# paper is silent. Units are SI; names carry them.
+# The paper scenario (scenarios/paper.yaml) in the instantaneous-CSI regime of the earlier SPEC:
+# P2 and the delivered rate both use the slot's Rician/Rayleigh |g_k|^2 (perfect per-slot CSI);
+# about a third of the slots then cannot meet every user's QoS wherever the UAV flies.
+# Everything else is paper.yaml; its robustness study compares the regimes.
 name: paper_fading
-description: One UAV at 100 m over a seeded ITU-R P.1410 urban city, 22 mobile users.
+description: The paper scenario with instantaneous CSI (P2 and the rate on the slot's |g|^2), SPEC 4.
 seed: 0
 device: cpu
 dtype: float32
@@ -46,7 +43,7 @@ channel:
     name: rician_rayleigh
     params: {beta0_db: -50.0, alpha_los: 2.2, alpha_nlos: 3.5, kappa_db: 10.0}
   noise_psd_dbm_per_hz: -170.0
-  csi: instantaneous            # P2 and the rates on the slot's |g_k|^2 (perfect per-slot CSI)
+  csi: instantaneous            # perfect per-slot CSI: the regime before issue 11
 
 allocation:
   allocator: {name: qos_heuristic}
@@ -107,11 +104,11 @@ studies:
       num_seeds: 8
       finetune: true            # each cell fine-tunes the main policy (same observation size)
       train_iterations: 8       # ... for this many PPO iterations (25 cells)
-  fig5:                         # allocators on identical channels, C_f = 500 and 200 Mbps
+  fig5:                         # allocators on identical channels: (a) C_f = 500 Mbps, (b) a C_f sweep
     type: allocation_comparison
     params:
-      fronthaul_bps: [500.0e6, 200.0e6]
-      allocators: [qos_heuristic, dual_ascent, exact]
+      fronthaul_bps: [500.0e6, 200.0e6, 150.0e6, 100.0e6]   # panel (b): a sweep to a cap that binds
+      allocators: [qos_heuristic, dual_ascent, exact]   # dual_ascent = the paper's benchmark
       trajectory_planner: centroid
       num_seeds: 4
   fig6:                         # throughput vs time per altitude, K = 20: one K = 20 policy from
@@ -120,3 +117,17 @@ studies:
   fig7:                         # throughput vs time per K, H = 100 m; one policy per K from scratch
     type: users_timeseries
     params: {num_users: [20, 30, 40, 50], altitude_m: 100.0, planner: ppo, num_seeds: 8, train_iterations: 60}
+  robustness:                   # the planner comparison and each figure's headline number under other
+    type: robustness            # regimes (reduced grids; aeronet/experiments/robustness.py)
+    params:
+      regimes:
+        mean: []                                     # the scenario as it is (the paper's g-bar)
+        instantaneous: [channel.csi=instantaneous]
+        statistical: [channel.csi=statistical]
+        alpha_nlos_3: [channel.model.params.alpha_nlos=3.0]
+      planners: [ppo, greedy, kmeans_hover, centroid, random]
+      num_seeds: 4
+      finetune_iterations: 5    # the main policy fine-tuned per regime
+      altitudes_m: [50.0, 100.0, 150.0, 200.0, 300.0]
+      num_users: [20, 35, 50]
+      sweep_seeds: 3

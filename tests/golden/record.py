@@ -18,20 +18,35 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 
 # name -> (scenario file, overrides, num_envs, slots)
-#: The first cases pin the observation they were recorded with (eq. (13)); `*_lookahead` cases
-#: record the look-ahead map the scenarios now enable.
-EQ13 = ("observation.lookahead.enabled=false", "channel.csi=instantaneous")
+# The first cases pin what they were recorded with: eq. (13) observations (the scenarios now add
+# the look-ahead map) and, for `paper`/`paper_exact`, the instantaneous CSI that predates
+# paper.yaml's default `channel.csi: mean` (issue 11); `*_lookahead` cases record the map.
+EQ13 = ("observation.lookahead.enabled=false",)
 CASES: dict[str, tuple[str, tuple[str, ...], int, int]] = {
-    "paper": ("scenarios/paper.yaml", EQ13, 3, 25),
+    "paper": ("scenarios/paper.yaml", (*EQ13, "channel.csi=instantaneous"), 3, 25),
     "paper_mean": ("scenarios/paper.yaml", (*EQ13, "channel.csi=mean"), 2, 15),
-    "paper_exact": ("scenarios/paper.yaml", (*EQ13, "allocation.allocator.name=exact"), 2, 15),
-    "multi_uav": ("scenarios/multi_uav.yaml", EQ13, 2, 15),
+    "paper_exact": (
+        "scenarios/paper.yaml",
+        (*EQ13, "channel.csi=instantaneous", "allocation.allocator.name=exact"),
+        2,
+        15,
+    ),
+    "paper_statistical": ("scenarios/paper.yaml", (*EQ13, "channel.csi=statistical"), 2, 15),
+    "multi_uav": ("scenarios/multi_uav.yaml", (*EQ13, "channel.csi=instantaneous"), 2, 15),
     "paper_lookahead": ("scenarios/paper.yaml", ("channel.csi=instantaneous",), 2, 10),
-    "multi_uav_lookahead": ("scenarios/multi_uav.yaml", (), 1, 6),
+    "multi_uav_lookahead": ("scenarios/multi_uav.yaml", ("channel.csi=instantaneous",), 1, 6),
 }
+#: Fields recorded only for the cases that have them (added after the first recordings).
+CASE_FIELDS: dict[str, tuple[str, ...]] = {"paper_statistical": ("planned_rate_bps", "outage")}
 
 
-def run_case(scenario: str, overrides: tuple[str, ...], num_envs: int, slots: int) -> dict:
+def run_case(
+    scenario: str,
+    overrides: tuple[str, ...],
+    num_envs: int,
+    slots: int,
+    extra_fields: tuple[str, ...] = (),
+) -> dict:
     """Step ``num_envs`` worlds for ``slots`` slots; return ``{field: (T, ...) array}``."""
     from aeronet.core.simulator import Simulator
 
@@ -67,16 +82,18 @@ def run_case(scenario: str, overrides: tuple[str, ...], num_envs: int, slots: in
             "feasible",
             "reward",
             "displacement_m",
+            *extra_fields,
         ):
             keep(f, getattr(sim.record, f))
     return {k: np.stack(v) for k, v in out.items()}
 
 
-def main(names: list[str]) -> int:
+def main(only: list[str]) -> int:
+    """Record every case, or only the named ones (``python tests/golden/record.py NAME``)."""
     for name, (scenario, overrides, e, t) in CASES.items():
-        if names and name not in names:
+        if only and name not in only:
             continue
-        arrays = run_case(scenario, overrides, e, t)
+        arrays = run_case(scenario, overrides, e, t, CASE_FIELDS.get(name, ()))
         np.savez_compressed(HERE / f"{name}.npz", **arrays)
         print(f"{name}: {len(arrays)} fields, {t} slots x {e} envs")
     return 0
