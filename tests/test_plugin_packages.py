@@ -93,6 +93,8 @@ def test_gauss_markov_and_tr36777_by_name_in_a_scenario() -> None:
             "channel.los.name=tr36777_uma",
             "channel.model.name=tr36777_uma",
             "channel.model.params={fc_ghz: 2.0}",
+            # The robustness study varies rician_rayleigh's alpha_nlos: not this channel's key.
+            "studies={}",
         ],
     )
     sim = Simulator(scn, num_envs=2)
