@@ -96,3 +96,19 @@ def test_spearman_leaves_nan_out() -> None:
     # a NaN (no feasible slot at that value) must not be ranked as the largest value
     assert spearman([1, 2, 3, 4], [0.3, 0.2, 0.1, float("nan")]) == pytest.approx(-1.0)
     assert np.isnan(spearman([1, 2], [0.3, float("nan")]))
+
+
+def test_robustness_regime_of_another_channel_plugin_is_skipped_not_an_error() -> None:
+    from aeronet.experiments.robustness import not_applicable
+
+    paper = load_scenario(ROOT / "scenarios/paper.yaml")
+    assert not_applicable(("channel.model.params.alpha_nlos=3.0",), paper) is None
+    try:
+        other = load_scenario(
+            ROOT / "scenarios/paper.yaml",
+            ["channel.model.name=tr36777_uma", "channel.model.params={fc_ghz: 2.0}"],
+        )
+    except Exception:  # the propagation plugin package is not installed
+        pytest.skip("tr36777_uma not installed")
+    why = not_applicable(("channel.model.params.alpha_nlos=3.0",), other)
+    assert why is not None and "tr36777_uma" in why

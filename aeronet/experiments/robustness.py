@@ -96,6 +96,43 @@ class Regimes:
     alloc: dict[str, dict[str, float]]
 
 
+def regime_variant(scenario: Scenario, overrides: tuple[str, ...]) -> Scenario:
+    """``scenario`` with a regime's overrides, validated without its studies (validating the
+    variant must not re-check this study)."""
+    from aeronet.config import apply_override, validate_scenario
+
+    data = copy.deepcopy(scenario.to_dict())
+    data["studies"] = {}
+    for o in overrides:
+        apply_override(data, o)
+    return validate_scenario(data, source="variant")
+
+
+def not_applicable(overrides: tuple[str, ...], scenario: Scenario) -> str | None:
+    """Why a regime does not apply to ``scenario`` (None: it applies).
+
+    A regime that sets a param of the ``rician_rayleigh`` channel (e.g. ``alpha_nlos``) does not
+    apply to a scenario whose channel plugin has no such param (e.g. ``tr36777_uma``): it is
+    skipped and the report says so. A key that no channel plugin here knows is a typo and
+    fails at load time.
+    """
+    from aeronet.registry import registry
+
+    prefix = "channel.model.params."
+    own = registry("channel").get(scenario.channel.model.name).Params.model_fields
+    paper = registry("channel").get("rician_rayleigh").Params.model_fields
+    for o in overrides:
+        key = o.split("=", 1)[0].strip()
+        if key.startswith(prefix):
+            param = key[len(prefix) :].split(".")[0]
+            if param not in own and param in paper:
+                return (
+                    f"sets {param}, a param of rician_rayleigh, but the scenario's channel is "
+                    f"{scenario.channel.model.name}"
+                )
+    return None
+
+
 class RobustnessStudy(StagedStudy):
     """Type ``robustness`` (module docstring)."""
 
@@ -104,16 +141,11 @@ class RobustnessStudy(StagedStudy):
     @staticmethod
     def check_scenario(params: RobustnessParams, scenario: Scenario) -> None:
         check_planners([*params.planners, params.hover_planner])
-        from aeronet.config import apply_override, validate_scenario
-
-        base = scenario.to_dict()
-        base["studies"] = {}  # validating the variant must not re-check this study
         for name, overrides in params.regimes.items():
-            data = copy.deepcopy(base)
+            if not_applicable(overrides, scenario) is not None:
+                continue  # a param of another channel plugin: skipped at run time, said so
             try:
-                for o in overrides:
-                    apply_override(data, o)
-                validate_scenario(data, source="variant")
+                regime_variant(scenario, overrides)
             except Exception as exc:  # the override's own error, with the regime named
                 raise ValueError(f"robustness regime {name!r}: {exc}") from None
         groups = scenario.users.num_groups * scenario.users.group_size
@@ -123,7 +155,14 @@ class RobustnessStudy(StagedStudy):
 
     # -- sweep: every regime's variants and policies -----------------------------------------
     def sweep(self, ctx: StudyContext, params: RobustnessParams, name: str) -> SweepPlan:
-        names = list(params.regimes)
+        skipped = {
+            r: why
+            for r, o in params.regimes.items()
+            if (why := not_applicable(o, ctx.scenario)) is not None
+        }
+        for r, why in skipped.items():
+            ctx.log(f"{name}: regime {r} skipped: {why}")
+        names = [r for r in params.regimes if r not in skipped]
         variants = {r: ctx.variant(list(params.regimes[r])) for r in names}
         points: list[SweepPoint] = []
         how = ""
@@ -163,7 +202,12 @@ class RobustnessStudy(StagedStudy):
             points,
             ctx.seeds(params.num_seeds),
             how,
-            extra={"sweeps": sweeps, "sweep_seeds": ctx.seeds(params.sweep_seeds)},
+            extra={
+                "sweeps": sweeps,
+                "sweep_seeds": ctx.seeds(params.sweep_seeds),
+                "names": names,
+                "skipped": skipped,
+            },
         )
 
     # -- measure: cells for the planners and the sweeps, Fig. 5 in process ------------------
@@ -186,7 +230,7 @@ class RobustnessStudy(StagedStudy):
         rows = ctx.run_cells(name, cells)
         n = len(plan.points)
         alloc = {}
-        for r in params.regimes:
+        for r in plan.extra["names"]:
             variant = ctx.eval_scenario(
                 next(p.variant for p in plan.points if p.key["regime"] == r)
             )
@@ -210,7 +254,7 @@ class RobustnessStudy(StagedStudy):
         plan: SweepPlan,
         results: dict[str, Any],
     ) -> Table:
-        names = list(params.regimes)
+        names = list(plan.extra["names"])
         planners: dict[str, dict[str, dict[str, float]]] = {r: {} for r in names}
         planner_rows = []
         for p, row in zip(plan.points, results["planners"]):
@@ -278,7 +322,11 @@ class RobustnessStudy(StagedStudy):
     def claims(
         self, ctx: StudyContext, params: RobustnessParams, name: str, plan: SweepPlan, table: Table
     ) -> list[Claim]:
-        return regime_claims(table.data, params, ctx, plan.how)
+        claims = regime_claims(table.data, params, ctx, plan.how)
+        for c in claims:
+            for r, why in plan.extra["skipped"].items():
+                c.reason += f"; regime {r} not run: {why}"
+        return claims
 
     def summary(
         self, ctx: StudyContext, params: RobustnessParams, plan: SweepPlan, table: Table
