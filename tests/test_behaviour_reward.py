@@ -95,3 +95,20 @@ def test_infeasible_slots_cost_the_penalty_and_end_the_episode_only_when_asked()
     want = torch.tensor(by_hand(0.01, 1.0, 1.0, 1e-3, 1.0), dtype=torch.float64)
     want[0, 1] -= 40.0
     torch.testing.assert_close(strict(outcome(feas)).double(), 0.1 * want, rtol=1e-9, atol=1e-9)
+
+
+def test_terminates_is_one_bool_per_world() -> None:
+    """``(E,)`` bool also when E differs from U (three worlds of two UAVs)."""
+    o = outcome([[True, True], [True, True]])
+    three = SlotOutcome(
+        rate_bps=torch.cat([o.rate_bps, o.rate_bps[:1]]),
+        slack_bps=torch.cat([o.slack_bps, o.slack_bps[:1]]),
+        served=torch.cat([o.served, o.served[:1]]),
+        feasible=torch.tensor([[True, True], [False, True], [True, True]]),
+        displacement_m=torch.cat([o.displacement_m, o.displacement_m[:1]]),
+        budget=BUDGET,
+    )
+    for strict, want in ((False, [False, False, False]), (True, [False, True, False])):
+        got = PaperReward(PaperReward.Params(terminate_on_infeasible=strict)).terminates(three)
+        assert got.dtype == torch.bool and got.shape == (3,)
+        assert got.tolist() == want
