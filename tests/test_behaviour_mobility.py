@@ -135,3 +135,26 @@ def test_the_groups_change_by_join_and_leave(slots) -> None:
     joined = sum(int(((s["group0"] < 0) & (s["group1"] >= 0)).sum()) for s in slots)
     left = sum(int(((s["group0"] >= 0) & (s["group1"] < 0)).sum()) for s in slots)
     assert joined > 0 and left > 0, (joined, left)
+
+
+def test_reset_places_everybody_in_the_streets_of_a_dense_city() -> None:
+    """At reset (the paper's 49-building P.1410 city, 64 worlds): every user and RP inside the
+    area and outside every footprint (checked with shapely), members within deviation_max_m =
+    20 m of their RP, the first G*S users in groups of S, the rest individuals."""
+    import shapely
+
+    sim = Simulator.from_scenario(ROOT / "scenarios" / "paper.yaml", 64)
+    union = shapely.union_all([b.footprint for b in sim.city.buildings])
+    for xy in (sim.mob.user_xy_m, sim.mob.rp_xy_m):
+        pts = xy.double().reshape(-1, 2)
+        assert bool(((pts >= 0) & (pts <= AREA_M)).all())
+        assert not shapely.intersects(shapely.points(pts.numpy()), union).any()
+    group = sim.mob.user_group
+    assert group[:, :12].tolist() == [[k // 4 for k in range(12)]] * 64
+    assert bool((group[:, 12:] == -1).all())
+    rp = torch.gather(sim.mob.rp_xy_m, 1, group[:, :12, None].expand(-1, -1, 2))
+    off = torch.sqrt(((sim.mob.user_xy_m[:, :12] - rp) ** 2).sum(-1))
+    assert float(off.max()) <= D_G_M + 1e-4
+    # Placement is spread over the area (not stuck at the first candidate's corner).
+    ind = sim.mob.user_xy_m[:, 12:].double().reshape(-1, 2) / AREA_M
+    assert abs(float(ind.mean()) - 0.5) < 0.05 and float(ind.std()) > 0.25
