@@ -96,8 +96,8 @@ def test_centroid_with_several_uavs_chases_the_nearest_centre() -> None:
     torch.testing.assert_close(planner.act(), -shift.expand(2, 3, 2), atol=0.05, rtol=0)
 
 
-def greedy_case(buildings: str = "[]") -> Simulator:
-    """One UAV at (150, 150); every user within 5 m of (260, 150), far east."""
+def greedy_case(buildings: str = "[]", users_at: tuple[float, float] = (260.0, 150.0)) -> Simulator:
+    """One UAV at (150, 150); every user within 5 m of ``users_at`` (default far east)."""
     sim = Simulator.from_scenario(
         PAPER,
         1,
@@ -106,9 +106,7 @@ def greedy_case(buildings: str = "[]") -> Simulator:
     sim.uav_xy_m[:] = torch.tensor([150.0, 150.0])
     g = torch.Generator().manual_seed(0)
     k = sim.num_users
-    sim.mob.user_xy_m[:] = (
-        torch.tensor([260.0, 150.0]) + (torch.rand(1, k, 2, generator=g) - 0.5) * 10
-    )
+    sim.mob.user_xy_m[:] = torch.tensor(users_at) + (torch.rand(1, k, 2, generator=g) - 0.5) * 10
     return sim
 
 
@@ -119,6 +117,20 @@ def test_greedy_picks_the_full_step_toward_the_users() -> None:
     # With only half steps on offer it takes the half step east.
     a = make_planner("greedy", sim, step_fractions=[0.5]).act()
     torch.testing.assert_close(a[0, 0], torch.tensor([V_MAX_DT_M / 2, 0.0]), atol=1e-4, rtol=0)
+
+
+@pytest.mark.parametrize(
+    ("users_at", "heading"),
+    [((150.0, 260.0), (0.0, 1.0)), ((40.0, 40.0), (-(0.5**0.5), -(0.5**0.5)))],
+    ids=["north", "south-west"],
+)
+def test_greedy_heads_for_the_users_whichever_way_they_are(users_at, heading) -> None:
+    """The 8 headings are 45 degrees apart: users due north -> the full step north; users to
+    the south-west -> the full step south-west."""
+    sim = greedy_case(users_at=users_at)
+    a = make_planner("greedy", sim).act()[0, 0]
+    want = torch.tensor(heading) * V_MAX_DT_M
+    torch.testing.assert_close(a, want.to(a.dtype), atol=1e-3, rtol=0)
 
 
 def test_greedy_never_flies_through_a_tall_building() -> None:
