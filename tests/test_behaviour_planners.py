@@ -121,8 +121,12 @@ def test_greedy_picks_the_full_step_toward_the_users() -> None:
 
 @pytest.mark.parametrize(
     ("users_at", "heading"),
-    [((150.0, 260.0), (0.0, 1.0)), ((40.0, 40.0), (-(0.5**0.5), -(0.5**0.5)))],
-    ids=["north", "south-west"],
+    [
+        ((150.0, 260.0), (0.0, 1.0)),
+        ((40.0, 40.0), (-(0.5**0.5), -(0.5**0.5))),
+        ((150.0, 150.0), (0.0, 0.0)),  # right below the UAV: hovering is best
+    ],
+    ids=["north", "south-west", "below"],
 )
 def test_greedy_heads_for_the_users_whichever_way_they_are(users_at, heading) -> None:
     """The 8 headings are 45 degrees apart: users due north -> the full step north; users to
