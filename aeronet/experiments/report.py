@@ -18,6 +18,7 @@ PLANNER_COLUMNS = (
     ("jain", "Jain fairness", "{:.3f}"),
     ("qos_satisfaction", "QoS satisfied", "{:.3f}"),
     ("infeasible_share", "infeasible slots", "{:.3f}"),
+    ("outage_share", "outage (users/slot)", "{:.3f}"),
 )
 
 
@@ -128,7 +129,7 @@ def write_report(scenario: Scenario, summary: Any, out: Path, city: Any) -> Path
             lines[-2] = lines[-2][:-1] + "| headroom share | vs greedy (95 % CI) |"
             lines[-1] = lines[-1] + "---|---|"
         for name, row in summary.planners.items():
-            cells = [fmt.format(row[key]) for key, _, fmt in PLANNER_COLUMNS]
+            cells = [_fmt(row.get(key), fmt) for key, _, fmt in PLANNER_COLUMNS]
             if paired:
                 cells.append(_fmt(row.get("headroom_share"), "{:.3f}"))
                 d, h = row.get("minus_greedy"), row.get("minus_greedy_ci95")
