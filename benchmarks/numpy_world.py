@@ -46,7 +46,10 @@ class NumpyWorld:
         self.radius = memb.get("radius_m", 20.0)
         self.p_join, self.p_leave = memb.get("p_join", 0.5), memb.get("p_leave", 0.5)
         self.retries, self.shrink = 8, 0.5
-        ch = scenario.channel
+        # The channel constants are the rician_rayleigh plugin's params (its defaults if unset).
+        from aeronet.registry import registry
+
+        _, ch = registry("channel").resolve(scenario.channel.model)
         self.beta0 = 10 ** (ch.beta0_db / 10)
         self.alpha_los, self.alpha_nlos = ch.alpha_los, ch.alpha_nlos
         self.kappa = 10 ** (ch.kappa_db / 10)
