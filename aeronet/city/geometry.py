@@ -32,6 +32,7 @@ import os
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import shapely
@@ -450,14 +451,7 @@ class CityGeometry:
                 if ps.num_rect < ps.size:
                     piece, link = (m[ps.num_rect :] >= 0).nonzero(as_tuple=True)
                     pairs.append((piece, link + s))
-        if pairs:
-            piece, link = (torch.cat(t) for t in zip(*pairs))
-            if with_top:
-                top = (ps.h[ps.num_rect :, 0][piece] - a[link, 2]) * inv[2][link]
-            else:
-                top = torch.full(link.shape, math.inf, dtype=a.dtype, device=a.device)
-            hit = _cyrus_beck(a[link, :2], d[link, :2], top, ps.normal[piece], ps.offset[piece])
-            out[link[hit]] = True
+        _mark_general_hits(ps, a, d, inv, pairs, with_top, out)
         return out
 
     def segment_blocked(
@@ -574,14 +568,7 @@ class CityGeometry:
                 pairs.append((pid - ps.num_rect, link + s))
                 m.masked_fill_(gen, -1.0)
             torch.ge(m.amax(0), 0, out=out[s : s + n])
-        if pairs:
-            piece, link = (torch.cat(t) for t in zip(*pairs))
-            if with_top:
-                top = (ps.h[ps.num_rect :, 0][piece] - a[link, 2]) * inv[2][link]
-            else:
-                top = torch.full(link.shape, math.inf, dtype=a.dtype, device=a.device)
-            hit = _cyrus_beck(a[link, :2], d[link, :2], top, ps.normal[piece], ps.offset[piece])
-            out[link[hit]] = True
+        _mark_general_hits(ps, a, d, inv, pairs, with_top, out)
         out &= ok
         rest = (~ok).nonzero().squeeze(1)
         if rest.numel():
@@ -629,3 +616,29 @@ class CityGeometry:
             "crs_note": "local metres, origin at the scenario area's lower-left corner",
             "features": features,
         }
+
+
+def _mark_general_hits(
+    ps: Any,
+    a: torch.Tensor,
+    d: torch.Tensor,
+    inv: Any,
+    pairs: list[tuple[torch.Tensor, torch.Tensor]],
+    with_top: bool,
+    out: torch.Tensor,
+) -> None:
+    """Set ``out[link] = True`` where a general (non-rectangular) convex piece blocks a link.
+
+    ``pairs``: ``(piece index among the general pieces, link index)`` candidates found by the
+    slab stage; Cyrus-Beck clipping of each candidate link against its piece decides (with the
+    roof as a top plane when ``with_top``). Links ``a + t d``, ``inv`` their reciprocal steps.
+    """
+    if not pairs:
+        return
+    piece, link = (torch.cat(t) for t in zip(*pairs))
+    if with_top:
+        top = (ps.h[ps.num_rect :, 0][piece] - a[link, 2]) * inv[2][link]
+    else:
+        top = torch.full(link.shape, math.inf, dtype=a.dtype, device=a.device)
+    hit = _cyrus_beck(a[link, :2], d[link, :2], top, ps.normal[piece], ps.offset[piece])
+    out[link[hit]] = True

@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from aeronet.city.index_tables import ColumnTables
+
 #: Grid cells along the longer side of the (padded) city box, and direction sectors.
 CELLS = 24
 SECTORS = 32
@@ -46,7 +48,7 @@ _SHRINK_BELOW = 1.0 / 512.0
 
 
 @dataclass
-class LinkIndex:
+class LinkIndex(ColumnTables):
     """The candidate table of one piece set (see the module docstring).
 
     Attributes:
@@ -75,16 +77,6 @@ class LinkIndex:
     columns: int = 4
     _tables: dict = field(default_factory=dict, repr=False)
     _calls: int = 0
-
-    @property
-    def max_columns(self) -> int:
-        return self.fields.shape[1]
-
-    def table(self, c: int) -> torch.Tensor:
-        """``(5 c, entries)`` contiguous: the first ``c`` columns of every field."""
-        if c not in self._tables:
-            self._tables[c] = self.fields[:, :c].reshape(5 * c, -1).contiguous()
-        return self._tables[c]
 
     @classmethod
     def build(

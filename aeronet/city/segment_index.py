@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from aeronet.city.index_tables import ColumnTables
+
 #: Grid cell side [m] (at most CELLS_MAX cells along the longer side).
 CELL_M = 2.0
 CELLS_MAX = 256
@@ -31,7 +33,7 @@ _SHRINK_BELOW = 1.0 / 512.0
 
 
 @dataclass
-class SegmentIndex:
+class SegmentIndex(ColumnTables):
     """Nearest pieces per grid cell (see the module docstring); the interface of
     :class:`aeronet.city.los_index.LinkIndex` (``lookup``, ``table``, ``general``, ``piece``).
 
@@ -55,16 +57,6 @@ class SegmentIndex:
     columns: int = 2
     _tables: dict = field(default_factory=dict, repr=False)
     _calls: int = 0
-
-    @property
-    def max_columns(self) -> int:
-        return self.fields.shape[1]
-
-    def table(self, c: int) -> torch.Tensor:
-        """``(4 c, cells)`` contiguous: the first ``c`` columns of every field."""
-        if c not in self._tables:
-            self._tables[c] = self.fields[:, :c].reshape(4 * c, -1).contiguous()
-        return self._tables[c]
 
     @classmethod
     def build(
