@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import statistics
 import sys
 import tempfile
@@ -34,34 +33,16 @@ import torch
 from aeronet.config import load_scenario, with_overrides
 from aeronet.core.simulator import Simulator
 from aeronet.experiments.evaluate import rollout
+from aeronet.experiments.paired import headroom_share, paired_difference, per_seed_reward
 from aeronet.planners.base import make_planner
 from aeronet.planners.ppo import EQ13
 from aeronet.train import train_policy
 
-T_975 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 10: 2.23, 20: 2.09, 30: 2.04}
 
-
-def t_quantile(dof: int) -> float:
-    """Two-sided 95 % Student-t quantile (table; 1.96 beyond 30 degrees of freedom)."""
-    for d in sorted(T_975):
-        if dof <= d:
-            return T_975[d]
-    return 1.96
-
-
-def paired_ci(diff: np.ndarray) -> tuple[float, float]:
-    """Mean and 95 % half-width of per-seed differences ``(S,)``."""
-    n = len(diff)
-    half = t_quantile(n - 1) * float(diff.std(ddof=1)) / math.sqrt(n) if n > 1 else float("nan")
-    return float(diff.mean()), half
-
-
-def per_seed_reward(scenario, planner: str, seeds: list[int], **params) -> np.ndarray:
+def per_seed(scenario, planner: str, seeds: list[int], **params) -> np.ndarray:
     """``(S,)`` mean reward per slot (summed over UAVs) of each evaluation episode."""
     ro = rollout(scenario, planner, seeds, num_envs=min(100, len(seeds)), planner_params=params)
-    r = ro.arrays["reward"].astype(np.float64).sum(-1)  # (S, N)
-    alive = ro.arrays["alive"].astype(bool)
-    return (r * alive).sum(-1) / np.maximum(alive.sum(-1), 1)
+    return per_seed_reward(ro)
 
 
 def decision_cost_ms(scenario, planner: str, num_envs: int, repeats: int, **params) -> float:
@@ -138,14 +119,14 @@ def main(argv: list[str] | None = None) -> int:
             }
             train_info[name].append(info)
             policies[name].append(res.policy)
-            rows[name].append(per_seed_reward(base, name, seeds, policy_path=str(res.policy)))
+            rows[name].append(per_seed(base, name, seeds, policy_path=str(res.policy)))
             print(
                 f"  trained {name} seed {ts}: {wall:.0f} s, {info['env_steps_per_s']:.0f} "
                 f"env-steps/s, update {info['update_s_per_it'] * 1e3:.0f} ms/it, "
                 f"reward/slot {rows[name][-1].mean():.4f}",
                 flush=True,
             )
-    base_rows = {p: per_seed_reward(base, p, seeds) for p in ("kmeans_hover", "greedy")}
+    base_rows = {p: per_seed(base, p, seeds) for p in ("kmeans_hover", "greedy")}
     hover, greedy = base_rows["kmeans_hover"], base_rows["greedy"]
 
     print(
@@ -157,9 +138,9 @@ def main(argv: list[str] | None = None) -> int:
             continue
         means = [float(r.mean()) for r in rows[name]]
         pooled = np.mean(np.stack(rows[name]), 0)  # (S,) averaged over training seeds
-        d, half = paired_ci(pooled - greedy)
-        per_seed_ci = [paired_ci(r - greedy) for r in rows[name]]
-        head = [(m - hover.mean()) / (greedy.mean() - hover.mean()) for m in means]
+        d, half = paired_difference(pooled, greedy)
+        per_seed_ci = [paired_difference(r, greedy) for r in rows[name]]
+        head = [headroom_share(m, float(hover.mean()), float(greedy.mean())) for m in means]
         spread = statistics.stdev(means) if len(means) > 1 else 0.0
         summary[name] = {
             "reward_per_slot": means,

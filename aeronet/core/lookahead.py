@@ -121,14 +121,10 @@ class Lookahead:
         best = torch.where(ok, score, torch.full_like(score, -float("inf"))).argmax(-1)
         return self.offsets[best] / self.sim.step_max_m
 
-    def features(self) -> torch.Tensor:
-        """``(E, U, C - 1)`` the observation form of the map: each moving candidate's score
-        minus hovering's; a blocked candidate takes the worst unblocked value of its row, so
-        it never looks attractive and never stretches the observation normaliser."""
-        return self.map_features(*self.scores())
-
     def map_features(self, score: torch.Tensor, blocked: torch.Tensor) -> torch.Tensor:
-        """:meth:`features` of given ``scores()``."""
+        """``(E, U, C - 1)`` the observation form of ``scores()``: each moving candidate's
+        score minus hovering's; a blocked candidate takes the worst unblocked value of its row,
+        so it never looks attractive and never stretches the observation normaliser."""
         rel = score[..., 1:] - score[..., :1]
         bad = blocked[..., 1:]
         big = torch.finfo(rel.dtype).max
