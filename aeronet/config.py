@@ -153,6 +153,11 @@ class TrainConfig(Strict):
     desired_kl: float | None = Field(0.01, gt=0)
     schedule: Literal["adaptive", "fixed"] = "adaptive"
     obs_normalization: bool = True
+    zero_init_actions: bool = Field(
+        False,
+        description="zero the actor's output layer so the untrained policy's mean action is 0: "
+        "with action.mode residual it starts as the look-ahead's own decision (greedy)",
+    )
     torch_threads: int = Field(2, ge=1)
     seed: int = 0
     warm_start: WarmStartConfig = Field(default_factory=WarmStartConfig)
@@ -226,6 +231,12 @@ class ObservationConfig(Strict):
 class ActionConfig(Strict):
     """How a raw policy action becomes a UAV displacement (``aeronet.envs.actions``)."""
 
+    mode: Literal["displacement", "residual"] = Field(
+        "displacement",
+        description="displacement: the raw action is the move / (v_max dt); residual: it is "
+        "added to the look-ahead's best reachable move (needs observation.lookahead.enabled), "
+        "so a zero action flies the look-ahead's own decision and PPO learns the correction",
+    )
     deadzone: float = Field(
         0.0,
         ge=0.0,
@@ -265,6 +276,15 @@ class WorldScenario(Strict):
     reward: PluginSpec = _spec("paper")
     observation: ObservationConfig = Field(default_factory=ObservationConfig)
     action: ActionConfig = Field(default_factory=ActionConfig)
+
+    @model_validator(mode="after")
+    def _residual_needs_lookahead(self) -> WorldScenario:
+        if self.action.mode == "residual" and not self.observation.lookahead.enabled:
+            raise ValueError(
+                "action.mode: 'residual' adds the raw action to the look-ahead's best move; "
+                "set observation.lookahead.enabled: true (or action.mode: displacement)"
+            )
+        return self
 
     @field_validator("device")
     @classmethod

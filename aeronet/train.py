@@ -114,6 +114,18 @@ def make_runner(
     return runner
 
 
+def zero_action_head(runner: Any) -> None:
+    """Zero the weights and bias of the actor's output layer (the mean-action rows), so the
+    untrained policy's mean action is exactly 0 for every observation. The Gaussian's std is
+    its own parameter and keeps ``init_noise_std``; the critic is untouched."""
+    actor = runner.alg.actor
+    last = [m for m in actor.modules() if isinstance(m, torch.nn.Linear)][-1]
+    rows = runner.env.num_actions
+    with torch.no_grad():
+        last.weight[:rows].zero_()
+        last.bias[:rows].zero_()
+
+
 def _atomic_save(obj: Any, path: Path) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save(obj, tmp)
@@ -173,10 +185,13 @@ def train_policy(
             load_cfg={"actor": True, "critic": True, "optimizer": False, "iteration": False},
             map_location=str(device),
         )
-    elif train.warm_start.planner is not None:
-        from aeronet.warm_start import warm_start
+    else:
+        if train.zero_init_actions:
+            zero_action_head(runner)
+        if train.warm_start.planner is not None:
+            from aeronet.warm_start import warm_start
 
-        warm_start(runner, train)
+            warm_start(runner, train)
     t0 = time.time()
     rows_per_iteration = env.num_envs * train.num_steps_per_env
     log_iteration = runner.logger.log

@@ -203,3 +203,89 @@ def test_action_deadzone_hovers_inside_and_is_continuous():
     torch.testing.assert_close(d[4], torch.tensor([0.6, 0.8]) * 16.0)
     # No deadzone: the identity inside the unit disc.
     torch.testing.assert_close(action_to_displacement(a[:3], 16.0), a[:3] * 16.0)
+
+
+def test_residual_action_adds_the_base_move_and_stays_on_the_disc():
+    from aeronet.envs.actions import action_to_displacement
+
+    base = torch.tensor([[0.5, 0.0], [1.0, 0.0], [0.0, 0.0]])
+    a = torch.tensor([[0.0, 0.0], [0.0, 1.0], [0.3, -0.4]])
+    d = action_to_displacement(a, 16.0, base_unit=base)
+    torch.testing.assert_close(d[0], torch.tensor([8.0, 0.0]))  # zero action = the base move
+    s = 16.0 / math.sqrt(2.0)
+    torch.testing.assert_close(d[1], torch.tensor([s, s]))  # (1, 1) clipped to the disc
+    torch.testing.assert_close(d[2], torch.tensor([0.3, -0.4]) * 16.0)
+
+
+def test_residual_mode_needs_the_lookahead(paper_yaml):
+    import pytest
+
+    from aeronet.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"observation\.lookahead\.enabled"):
+        load_scenario(paper_yaml, ["action.mode=residual", "observation.lookahead.enabled=false"])
+
+
+class _ZeroPolicy(torch.nn.Module):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.zeros(x.shape[0], 2, dtype=x.dtype)
+
+
+def test_zero_residual_policy_flies_exactly_like_greedy(paper_yaml, tmp_path):
+    """With the scenario's own allocator in the look-ahead and greedy's reachable candidates,
+    a residual policy that outputs zero is the greedy planner, slot for slot; a policy that
+    outputs zero in displacement mode hovers. Either mapping is the one every view uses."""
+    path = tmp_path / "zero.pt"
+    torch.jit.script(_ZeroPolicy()).save(str(path))
+    over = [
+        *SHORT,
+        "observation.lookahead.enabled=true",
+        "observation.lookahead.allocator=null",
+        "observation.lookahead.step_fractions=[0.5,1.0,2.0]",
+    ]
+    trace = {}
+    for mode, planner in (("residual", "ppo"), ("residual", "greedy"), ("displacement", "ppo")):
+        sim = Simulator(load_scenario(paper_yaml, [*over, f"action.mode={mode}"]), num_envs=3)
+        kw = {"policy_path": str(path)} if planner == "ppo" else {}
+        p = make_planner(planner, sim, **kw)
+        xs = []
+        for _ in range(5):
+            sim.step(p.act())
+            xs.append(sim.uav_xy_m.clone())
+        trace[mode, planner] = torch.stack(xs)
+    torch.testing.assert_close(trace["residual", "ppo"], trace["residual", "greedy"])
+    moved = (trace["residual", "greedy"][-1] - trace["residual", "greedy"][0]).norm(dim=-1)
+    assert bool((moved > 1.0).any())  # greedy really flies on these seeds
+    still = trace["displacement", "ppo"] - trace["displacement", "ppo"][0]
+    assert float(still.abs().max()) == 0.0
+
+
+def test_residual_vec_env_and_parallel_env_use_the_observed_best_move(paper_yaml):
+    """A zero action in the rsl-rl view and the PettingZoo view flies the best move of the
+    observation the agent was given (the last two entries of that observation)."""
+    from aeronet.envs.parallel import AeroNetParallelEnv
+    from aeronet.envs.vec import AeroNetVecEnv
+
+    sc = load_scenario(
+        paper_yaml,
+        [
+            *SHORT,
+            "action.mode=residual",
+            "observation.lookahead.enabled=true",
+            "observation.lookahead.best_move=true",
+        ],
+    )
+    vec = AeroNetVecEnv(Simulator(sc, num_envs=2))
+    obs = vec.get_observations()["policy"]
+    before = vec.sim.uav_xy_m.clone()
+    vec.step(torch.zeros(2, 2))
+    want = (before + obs[:, None, -2:].to(before.dtype) * vec.sim.step_max_m).clamp(0.0, 300.0)
+    torch.testing.assert_close(vec.sim.uav_xy_m, want)
+
+    env = AeroNetParallelEnv(sc)
+    o, _ = env.reset(seed=3)
+    agent = env.possible_agents[0]
+    before = env.sim.uav_xy_m.clone()
+    env.step({agent: [0.0, 0.0]})
+    best = torch.as_tensor(o[agent][-2:], dtype=before.dtype)
+    torch.testing.assert_close(env.sim.uav_xy_m[0, 0], (before[0, 0] + best * 16.0).clamp(0, 300))

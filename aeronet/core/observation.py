@@ -34,6 +34,9 @@ class Observer:
     def __init__(self, sim: Any, cfg: ObservationConfig) -> None:
         self.sim, self.cfg = sim, cfg
         self.lookahead: Lookahead | None = None
+        #: ``(E, U, 2)`` the look-ahead's best reachable move / (v_max dt) of the state of the
+        #: latest call (None before it, or without a look-ahead): the base of residual actions.
+        self.last_best_move: torch.Tensor | None = None
         la = cfg.lookahead
         if la.enabled:
             allocator = None
@@ -90,8 +93,9 @@ class Observer:
         if self.lookahead is not None:
             score, blocked = self.lookahead.scores()
             parts.append(self.lookahead.map_features(score, blocked).to(sim.dtype))
+            self.last_best_move = self.lookahead.best_move(score, blocked).to(sim.dtype)
             if self.cfg.lookahead.best_move:
-                parts.append(self.lookahead.best_move(score, blocked).to(sim.dtype))
+                parts.append(self.last_best_move)
         return torch.cat(parts, -1)
 
     def _channel_features(self) -> torch.Tensor:

@@ -20,7 +20,7 @@ from pettingzoo import ParallelEnv
 
 from aeronet.config import Scenario, load_scenario
 from aeronet.core.simulator import Simulator
-from aeronet.envs.actions import action_to_displacement
+from aeronet.envs.actions import policy_displacement
 
 
 class AeroNetParallelEnv(ParallelEnv):
@@ -97,8 +97,8 @@ class AeroNetParallelEnv(ParallelEnv):
             if agent in actions and actions[agent] is not None:
                 raw[0, i] = torch.as_tensor(np.asarray(actions[agent], dtype=np.float32))
         res = self.sim.step(
-            action_to_displacement(raw, self.sim.step_max_m, self.scenario.action.deadzone).to(
-                self.sim.device
+            policy_displacement(
+                raw.to(self.sim.device), self.sim, self.scenario.action, self.sim.observer
             )
         )
         obs = self._observations()

@@ -16,7 +16,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from aeronet.core.simulator import Simulator
-from aeronet.envs.actions import action_to_displacement
+from aeronet.envs.actions import policy_displacement
 
 
 class EpisodeTracker:
@@ -109,8 +109,8 @@ class AeroNetVecEnv(VecEnv):
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         """``actions (E*U, 2)`` raw policy outputs -> obs, rewards ``(E*U,)``, dones, extras."""
         e, u = self.sim.num_envs, self.num_uavs
-        disp = action_to_displacement(
-            actions.reshape(e, u, 2), self.sim.step_max_m, self.sim.scenario.action.deadzone
+        disp = policy_displacement(
+            actions.reshape(e, u, 2), self.sim, self.sim.scenario.action, self.sim.observer
         )
         res = self.sim.step(disp)
         metrics = self.sim.metrics()

@@ -13,9 +13,9 @@ from typing import Any
 import torch
 from pydantic import Field
 
-from aeronet.config import ObservationConfig
+from aeronet.config import ActionConfig, ObservationConfig
 from aeronet.core.observation import Observer
-from aeronet.envs.actions import action_to_displacement
+from aeronet.envs.actions import policy_displacement
 from aeronet.interfaces import BuildContext, PluginParams
 
 #: The paper's state, eq. (13): positions only, absolute frame.
@@ -25,6 +25,7 @@ EQ13_OVERRIDES = (
     "observation.frame=absolute",
     "observation.channel=false",
     "observation.lookahead.enabled=false",
+    "action.mode=displacement",
 )
 
 
@@ -40,6 +41,11 @@ class PPOPlanner:
             description="what the policy was trained to observe; null = the scenario's own "
             "observation section",
         )
+        action: ActionConfig | None = Field(
+            None,
+            description="how the policy's actions were mapped to moves in training; null = the "
+            "scenario's own action section",
+        )
 
     def __init__(self, params: Params, ctx: BuildContext, sim: Any) -> None:
         self.sim = sim
@@ -54,6 +60,12 @@ class PPOPlanner:
         self.policy.eval()
         cfg = params.observation
         self.observer = sim.observer if cfg is None else Observer(sim, cfg)
+        self.action = sim.scenario.action if params.action is None else params.action
+        if self.action.mode == "residual" and self.observer.lookahead is None:
+            raise ValueError(
+                f"planner {type(self).__name__}: action.mode 'residual' needs an observation "
+                "with the look-ahead enabled"
+            )
 
     def reset(self, mask: torch.Tensor) -> None:
         pass
@@ -63,7 +75,7 @@ class PPOPlanner:
         sim = self.sim
         obs = self.observer().reshape(sim.num_envs * sim.num_uavs, -1).to(torch.float32)
         raw = self.policy(obs).reshape(sim.num_envs, sim.num_uavs, 2).to(sim.dtype)
-        return action_to_displacement(raw, sim.step_max_m, sim.scenario.action.deadzone)
+        return policy_displacement(raw, sim, self.action, self.observer)
 
 
 class PPOEq13Planner(PPOPlanner):
@@ -73,4 +85,8 @@ class PPOEq13Planner(PPOPlanner):
     class Params(PPOPlanner.Params):
         observation: ObservationConfig | None = Field(
             EQ13, description="eq. (13): positions only (do not change for this row)"
+        )
+        action: ActionConfig | None = Field(
+            ActionConfig(mode="displacement"),
+            description="eq. (13) has no look-ahead: the raw action is the move itself",
         )
