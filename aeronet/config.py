@@ -221,6 +221,11 @@ class ObservationConfig(Strict):
         description="append, per user, the last slot's LoS flag and large-scale gain to the "
         "UAV (log10 beta mapped to [0, 1]): the CSI a base station has, beyond eq. (13)",
     )
+    time: bool = Field(
+        False,
+        description="append the episode's elapsed fraction slot / horizon in [0, 1] (a finite "
+        "horizon makes the value of a state depend on the time left)",
+    )
     lookahead: LookaheadConfig = Field(
         default_factory=LookaheadConfig,
         description="append the one-step look-ahead map: each candidate move's expected "

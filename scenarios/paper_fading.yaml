@@ -72,12 +72,22 @@ observation:
     enabled: true
     num_directions: 8
     step_fractions: [0.5, 1.0, 2.0]   # 2.0 looks one slot further than the UAV can fly
-    allocator: equal                  # cheap stand-in in the candidate worlds (half the cost)
+    allocator: null                   # the scenario's own (qos_heuristic): the map's best
+                                      # move is then exactly greedy's decision
     best_move: true                   # also the map's best reachable move
+
+# PPO learns a correction to the look-ahead's decision (docs/learning.md): the raw action is
+# added to the best move, and a correction shorter than half the disc is no correction at all,
+# so where PPO has nothing to add it flies greedy exactly instead of jittering around it.
+action:
+  mode: residual
+  deadzone: 0.5
 
 # Budgets sized so that the whole job fits in ~20 minutes on a 2-core CPU (measured: README).
 train:
   num_envs: 128
+  init_noise_std: 0.3           # explore around the look-ahead's decision, not across the area
+  zero_init_actions: true       # the untrained policy is the look-ahead's decision (greedy)
   iterations: 150               # the main policy: 150 x 128 envs x 24 steps
   torch_threads: 1              # as fast as 2 here, and 2 threads slow down ~50x on a busy machine
 

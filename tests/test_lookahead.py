@@ -289,3 +289,22 @@ def test_residual_vec_env_and_parallel_env_use_the_observed_best_move(paper_yaml
     env.step({agent: [0.0, 0.0]})
     best = torch.as_tensor(o[agent][-2:], dtype=before.dtype)
     torch.testing.assert_close(env.sim.uav_xy_m[0, 0], (before[0, 0] + best * 16.0).clamp(0, 300))
+
+
+def test_time_feature_is_the_elapsed_fraction_and_resets(paper_yaml):
+    """``observation.time`` appends slot / horizon after the positions (still in the bounded
+    prefix), and a reset environment starts again from 0."""
+    base = Simulator(load_scenario(paper_yaml, ["world.horizon_slots=4"]), num_envs=2)
+    sim = Simulator(
+        load_scenario(paper_yaml, ["world.horizon_slots=4", "observation.time=true"]), num_envs=2
+    )
+    assert sim.obs_dim == base.obs_dim + 1
+    assert sim.observer.bounded_dim == base.observer.bounded_dim + 1
+    col = base.observer.bounded_dim  # the time sits right after the bounded entries
+    seen = [sim.observations()[:, 0, col].tolist()]
+    for _ in range(3):
+        sim.step(torch.zeros(2, 1, 2))
+        seen.append(sim.observations()[:, 0, col].tolist())
+    assert seen == [[0.0, 0.0], [0.25, 0.25], [0.5, 0.5], [0.75, 0.75]]
+    sim.reset(torch.tensor([True, False]))
+    assert sim.observations()[:, 0, col].tolist() == [0.0, 0.75]

@@ -64,9 +64,16 @@ def test_short_training_beats_hover_by_half_the_greedy_gap(paper_yaml, tmp_path)
             "train.num_envs=128",
             "train.num_steps_per_env=24",
             "train.save_interval=100",
+            # PPO must find the moves itself: paper.yaml's residual action starts the policy
+            # at the look-ahead's decision (greedy), which would make this test no test.
+            "action.mode=displacement",
+            "action.deadzone=0.0",
+            "train.zero_init_actions=false",
+            "train.init_noise_std=0.6",
+            "observation.lookahead.allocator=equal",
         ],
     )
-    assert s.observation.lookahead.enabled  # the design under test (paper.yaml's default)
+    assert s.observation.lookahead.enabled  # the look-ahead map as observation
     # Measured: share 0.94 after 40 iterations (0.64 with 60 x 64 envs), about 35 s here.
     trained = train_policy(s, tmp_path / "trained", iterations=40, tensorboard=False)
     seeds = list(range(500, 524))

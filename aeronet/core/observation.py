@@ -25,7 +25,7 @@ class Observer:
     2. the other UAVs' positions (index order), absolute or relative to UAV u;
     3. every user's position, absolute in [0, 1] or relative to UAV u in [-1, 1];
     4. ``channel``: per user, the last slot's LoS flag and log10(beta) mapped from [-16, -6]
-       to [0, 1];
+       to [0, 1]; then with ``time`` the elapsed fraction of the episode, slot / horizon;
     5. ``lookahead``: the one-step look-ahead map (:mod:`aeronet.core.lookahead`), each moving
        candidate's expected reward minus hovering's (unbounded; the policy's normaliser
        scales it), then with ``best_move`` the map's best reachable move / (v_max dt).
@@ -49,9 +49,10 @@ class Observer:
 
     @property
     def bounded_dim(self) -> int:
-        """Entries 1-4 (bounded, in [-1, 1])."""
+        """Entries 1-4 and the time (bounded, in [-1, 1])."""
         sim = self.sim
         extra = 2 * sim.num_users if self.cfg.channel else 0
+        extra += 1 if self.cfg.time else 0
         return 2 * sim.num_uavs + 2 * sim.num_users + extra
 
     @property
@@ -90,6 +91,9 @@ class Observer:
         parts.append(users)
         if self.cfg.channel:
             parts.append(self._channel_features())
+        if self.cfg.time:
+            elapsed = (sim.slot.to(sim.dtype) / sim.horizon).clamp(0.0, 1.0)  # (E,)
+            parts.append(elapsed[:, None, None].expand(e, u, 1))
         if self.lookahead is not None:
             score, blocked = self.lookahead.scores()
             parts.append(self.lookahead.map_features(score, blocked).to(sim.dtype))
