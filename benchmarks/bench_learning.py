@@ -35,7 +35,7 @@ from aeronet.core.simulator import Simulator
 from aeronet.experiments.evaluate import rollout
 from aeronet.experiments.paired import headroom_share, paired_difference, per_seed_reward
 from aeronet.planners.base import make_planner
-from aeronet.planners.ppo import EQ13
+from aeronet.planners.ppo import EQ13_OVERRIDES
 from aeronet.train import train_policy
 
 
@@ -84,16 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     policies: dict[str, list[Path]] = {"ppo": [], "ppo_eq13": []}
     variants = [("ppo", [])]
     if args.eq13:
-        variants.append(
-            (
-                "ppo_eq13",
-                [
-                    f"observation.frame={EQ13.frame}",
-                    f"observation.channel={str(EQ13.channel).lower()}",
-                    "observation.lookahead.enabled=false",
-                ],
-            )
-        )
+        variants.append(("ppo_eq13", list(EQ13_OVERRIDES)))
     for name, extra in variants:
         for ts in args.train_seeds:
             sc = with_overrides(base, [*extra, f"train.seed={ts}"])
