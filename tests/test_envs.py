@@ -22,7 +22,12 @@ from tests.conftest import SCENARIOS
 
 SHORT = ["world.horizon_slots=6"]
 #: Eq. (13) only: the observation layout these tests pin (the look-ahead map: test_lookahead).
-EQ13 = [*SHORT, "observation.lookahead.enabled=false"]
+EQ13 = [
+    *SHORT,
+    "observation.lookahead.enabled=false",
+    "action.mode=displacement",
+    "action.deadzone=0",
+]
 
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.name)

@@ -12,6 +12,7 @@ from aeronet.core.simulator import Simulator
 from aeronet.envs.reward import PaperReward
 from aeronet.interfaces import Budget, SlotOutcome
 from aeronet.planners.base import make_planner
+from aeronet.planners.ppo import EQ13_OVERRIDES
 
 SHORT = ["world.horizon_slots=6"]
 
@@ -128,7 +129,7 @@ def test_ppo_eq13_observes_positions_only(tmp_path, paper_yaml):
         paper_yaml,
         [
             *SHORT,
-            "observation.lookahead.enabled=false",  # eq. (13): what ppo_eq13 observes
+            *EQ13_OVERRIDES,  # eq. (13): what ppo_eq13 observes, as the main job trains it
             "train.num_envs=2",
             "train.num_steps_per_env=4",
             "train.save_interval=1",

@@ -257,7 +257,9 @@ def paper() -> Scenario:
 
     # The study machinery under test, on eq. (13) observations (the stub policies' size; the
     # look-ahead map is the learner's business, tested in test_lookahead.py).
-    return load_scenario(ROOT / "scenarios" / "paper.yaml", ["observation.lookahead.enabled=false"])
+    from aeronet.planners.ppo import EQ13_OVERRIDES
+
+    return load_scenario(ROOT / "scenarios" / "paper.yaml", list(EQ13_OVERRIDES))
 
 
 @pytest.fixture

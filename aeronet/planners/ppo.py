@@ -26,6 +26,7 @@ EQ13_OVERRIDES = (
     "observation.channel=false",
     "observation.lookahead.enabled=false",
     "action.mode=displacement",
+    "action.deadzone=0.0",
 )
 
 
@@ -87,6 +88,7 @@ class PPOEq13Planner(PPOPlanner):
             EQ13, description="eq. (13): positions only (do not change for this row)"
         )
         action: ActionConfig | None = Field(
-            ActionConfig(mode="displacement"),
-            description="eq. (13) has no look-ahead: the raw action is the move itself",
+            ActionConfig(mode="displacement", deadzone=0.0),
+            description="eq. (13) has no look-ahead: the raw action is the move itself (as "
+            "EQ13_OVERRIDES trains it)",
         )

@@ -21,7 +21,7 @@ ROOT = HERE.parents[1]
 # The first cases pin what they were recorded with: eq. (13) observations (the scenarios now add
 # the look-ahead map) and, for `paper`/`paper_exact`, the instantaneous CSI that predates
 # paper.yaml's default `channel.csi: mean` (issue 11); `*_lookahead` cases record the map.
-EQ13 = ("observation.lookahead.enabled=false",)
+EQ13 = ("observation.lookahead.enabled=false", "action.mode=displacement", "action.deadzone=0.0")
 CASES: dict[str, tuple[str, tuple[str, ...], int, int]] = {
     "paper": ("scenarios/paper.yaml", (*EQ13, "channel.csi=instantaneous"), 3, 25),
     "paper_mean": ("scenarios/paper.yaml", (*EQ13, "channel.csi=mean"), 2, 15),
@@ -33,7 +33,13 @@ CASES: dict[str, tuple[str, tuple[str, ...], int, int]] = {
     ),
     "paper_statistical": ("scenarios/paper.yaml", (*EQ13, "channel.csi=statistical"), 2, 15),
     "multi_uav": ("scenarios/multi_uav.yaml", (*EQ13, "channel.csi=instantaneous"), 2, 15),
-    "paper_lookahead": ("scenarios/paper.yaml", ("channel.csi=instantaneous",), 2, 10),
+    # recorded with the `equal` stand-in allocator (paper.yaml now scores with its own)
+    "paper_lookahead": (
+        "scenarios/paper.yaml",
+        ("channel.csi=instantaneous", "observation.lookahead.allocator=equal"),
+        2,
+        10,
+    ),
     "multi_uav_lookahead": ("scenarios/multi_uav.yaml", ("channel.csi=instantaneous",), 1, 6),
 }
 #: Fields recorded only for the cases that have them (added after the first recordings).
