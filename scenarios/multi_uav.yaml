@@ -60,12 +60,19 @@ reward:
   # `own` (each UAV's users only) PPO's UAVs flee to the corners (docs/learning.md).
   params: {scale: 0.05, cooperation: team}
 
-observation:                    # eq. (13) plus the look-ahead map (docs/learning.md)
-  lookahead: {enabled: true, step_fractions: [1.0, 2.0], allocator: equal, best_move: true}
+observation:                    # eq. (13) plus the look-ahead map (docs/learning.md), scored
+  # with the scenario's own allocator at greedy's candidates, so the best move is greedy's
+  lookahead: {enabled: true, step_fractions: [0.5, 1.0], allocator: null, best_move: true}
+
+action:                         # PPO learns a correction to each UAV's look-ahead decision
+  mode: residual
+  deadzone: 0.5
 
 train:
   num_envs: 64                  # x 3 UAVs = 192 policy rows
-  iterations: 150
+  iterations: 60                # starts at greedy (zero-initialised residual); ~6 s per iteration
+  init_noise_std: 0.3
+  zero_init_actions: true
 
 evaluation:
   num_seeds: 20

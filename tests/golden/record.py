@@ -40,7 +40,16 @@ CASES: dict[str, tuple[str, tuple[str, ...], int, int]] = {
         2,
         10,
     ),
-    "multi_uav_lookahead": ("scenarios/multi_uav.yaml", ("channel.csi=instantaneous",), 1, 6),
+    "multi_uav_lookahead": (
+        "scenarios/multi_uav.yaml",
+        (
+            "channel.csi=instantaneous",
+            "observation.lookahead.allocator=equal",
+            "observation.lookahead.step_fractions=[1.0,2.0]",
+        ),
+        1,
+        6,
+    ),
 }
 #: Fields recorded only for the cases that have them (added after the first recordings).
 CASE_FIELDS: dict[str, tuple[str, ...]] = {"paper_statistical": ("planned_rate_bps", "outage")}
