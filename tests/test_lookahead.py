@@ -309,3 +309,25 @@ def test_time_feature_is_the_elapsed_fraction_and_resets(paper_yaml):
     assert seen == [[0.0, 0.0], [0.25, 0.25], [0.5, 0.5], [0.75, 0.75]]
     sim.reset(torch.tensor([True, False]))
     assert sim.observations()[:, 0, col].tolist() == [0.0, 0.75]
+
+
+def test_zero_residual_policy_is_greedy_with_three_uavs(tmp_path):
+    """multi_uav.yaml as shipped: each UAV's zero correction is greedy's move for that UAV."""
+    from pathlib import Path
+
+    multi = Path(__file__).resolve().parents[1] / "scenarios" / "multi_uav.yaml"
+    path = tmp_path / "zero.pt"
+    torch.jit.script(_ZeroPolicy()).save(str(path))
+    trace = {}
+    for planner in ("ppo", "greedy"):
+        sim = Simulator(load_scenario(multi, ["world.horizon_slots=4"]), num_envs=2)
+        assert sim.scenario.action.mode == "residual"
+        kw = {"policy_path": str(path)} if planner == "ppo" else {}
+        p = make_planner(planner, sim, **kw)
+        xs = []
+        for _ in range(3):
+            sim.step(p.act())
+            xs.append(sim.uav_xy_m.clone())
+        trace[planner] = torch.stack(xs)
+    torch.testing.assert_close(trace["ppo"], trace["greedy"])
+    assert float((trace["greedy"][-1] - trace["greedy"][0]).norm(dim=-1).max()) > 1.0
