@@ -67,6 +67,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--num-envs", type=int, default=None, help="default: the scenario's")
     ap.add_argument("--eval-seeds", type=int, default=None, help="default: the scenario's")
     ap.add_argument("--eq13", action="store_true", help="also train and fly ppo_eq13")
+    ap.add_argument(
+        "--eq13-only", action="store_true", help="train and fly ppo_eq13 alone (not ppo)"
+    )
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", type=Path, default=None, help="policies folder (default: temp)")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
@@ -82,8 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     rows: dict[str, list[np.ndarray]] = {"ppo": [], "ppo_eq13": []}
     train_info: dict[str, list[dict]] = {"ppo": [], "ppo_eq13": []}
     policies: dict[str, list[Path]] = {"ppo": [], "ppo_eq13": []}
-    variants = [("ppo", [])]
-    if args.eq13:
+    variants = [] if args.eq13_only else [("ppo", [])]
+    if args.eq13 or args.eq13_only:
         variants.append(("ppo_eq13", list(EQ13_OVERRIDES)))
     for name, extra in variants:
         for ts in args.train_seeds:
@@ -152,10 +155,8 @@ def main(argv: list[str] | None = None) -> int:
 
     print("\ndecision cost per UAV and slot [ms] (CPU, batched)")
     cost: dict[str, dict[int, float]] = {}
-    for name, params in (
-        ("ppo", {"policy_path": str(policies["ppo"][0])}),
-        ("greedy", {}),
-    ) + ((("ppo_eq13", {"policy_path": str(policies["ppo_eq13"][0])}),) if args.eq13 else ()):
+    costed = [(n, {"policy_path": str(policies[n][0])}) for n in ("ppo", "ppo_eq13") if policies[n]]
+    for name, params in [*costed[:1], ("greedy", {}), *costed[1:]]:
         cost[name] = {
             e: decision_cost_ms(base, name, e, 20 if e == 1 else 5, **params) for e in (100, 1)
         }
