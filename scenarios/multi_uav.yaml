@@ -73,6 +73,7 @@ train:
   iterations: 60                # starts at greedy (zero-initialised residual); ~6 s per iteration
   init_noise_std: 0.3
   zero_init_actions: true
+  torch_threads: 1              # the batched simulator dominates; a second thread buys little
 
 evaluation:
   num_seeds: 20
