@@ -71,7 +71,8 @@ observation:
   lookahead:
     enabled: true
     num_directions: 8
-    step_fractions: [0.5, 1.0, 2.0]   # 2.0 looks one slot further than the UAV can fly
+    step_fractions: [0.5, 1.0]        # greedy's candidates (a 2.0 ring, a view one slot
+                                      # further, measured no better with the residual action)
     allocator: null                   # the scenario's own (qos_heuristic): the map's best
                                       # move is then exactly greedy's decision
     best_move: true                   # also the map's best reachable move

@@ -36,7 +36,11 @@ CASES: dict[str, tuple[str, tuple[str, ...], int, int]] = {
     # recorded with the `equal` stand-in allocator (paper.yaml now scores with its own)
     "paper_lookahead": (
         "scenarios/paper.yaml",
-        ("channel.csi=instantaneous", "observation.lookahead.allocator=equal"),
+        (
+            "channel.csi=instantaneous",
+            "observation.lookahead.allocator=equal",
+            "observation.lookahead.step_fractions=[0.5,1.0,2.0]",
+        ),
         2,
         10,
     ),
