@@ -35,7 +35,7 @@ MODULES=(
   "hybrid|aeronet/mobility/hybrid.py|tests/test_behaviour_mobility.py"
   "planners|aeronet/planners/baselines.py aeronet/planners/greedy.py aeronet/core/kmeans.py|tests/test_behaviour_planners.py"
   "membership|aeronet/mobility/membership.py|tests/test_mobility_membership.py tests/test_behaviour_mobility.py"
-  "motion|aeronet/mobility/motion.py|tests/test_mobility_motion.py"
+  "motion|aeronet/core/motion.py|tests/test_mobility_motion.py"
   "channel|aeronet/channel/fading.py aeronet/channel/los_geometric.py aeronet/channel/los_statistical.py aeronet/channel/rate.py|tests/test_channel.py tests/test_los.py"
   "allocators|aeronet/allocation/equal.py aeronet/allocation/exact.py aeronet/allocation/proportional_fair.py aeronet/allocation/common.py|tests/test_allocation_cases.py tests/test_allocation_exact.py tests/test_behaviour_allocation.py"
 )

@@ -1,9 +1,10 @@
 """User mobility against the paper's laws, measured on a simulation with the test's constants.
 
-A city-free world (``city: explicit`` with no buildings) so that no building rejects a step
-and biases the laws; movers within ``v dt`` of a wall are left out (a reflection changes the
-displacement). The constants are the scenario's, written here (not read from the model):
-``r_d^max = 2 m/s`` (``scenarios/paper.yaml``), ``dt = 1 s``, ``d_g = 20 m``, area 300 m.
+The mobility model (``hybrid_rpgm``) runs alone, in a city-free world (no building rejects a
+step and biases the laws); movers within ``v dt`` of a wall are left out (a reflection changes
+the displacement). The constants are the paper's (``scenarios/paper.yaml``), written here and
+passed to the model (not read from it): ``r_d^max = 2 m/s``, ``dt = 1 s``, ``d_g = 20 m``,
+``p_join = p_leave = 0.5``, area 300 m, 3 groups of 4 and 10 individuals.
 
 - Free movers (individuals, eq. 3): step length ~ U[0, v dt] (Kolmogorov-Smirnov), heading
   uniform (KS on the angle and the Rayleigh test of the mean resultant length).
@@ -11,9 +12,14 @@ displacement). The constants are the scenario's, written here (not read from the
 - Members follow their RP: a member that stays in its group moves by its RP's displacement
   plus a deviation step of at most ``v dt``; the regression slope of the members' steps on
   their RP's is 1; members stay within ``d_g`` of their RP.
+- ``deviation: resample`` (the literal eq. (2)): a member's new offset is a fresh point
+  uniform in the disc of radius ``deviation_max_m``, independent of its last one.
+- Join and leave: only individuals join, only members leave, nobody does both in one slot.
 
-The seeds are fixed, so each test gives the same verdict on every run; the thresholds
-(p > 1e-3) reject a wrong law by orders of magnitude (a quarter speed gives p ~ 0).
+Each test runs its own short simulation (well under a second): a shared module fixture would
+make mutmut credit the simulation to the first test only and run no other test on a mutant of
+the model. The seeds are fixed, so each test gives the same verdict on every run; the
+thresholds (p > 1e-3) reject a wrong law by orders of magnitude (a quarter speed gives p ~ 0).
 """
 
 from __future__ import annotations
@@ -22,48 +28,86 @@ import math
 from pathlib import Path
 
 import pytest
+import shapely
 import torch
 from scipy import stats
+from shapely.geometry import box
 
-from aeronet.core.simulator import Simulator
+from aeronet.city.geometry import CityGeometry
+from aeronet.core.rng import BatchedRNG
+from aeronet.interfaces import BuildContext, Building, MobilityState, UserLayout, WorldSpec
+from aeronet.mobility.hybrid import HybridRpgm
 
 ROOT = Path(__file__).resolve().parents[1]
 V_MPS, DT_S, D_G_M, AREA_M = 2.0, 1.0, 20.0, 300.0
 STEP_M = V_MPS * DT_S
+PAPER = {
+    "speed_max_mps": V_MPS,
+    "deviation": "random_walk",
+    "deviation_max_m": D_G_M,
+    "membership": {"name": "distance_probabilistic",
+                   "params": {"radius_m": D_G_M, "p_join": 0.5, "p_leave": 0.5}},
+}  # fmt: skip
+LAYOUT = UserLayout(num_groups=3, group_size=4, num_individuals=10)
 P_MIN = 1e-3
 NUM_ENVS, SLOTS = 32, 40
 
 
-def free_world() -> Simulator:
-    overrides = ["city={name: explicit}", f"world.horizon_slots={SLOTS + 5}"]
-    return Simulator.from_scenario(ROOT / "scenarios" / "paper.yaml", NUM_ENVS, overrides)
+def model(area=(AREA_M, AREA_M), layout=LAYOUT, city=None, dtype=torch.float32, **params):
+    world = WorldSpec(area_m=area, dt_s=DT_S, horizon_slots=SLOTS + 5, altitude_m=100.0,
+                      num_uavs=1, layout=layout, dtype=dtype)  # fmt: skip
+    return HybridRpgm(HybridRpgm.Params.model_validate({**PAPER, **params}),
+                      BuildContext(world=world, city=city))  # fmt: skip
 
 
-@pytest.fixture(scope="module")
-def slots() -> list[dict[str, torch.Tensor]]:
-    sim = free_world()
-    assert sim.scenario.world.dt_s == DT_S and sim.scenario.world.area_m[0] == AREA_M
+def rng_for(num_envs: int, seed: int = 7) -> BatchedRNG:
+    rng = BatchedRNG(num_envs)
+    rng.reseed(torch.arange(num_envs, dtype=torch.int64) + 1000 * seed)
+    return rng
+
+
+def simulate(m: HybridRpgm, num_envs: int = NUM_ENVS, slots: int = SLOTS) -> list[dict]:
+    """``slots`` steps of ``m`` as the simulator runs them (one RNG slot each): per slot the
+    state before and after (float64 copies), and the step's ``extra``."""
+    rng = rng_for(num_envs)
+    state = m.reset(num_envs, rng)
     out = []
-    for _ in range(SLOTS):
-        before = {
-            "xy": sim.mob.user_xy_m.double().clone(),
-            "group": sim.mob.user_group.clone(),
-            "rp": sim.mob.rp_xy_m.double().clone(),
-        }
-        sim.step(torch.zeros(NUM_ENVS, sim.num_uavs, 2))
-        after = {
-            "xy": sim.mob.user_xy_m.double().clone(),
-            "group": sim.mob.user_group.clone(),
-            "rp": sim.mob.rp_xy_m.double().clone(),
-        }
+    for _ in range(slots):
+        rng.advance()
+        new = m.step(state, rng)
         out.append(
-            {**{f"{k}0": v for k, v in before.items()}, **{f"{k}1": v for k, v in after.items()}}
-        )
+            {"xy0": state.user_xy_m.double(), "group0": state.user_group.clone(),
+             "rp0": state.rp_xy_m.double(), "xy1": new.user_xy_m.double(),
+             "group1": new.user_group.clone(), "rp1": new.rp_xy_m.double(),
+             "joined": new.extra["joined"], "left": new.extra["left"]}
+        )  # fmt: skip
+        state = MobilityState(new.user_xy_m, new.user_group, new.rp_xy_m, new.extra)
     return out
 
 
-def away_from_walls(xy: torch.Tensor) -> torch.Tensor:
-    return ((xy > STEP_M) & (xy < AREA_M - STEP_M)).all(-1)
+@pytest.fixture
+def slots() -> list[dict[str, torch.Tensor]]:
+    return simulate(model())
+
+
+def away_from_walls(xy: torch.Tensor, margin: float = STEP_M) -> torch.Tensor:
+    return ((xy > margin) & (xy < AREA_M - margin)).all(-1)
+
+
+def rp_of(rp: torch.Tensor, group: torch.Tensor) -> torch.Tensor:
+    return torch.gather(rp, 1, group.clamp(min=0)[..., None].expand(-1, -1, 2))
+
+
+def check_uniform_heading(d: torch.Tensor) -> None:
+    """``d (N, 2)``: headings uniform on the circle (KS and Rayleigh)."""
+    heading = torch.atan2(d[:, 1], d[:, 0]).numpy()
+    ks = stats.kstest(heading, stats.uniform(-math.pi, 2 * math.pi).cdf)
+    assert ks.pvalue > P_MIN, ks
+    # Rayleigh test: no preferred direction <=> small mean resultant length R; p ~ exp(-n R^2).
+    n = len(heading)
+    r = math.hypot(float(torch.cos(torch.from_numpy(heading)).mean()),
+                   float(torch.sin(torch.from_numpy(heading)).mean()))  # fmt: skip
+    assert math.exp(-n * r * r) > P_MIN, (n, r)
 
 
 def check_step_law(d: torch.Tensor) -> None:
@@ -73,14 +117,7 @@ def check_step_law(d: torch.Tensor) -> None:
     assert float(length.max()) <= STEP_M * (1 + 1e-5)
     ks = stats.kstest(length.numpy(), stats.uniform(0.0, STEP_M).cdf)
     assert ks.pvalue > P_MIN, ks
-    heading = torch.atan2(d[:, 1], d[:, 0]).numpy()
-    ks = stats.kstest(heading, stats.uniform(-math.pi, 2 * math.pi).cdf)
-    assert ks.pvalue > P_MIN, ks
-    # Rayleigh test: no preferred direction <=> small mean resultant length R; p ~ exp(-n R^2).
-    n = len(heading)
-    r = math.hypot(float(torch.cos(torch.from_numpy(heading)).mean()),
-                   float(torch.sin(torch.from_numpy(heading)).mean()))  # fmt: skip
-    assert math.exp(-n * r * r) > P_MIN, (n, r)
+    check_uniform_heading(d)
 
 
 def test_free_movers_step_uniform_length_and_heading(slots) -> None:
@@ -104,8 +141,7 @@ def member_steps(s: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor
     """(member step, its RP's step) ``(N, 2)`` of members that stayed in their group, away
     from the walls (member and RP)."""
     g0, g1 = s["group0"], s["group1"]
-    idx = g0.clamp(min=0)[..., None].expand(-1, -1, 2)
-    rp_step = torch.gather(s["rp1"] - s["rp0"], 1, idx)
+    rp_step = rp_of(s["rp1"] - s["rp0"], g0)
     rp_free = torch.gather(away_from_walls(s["rp0"]), 1, g0.clamp(min=0))
     keep = (g0 >= 0) & (g1 == g0) & away_from_walls(s["xy0"]) & rp_free
     return (s["xy1"] - s["xy0"])[keep], rp_step[keep]
@@ -125,36 +161,112 @@ def test_members_follow_their_reference_point(slots) -> None:
     assert 0.85 < slope < 1.15, slope
     for s in slots:
         member = s["group1"] >= 0
-        rp = torch.gather(s["rp1"], 1, s["group1"].clamp(min=0)[..., None].expand(-1, -1, 2))
-        off = torch.sqrt(((s["xy1"] - rp) ** 2).sum(-1))[member]
+        off = torch.sqrt(((s["xy1"] - rp_of(s["rp1"], s["group1"])) ** 2).sum(-1))[member]
         assert float(off.max()) <= D_G_M * (1 + 1e-4)
 
 
 def test_the_groups_change_by_join_and_leave(slots) -> None:
-    """With p_join = p_leave = 0.5 users do join and leave during the run (membership is live)."""
-    joined = sum(int(((s["group0"] < 0) & (s["group1"] >= 0)).sum()) for s in slots)
-    left = sum(int(((s["group0"] >= 0) & (s["group1"] < 0)).sum()) for s in slots)
-    assert joined > 0 and left > 0, (joined, left)
+    """With p_join = p_leave = 0.5 users do join and leave during the run (membership is live);
+    only individuals (since the slot began) join, only members leave, nobody does both in one
+    slot, and the flags say exactly who changed."""
+    joined = left = 0
+    for s in slots:
+        g0, g1 = s["group0"], s["group1"]
+        assert torch.equal(s["joined"], (g0 < 0) & (g1 >= 0))
+        assert torch.equal(s["left"], (g0 >= 0) & (g1 < 0))
+        assert torch.equal(g1[(g0 >= 0) & (g1 >= 0)], g0[(g0 >= 0) & (g1 >= 0)])  # no switch
+        joined, left = joined + int(s["joined"].sum()), left + int(s["left"].sum())
+    assert joined > 20 and left > 20, (joined, left)
+
+
+R_RESAMPLE_M = 1.5  # below v dt: a member's step is RP step + (new - old offset), often > R
+
+
+def test_resample_deviation_is_a_fresh_point_in_the_disc() -> None:
+    """``deviation: resample`` (eq. 2): after each step a member sits at its RP plus a point
+    uniform in the disc of radius R (|offset|^2 / R^2 ~ U[0, 1], uniform angle), drawn afresh
+    (no correlation with the last offset). Nobody joins (``p_join = 0``): a joiner starts up
+    to d_g away and catches up under the step cap, which is not the law checked here."""
+    never_join = {"name": "distance_probabilistic", "params": {"radius_m": D_G_M, "p_join": 0.0}}
+    m = model(deviation="resample", deviation_max_m=R_RESAMPLE_M, membership=never_join)
+    sl = simulate(m)
+    new_off, old_off = [], []
+    for s in sl:
+        g0, g1 = s["group0"], s["group1"]
+        keep = (g0 >= 0) & (g1 == g0)
+        keep &= torch.gather(away_from_walls(s["rp1"], R_RESAMPLE_M + STEP_M), 1, g0.clamp(min=0))
+        new_off.append((s["xy1"] - rp_of(s["rp1"], g1))[keep])
+        old_off.append((s["xy0"] - rp_of(s["rp0"], g0))[keep])
+    new, old = torch.cat(new_off), torch.cat(old_off)
+    assert new.shape[0] > 3000
+    r2 = (new**2).sum(-1) / R_RESAMPLE_M**2
+    assert float(r2.max()) <= 1 + 1e-3
+    ks = stats.kstest(r2.numpy(), stats.uniform(0.0, 1.0).cdf)
+    assert ks.pvalue > P_MIN, ks
+    check_uniform_heading(new)
+    corr = float((new * old).sum() / torch.sqrt((new**2).sum() * (old**2).sum()))
+    assert abs(corr) < 0.1, corr  # a random walk of the offset gives ~ 1
+
+
+def test_individuals_only_world() -> None:
+    """No groups: every user is an individual moving by eq. (3); the state stays well formed."""
+    m = model(layout=UserLayout(num_groups=0, group_size=4, num_individuals=60))
+    sl = simulate(m, slots=20)
+    steps = []
+    for s in sl:
+        assert s["rp1"].shape == (NUM_ENVS, 0, 2)
+        assert bool((s["group1"] == -1).all())
+        assert not s["joined"].any() and not s["left"].any()
+        steps.append((s["xy1"] - s["xy0"])[away_from_walls(s["xy0"])])
+    check_step_law(torch.cat(steps))
+    rng = rng_for(2)
+    state = m.reset(2, rng)
+    rng.advance()
+    new = m.step(state, rng)
+    assert set(new.extra) == {"deviation_m", "joined", "left"}
+    assert torch.equal(new.extra["deviation_m"], torch.zeros_like(new.user_xy_m))
+    assert new.user_group is not state.user_group  # a copy, not the caller's tensor
+
+
+def test_reset_in_a_rectangular_float64_world() -> None:
+    """Reset uses both sides of a non-square area and the world's dtype."""
+    area = (300.0, 60.0)
+    m = model(area=area, dtype=torch.float64)
+    state = m.reset(16, rng_for(16))
+    assert state.user_xy_m.dtype == torch.float64 and state.rp_xy_m.dtype == torch.float64
+    for xy in (state.user_xy_m, state.rp_xy_m):
+        assert bool(((xy >= 0) & (xy <= torch.tensor(area, dtype=torch.float64))).all())
+    ind = state.user_xy_m[:, 12:]
+    assert float(ind[..., 0].max()) > 200.0  # x spans the long side
+    assert abs(float(ind[..., 0].mean()) - 150.0) < 15 and abs(float(ind[..., 1].mean()) - 30) < 5
+
+
+def test_reset_in_a_city_that_covers_the_area_fails_clearly() -> None:
+    city = CityGeometry.from_buildings([Building(box(-1, -1, 301, 301), 10.0)])
+    with pytest.raises(RuntimeError, match="buildings cover"):
+        model(city=city).reset(2, rng_for(2))
 
 
 def test_reset_places_everybody_in_the_streets_of_a_dense_city() -> None:
     """At reset (the paper's 49-building P.1410 city, 64 worlds): every user and RP inside the
     area and outside every footprint (checked with shapely), members within deviation_max_m =
     20 m of their RP, the first G*S users in groups of S, the rest individuals."""
-    import shapely
+    from aeronet.config import load_scenario
+    from aeronet.core.simulator import build_city
 
-    sim = Simulator.from_scenario(ROOT / "scenarios" / "paper.yaml", 64)
-    union = shapely.union_all([b.footprint for b in sim.city.buildings])
-    for xy in (sim.mob.user_xy_m, sim.mob.rp_xy_m):
+    scenario = load_scenario(ROOT / "scenarios" / "paper.yaml")
+    city = build_city(scenario, torch.device("cpu"), torch.float32)
+    mob = model(city=city).reset(64, rng_for(64))
+    union = shapely.union_all([b.footprint for b in city.buildings])
+    for xy in (mob.user_xy_m, mob.rp_xy_m):
         pts = xy.double().reshape(-1, 2)
         assert bool(((pts >= 0) & (pts <= AREA_M)).all())
         assert not shapely.intersects(shapely.points(pts.numpy()), union).any()
-    group = sim.mob.user_group
+    group = mob.user_group
     assert group[:, :12].tolist() == [[k // 4 for k in range(12)]] * 64
     assert bool((group[:, 12:] == -1).all())
-    rp = torch.gather(sim.mob.rp_xy_m, 1, group[:, :12, None].expand(-1, -1, 2))
-    off = torch.sqrt(((sim.mob.user_xy_m[:, :12] - rp) ** 2).sum(-1))
+    off = torch.sqrt(((mob.user_xy_m[:, :12] - rp_of(mob.rp_xy_m, group[:, :12])) ** 2).sum(-1))
     assert float(off.max()) <= D_G_M + 1e-4
     # Placement is spread over the area (not stuck at the first candidate's corner).
-    ind = sim.mob.user_xy_m[:, 12:].double().reshape(-1, 2) / AREA_M
+    ind = mob.user_xy_m[:, 12:].double().reshape(-1, 2) / AREA_M
     assert abs(float(ind.mean()) - 0.5) < 0.05 and float(ind.std()) > 0.25
