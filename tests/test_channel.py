@@ -144,3 +144,67 @@ def test_one_rate_function_everywhere() -> None:
     r = rate_bps(b, torch.tensor([2.0, 2.0], dtype=torch.float64), torch.tensor([1e14, 1e14]))
     assert r[0].item() == 0.0 and torch.isfinite(r).all()
     assert r[1].item() == pytest.approx(1e6 * math.log2(1 + 2e8))
+
+
+def test_float32_fading_has_the_same_laws() -> None:
+    """The float32 path (two 24-bit fields of one hash) draws the same laws as float64: NLoS
+    |g|^2 ~ Exp(1) (KS), LoS mean 1 with the Rician K-factor, and u1, u2 independent (the
+    Rayleigh power and its phase-driven LoS part are not correlated across the two fields)."""
+    m = model()
+    rng = rng_for(64)
+    rng.advance()
+    nlos = m.fading_power(torch.zeros(64, 1, 2000, dtype=torch.bool), rng, torch.float32)
+    g2, _ = nlos.double().reshape(-1).sort()
+    n = g2.numel()
+    cdf = 1 - torch.exp(-g2)
+    ks = max(
+        float((torch.arange(1, n + 1) / n - cdf).max()), float((cdf - torch.arange(n) / n).max())
+    )
+    assert ks < 1.95 / math.sqrt(n)
+    los = m.fading_power(torch.ones(64, 1, 2000, dtype=torch.bool), rng, torch.float32).double()
+    assert nlos.dtype == torch.float32 and float(los.mean()) == pytest.approx(1.0, abs=0.01)
+    gamma = float(los.var() / los.mean() ** 2)
+    k_hat = math.sqrt(1 - gamma) / (1 - math.sqrt(1 - gamma))
+    assert k_hat == pytest.approx(10.0, rel=0.05)
+    # Same draws, LoS minus its mean part is linear in x = sqrt(2e) cos(2 pi u2): the LoS and
+    # NLoS draws share u1 only through e, so cov(NLoS, LoS) = 2 s^2 var(e) = 1 / (K + 1).
+    cov = float(((nlos.double().reshape(-1) - 1) * (los.reshape(-1) - 1)).mean())
+    assert cov == pytest.approx(1 / 11, abs=0.01)
+
+
+def test_statistical_csi_delivers_what_the_channel_carries() -> None:
+    """SPEC 4: ``statistical`` delivers min(planned, b log2(1 + p beta |g|^2 / (b N0))); the
+    other modes deliver the plan. Hand values."""
+    from aeronet.channel.rate import delivered_rate_bps
+
+    n0 = 1e-20
+    planned = torch.tensor([2e6, 2e6, 1e5], dtype=torch.float64)
+    b = torch.tensor([1e6, 1e6, 1e6], dtype=torch.float64)
+    p = torch.tensor([1e-3, 1e-3, 1e-3], dtype=torch.float64)
+    beta = torch.tensor([1e-10, 1e-10, 1e-10], dtype=torch.float64)
+    g2 = torch.tensor([0.1, 8.0, 0.1], dtype=torch.float64)
+    carried = [1e6 * math.log2(1 + 1e-3 * 1e-10 * g / (1e6 * n0)) for g in (0.1, 8.0, 0.1)]
+    assert carried[0] < 2e6 < carried[1]  # a fade below the plan, a peak above it
+    got = delivered_rate_bps(planned, b, p, beta, g2, n0, "statistical")
+    assert got.tolist() == pytest.approx([carried[0], 2e6, 1e5], rel=1e-12)
+    for csi in ("mean", "instantaneous"):
+        assert torch.equal(delivered_rate_bps(planned, b, p, beta, g2, n0, csi), planned)
+    with pytest.raises(ValueError, match="csi must be one of"):
+        delivered_rate_bps(planned, b, p, beta, g2, n0, "perfect")  # type: ignore[arg-type]
+
+
+def test_outage_hand_cases() -> None:
+    """Outage: served, the plan met R_min - s (within 1e-4), the delivered rate did not."""
+    from aeronet.channel.rate import outage
+
+    r_min = 1e6
+    planned = torch.tensor([1e6, 1e6, 1e6, 0.8e6, 1e6, 0.99995e6, 0.7e6], dtype=torch.float64)
+    deliv = torch.tensor([0.5e6, 1e6, 0.5e6, 0.5e6, 0.99995e6, 0.5e6, 0.6e6], dtype=torch.float64)
+    slack = torch.tensor([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.3e6], dtype=torch.float64)
+    served = torch.tensor([True, True, False, True, True, True, True])
+    got = outage(planned, deliv, slack, served, r_min)
+    # 0: outage; 1: delivered; 2: not served; 3: plan missed QoS anyway; 4: delivered within
+    # the tolerance; 5: plan met within the tolerance, delivery did not; 6: slack lowers the
+    # target to 0.7e6 (plan meets it, delivery 0.6e6 does not)
+    assert got.tolist() == [True, False, False, False, False, True, True]
+    assert outage(planned, deliv, slack, served, r_min, rel_tol=0.0).tolist()[4:6] == [True, False]

@@ -320,3 +320,23 @@ def test_candidate_index_equals_full_query(
         got = geo.link_blocked(torch.as_tensor(w, dtype=dtype)[None],
                                torch.as_tensor(q, dtype=dtype)[None])[0].numpy()  # fmt: skip
         assert not np.any((hi == lo) & (got != lo))
+
+
+def test_statistical_models_use_both_heights_per_uav() -> None:
+    """Two UAVs at different heights, users with a 1.5 m antenna: each link's P_LoS is the
+    formula at its own UAV height minus the user's (elevation; ITU ray heights)."""
+    phi = torch.linspace(0, 2 * math.pi, 9, dtype=torch.float64)[:-1]
+    r_m = 300.0
+    user = torch.stack([150 + r_m * phi.cos(), 150 + r_m * phi.sin(), 1.5 + 0 * phi], -1)[None]
+    uav = torch.tensor([[[150.0, 150.0, 60.0], [150.0, 150.0, 200.0]]], dtype=torch.float64)
+    itu = ItuP1410LoS(ItuP1410LoS.Params()).probability(uav, user)
+    assert itu.shape == (1, 2, 8)
+    for u, h in enumerate((60.0, 200.0)):
+        assert itu[0, u].tolist() == pytest.approx([itu_p_los(r_m, h, 1.5)] * 8, rel=1e-9)
+    assert float(itu[0, 0, 0]) < float(itu[0, 1, 0])  # higher UAV, more LoS
+    a, b = AL_HOURANI_AB["urban"]
+    hou = AlHouraniLoS(AlHouraniLoS.Params()).probability(uav, user)
+    for u, h in enumerate((60.0, 200.0)):
+        theta = math.degrees(math.atan2(h - 1.5, r_m))
+        want = 1.0 / (1.0 + a * math.exp(-b * (theta - a)))
+        assert hou[0, u].tolist() == pytest.approx([want] * 8, rel=1e-9)
