@@ -136,3 +136,52 @@ def test_paper_yaml_mobility_params_validate(paper_yaml) -> None:
         HybridRpgm.Params.model_validate({**spec["params"], "deviation": "brownian"})
     with pytest.raises(ValidationError):
         HybridRpgm.Params.model_validate({**spec["params"], "speed_max": 2.0})
+
+
+def test_exactly_at_d_g_is_inside() -> None:
+    """``d_g`` is inclusive: a member exactly at ``d_g`` from its RP does not "exceed" it (no
+    leave, no pull, even with p_leave = 1), an individual exactly at ``d_g`` is "within" it
+    (joins with p_join = 1). 20^2 = 400 is exact in float32."""
+    rule = DistanceProbabilistic(
+        DistanceProbabilistic.Params(radius_m=20.0, p_leave=1.0, p_join=1.0)
+    )
+    group = torch.tensor([[0, 0, 1]])
+    offset = torch.tensor([[[20.0, 0.0], [0.0, -20.0], [12.0, 16.01]]])
+    g2, off2, left = rule.detach(group, offset, _rng(1))
+    assert left.tolist() == [[False, False, True]]
+    assert g2.tolist() == [[0, 0, -1]]
+    assert torch.equal(off2[0, :2], offset[0, :2])
+    rp = torch.tensor([[[0.0, 0.0], [100.0, 100.0]]])
+    xy = torch.tensor([[[20.0, 0.0], [100.0, 120.0], [0.0, 20.01]]])
+    ind = torch.full((1, 3), -1)
+    g3, joined = rule.attach(xy, ind, rp, torch.ones((1, 3), dtype=torch.bool), _rng(1))
+    assert joined.tolist() == [[True, True, False]] and g3.tolist() == [[0, 1, -1]]
+
+
+def test_pull_back_onto_a_circle_smaller_than_a_metre() -> None:
+    """The projection onto the ``d_g`` circle is exact for any radius (here 0.5 m)."""
+    rule = FixedMembership(FixedMembership.Params(radius_m=0.5))
+    group = torch.zeros((1, 3), dtype=torch.int64)
+    offset = torch.tensor([[[0.6, 0.0], [0.0, -0.8], [0.3, 0.4]]], dtype=torch.float64)
+    _, off2, _ = rule.detach(group, offset, _rng(1))
+    want = torch.tensor([[[0.5, 0.0], [0.0, -0.5], [0.3, 0.4]]], dtype=torch.float64)
+    torch.testing.assert_close(off2, want, rtol=0, atol=1e-12)
+
+
+def test_flags_are_bool_and_plugins_get_their_context() -> None:
+    """The rules' ``left`` / ``joined`` are bool (E, K) (the protocol), and the registry builds
+    each rule with the context it is given."""
+    from aeronet.interfaces import BuildContext, UserLayout, WorldSpec
+
+    world = WorldSpec((100.0, 100.0), 1.0, 10, 100.0, 1, UserLayout(1, 2, 1))
+    ctx = BuildContext(world=world)
+    group = torch.tensor([[0, 0, -1]])
+    offset = torch.full((1, 3, 2), 30.0)
+    rp = torch.zeros((1, 1, 2))
+    for name in ("distance_probabilistic", "fixed"):
+        rule = MembershipSpec(name=name, params={}).build(ctx)
+        assert rule.ctx is ctx
+        _, _, left = rule.detach(group, offset, _rng(1))
+        _, joined = rule.attach(offset, group, rp, torch.ones((1, 3), dtype=torch.bool), _rng(1))
+        assert left.dtype == joined.dtype == torch.bool
+        assert left.shape == joined.shape == (1, 3)
