@@ -270,3 +270,30 @@ def test_reset_places_everybody_in_the_streets_of_a_dense_city() -> None:
     # Placement is spread over the area (not stuck at the first candidate's corner).
     ind = mob.user_xy_m[:, 12:].double().reshape(-1, 2) / AREA_M
     assert abs(float(ind.mean()) - 0.5) < 0.05 and float(ind.std()) > 0.25
+
+
+def test_nobody_walks_into_a_building_of_the_dense_city() -> None:
+    """20 slots in the paper's city (16 worlds): every user and RP stays in the area and out of
+    every footprint (shapely), individuals step at most v dt, members at most 2 v dt (their
+    RP's step plus the deviation's); many moves start within a step of a wall (the rejection
+    is exercised)."""
+    from aeronet.config import load_scenario
+    from aeronet.core.simulator import build_city
+
+    scenario = load_scenario(ROOT / "scenarios" / "paper.yaml")
+    city = build_city(scenario, torch.device("cpu"), torch.float32)
+    union = shapely.union_all([b.footprint for b in city.buildings])
+    sl = simulate(model(city=city), num_envs=16, slots=20)
+    near = 0
+    for s in sl:
+        for xy in (s["xy1"], s["rp1"]):
+            pts = xy.reshape(-1, 2)
+            assert bool(((pts >= 0) & (pts <= AREA_M)).all())
+            assert not shapely.intersects(shapely.points(pts.numpy()), union).any()
+        step = torch.sqrt(((s["xy1"] - s["xy0"]) ** 2).sum(-1))
+        ind = s["group0"] < 0
+        assert float(step[ind].max()) <= STEP_M * (1 + 1e-4)
+        assert float(step[~ind].max()) <= 2 * STEP_M * (1 + 1e-4)
+        dist = shapely.distance(shapely.points(s["xy0"].reshape(-1, 2).numpy()), union)
+        near += int((dist < STEP_M).sum())
+    assert near > 100, near
