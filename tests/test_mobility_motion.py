@@ -51,12 +51,20 @@ def _one(xy: list[list[float]], step: list[list[float]], city=None, seed=1, **kw
         ((20.0, 79.0), (0.0, 3.0), (20.0, 78.0)),  # north wall
         ((1.0, 1.0), (-3.0, -2.0), (2.0, 1.0)),  # corner: both axes
         ((5.0, 20.0), (-250.0, 0.0), (100.0, 20.0)),  # longer than the area: clamped
+        ((95.0, 20.0), (250.0, 0.0), (0.0, 20.0)),  # clamped at 2 L, folded onto the west wall
+        ((20.0, 5.0), (0.0, -250.0), (20.0, 80.0)),
+        ((20.0, 75.0), (0.0, 250.0), (20.0, 0.0)),
     ],
 )
 def test_reflection_at_each_wall(xy, step, want) -> None:
     new, blocked = _one([list(xy)], [list(step)])
-    assert not blocked.any()
+    assert not blocked.any() and blocked.shape == (1,) and new.shape == (1, 2)
     torch.testing.assert_close(new[0], torch.tensor(want), rtol=0, atol=1e-5)
+    got = reflect(torch.tensor([[xy]]), torch.tensor([[step]]), AREA)
+    torch.testing.assert_close(got[0, 0], torch.tensor(want), rtol=0, atol=1e-5)
+    wide = reflect(torch.tensor([[xy]], dtype=torch.float64), torch.tensor([[step]]).double(), AREA)
+    assert wide.dtype == torch.float64
+    torch.testing.assert_close(wide[0, 0], torch.tensor(want).double(), rtol=0, atol=1e-9)
 
 
 def test_free_move_is_exact_and_stays_in_area() -> None:
@@ -156,8 +164,15 @@ def test_obstacle_queries_match_shapely() -> None:
     assert float((dist - lower).mean()) < 3.0  # ... and not a useless one
     inside = torch.as_tensor(shapely.intersects(shapely.points(pts.numpy()), union))
     got = points_blocked(pts.float()[None], AREA, city)[0]
-    border = dist < 1e-4  # float32 rounding right at a wall
+    # float32 rounding right at a wall (distance to the boundary: ``dist`` is 0 inside)
+    border = torch.as_tensor(shapely.distance(shapely.points(pts.numpy()), union.boundary)) < 1e-4
+    assert int(inside[~border].sum()) > 1000  # the comparison does cover points inside
     assert torch.equal(got[~border], inside[~border])
+    tall = shapely.union_all([b.footprint for b in city.buildings if b.height_m >= 20.0])
+    in_tall = torch.as_tensor(shapely.intersects(shapely.points(pts.numpy()), tall))
+    got_tall = points_blocked(pts.float()[None], AREA, city, min_height_m=20.0)[0]
+    assert int(in_tall[~border].sum()) > 500 and int((inside & ~in_tall)[~border].sum()) > 500
+    assert torch.equal(got_tall[~border], in_tall[~border])
     a = pts[:5000].float()
     b = a + torch.randn((5000, 2), generator=gen) * 4
     b = b.clamp(min=torch.zeros(2), max=torch.tensor(AREA))
@@ -210,3 +225,115 @@ def test_reflect_and_retry_uniform_agree_with_move() -> None:
         xy, step, AREA, city, rng, "other", retry_uniform=rng.uniform("t", (30,))
     )
     assert torch.equal(given, new) and torch.equal(blocked2, blocked)
+
+
+def test_boundary_heights_and_a_single_building() -> None:
+    """A building exactly ``min_height_m`` tall blocks ("at least H"); a city of one building
+    blocks like any other."""
+    city = _city()
+    _, blocked = _one([[35.0, 40.0]], [[30.0, 0.0]], city, retries=0, min_height_m=10.0)
+    assert blocked.all()  # the 10 m block at min_height 10 m
+    _, blocked = _one([[35.0, 40.0]], [[30.0, 0.0]], city, retries=0, min_height_m=10.001)
+    assert not blocked.any()
+    one = CityGeometry.from_buildings([Building(box(40, 30, 60, 50), 10.0)])
+    new, blocked = _one([[35.0, 40.0], [35.0, 60.0]], [[10.0, 0.0], [10.0, 0.0]], one, retries=0)
+    assert blocked.tolist() == [True, False]
+    assert new.tolist() == [[35.0, 40.0], [45.0, 60.0]]
+    assert points_blocked(torch.tensor([[[50.0, 40.0], [10.0, 10.0]]]), AREA, one).tolist() == [
+        [True, False]
+    ]
+
+
+def test_clearance_is_a_lower_bound_along_every_wall() -> None:
+    """Thin posts (thinner than a raster cell) flush with each wall: the clearance bound holds
+    on the last raster row and column and on the walls themselves, and the points inside the
+    posts are blocked."""
+    posts = [box(0, 39, 0.15, 41), box(99.85, 39, 100, 41), box(50, 0, 52, 0.15),
+             box(50, 79.85, 52, 80)]  # fmt: skip
+    city = CityGeometry.from_buildings([Building(p, 10.0) for p in posts])
+    union = shapely.union_all(posts)
+    gen = torch.Generator().manual_seed(4)
+    t = torch.rand((4, 3000), generator=gen, dtype=torch.float64)
+    strips = [
+        torch.stack((t[0] * 1.0, 37 + 6 * t[1]), -1),  # west strip
+        torch.stack((100 - t[0] * 1.0, 37 + 6 * t[2]), -1),  # east strip, x = 100 included
+        torch.stack((48 + 6 * t[1], t[3] * 1.0), -1),  # south
+        torch.stack((48 + 6 * t[2], 80 - t[3] * 1.0), -1),  # north, y = 80 included
+        torch.tensor([[100.0, 40.0], [0.0, 40.0], [51.0, 0.0], [51.0, 80.0]], dtype=torch.float64),
+    ]
+    pts = torch.cat(strips)
+    obs = obstacles(city, -math.inf, AREA, torch.float32)
+    dist = torch.as_tensor(shapely.distance(shapely.points(pts.numpy()), union))
+    lower = obs.clearance_at(pts.float()).double()
+    assert bool((lower <= dist + 1e-5).all()), float((lower - dist).max())
+    inside = dist == 0
+    assert int(inside.sum()) > 200
+    assert bool(points_blocked(pts.float()[None], AREA, city)[0][inside].all())
+
+
+def test_retry_directions_follow_the_golden_ratio_sequence() -> None:
+    """Retry r goes at ``theta_r = 2 pi frac(u + (r - 1) phi)`` with length ``|s| shrink^r``:
+    the first try and the first retry run into the block, the second retry is free."""
+    city = _city()
+    u, phi = 0.01, (math.sqrt(5) - 1) / 2
+    rng = _rng([1])
+    new, blocked = move(torch.tensor([[[35.0, 40.0]]]), torch.tensor([[[20.0, 0.0]]]), AREA, city,
+                        rng, "t", retries=2, shrink=0.5, retry_uniform=torch.tensor([[u]]))  # fmt: skip
+    assert not blocked.any()
+    first = (35 + 10 * math.cos(2 * math.pi * u), 40 + 10 * math.sin(2 * math.pi * u))
+    assert city.buildings[0].footprint.contains(shapely.Point(first))  # retry 1 is blocked
+    theta = 2 * math.pi * ((u + phi) % 1.0)
+    want = torch.tensor([35 + 5 * math.cos(theta), 40 + 5 * math.sin(theta)])
+    torch.testing.assert_close(new[0, 0], want, rtol=0, atol=1e-4)
+    # one retry only: it fails, the mover stays put
+    new, blocked = move(torch.tensor([[[35.0, 40.0]]]), torch.tensor([[[20.0, 0.0]]]), AREA, city,
+                        rng, "t", retries=1, retry_uniform=torch.tensor([[u]]))  # fmt: skip
+    assert blocked.all() and new.tolist() == [[[35.0, 40.0]]]
+
+
+def _fold_1d(x: float, length: float) -> float:
+    x = abs(x)
+    return 2 * length - x if x > length else x
+
+
+def _reflected_path(a: tuple[float, float], s: tuple[float, float]) -> LineString:
+    """The test's own reflected polyline: break at each axis' wall crossing (one per axis)."""
+    ts = []
+    for i, length in enumerate(AREA):
+        end = min(max(a[i] + s[i], -length), 2 * length)
+        if end < 0:
+            ts.append(-a[i] / s[i])
+        elif end > length:
+            ts.append((length - a[i]) / s[i])
+    pts = [a]
+    for t in [*sorted(ts), 1.0]:
+        raw = [min(max(a[i] + t * s[i], -AREA[i]), 2 * AREA[i]) for i in range(2)]
+        pts.append((_fold_1d(raw[0], AREA[0]), _fold_1d(raw[1], AREA[1])))
+    return LineString(pts)
+
+
+def test_reflected_paths_of_a_batch_match_shapely() -> None:
+    """Many movers near the walls in one call (single and double reflections, different
+    wall-hit times): ``blocked`` (no retry) is True iff the test's own reflected polyline meets
+    a footprint (shapely); grazing paths are left out."""
+    city = _city()
+    gen = torch.Generator().manual_seed(5)
+    n = 600
+    xy = torch.rand((n, 2), generator=gen, dtype=torch.float64) * torch.tensor(AREA).double()
+    step = (torch.rand((n, 2), generator=gen, dtype=torch.float64) - 0.5) * 60
+    xy32, step32 = xy.float(), step.float()
+    start_free = ~city.contains(xy32[None])[0]
+    _, blocked = move(xy32[None], step32[None], AREA, city, _rng([2]), "t", retries=0)
+    checked = reflected = 0
+    for k in start_free.nonzero().flatten().tolist():
+        a = tuple(xy32[k].double().tolist())
+        s = tuple(step32[k].double().tolist())
+        path = _reflected_path(a, s)
+        hit = path.intersects(_UNION)
+        depth = path.intersection(_UNION).length if hit else path.distance(_UNION)
+        if depth < 1e-3:
+            continue  # grazing: float32 rounding decides
+        checked += 1
+        reflected += len(path.coords) > 2
+        assert bool(blocked[0, k]) == hit, (a, s)
+    assert checked > 400 and reflected > 60
