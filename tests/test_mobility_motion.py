@@ -231,9 +231,10 @@ def test_boundary_heights_and_a_single_building() -> None:
     """A building exactly ``min_height_m`` tall blocks ("at least H"); a city of one building
     blocks like any other."""
     city = _city()
-    _, blocked = _one([[35.0, 40.0]], [[30.0, 0.0]], city, retries=0, min_height_m=10.0)
+    # a short step into the 10 m block (the raster must count the block, or it skips the test)
+    _, blocked = _one([[37.0, 40.0]], [[4.0, 0.0]], city, retries=0, min_height_m=10.0)
     assert blocked.all()  # the 10 m block at min_height 10 m
-    _, blocked = _one([[35.0, 40.0]], [[30.0, 0.0]], city, retries=0, min_height_m=10.001)
+    _, blocked = _one([[37.0, 40.0]], [[4.0, 0.0]], city, retries=0, min_height_m=10.001)
     assert not blocked.any()
     one = CityGeometry.from_buildings([Building(box(40, 30, 60, 50), 10.0)])
     new, blocked = _one([[35.0, 40.0], [35.0, 60.0]], [[10.0, 0.0], [10.0, 0.0]], one, retries=0)
