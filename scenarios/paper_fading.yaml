@@ -89,7 +89,8 @@ train:
   num_envs: 128
   init_noise_std: 0.3           # explore around the look-ahead's decision, not across the area
   zero_init_actions: true       # the untrained policy is the look-ahead's decision (greedy)
-  iterations: 150               # the main policy: 150 x 128 envs x 24 steps
+  iterations: 300               # faded rewards are noisier: 300 x 128 x 24 measured +0.0016 per
+                                # slot over 150 (3 training seeds, docs/learning.md; ~3 min)
   torch_threads: 1              # as fast as 2 here, and 2 threads slow down ~50x on a busy machine
 
 evaluation:                     # the planner comparison
