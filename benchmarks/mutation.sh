@@ -37,6 +37,7 @@ MODULES=(
   "membership|aeronet/mobility/membership.py|tests/test_mobility_membership.py tests/test_behaviour_mobility.py"
   "motion|aeronet/core/motion.py|tests/test_mobility_motion.py"
   "channel|aeronet/channel/fading.py aeronet/channel/los_geometric.py aeronet/channel/los_statistical.py aeronet/channel/rate.py|tests/test_channel.py tests/test_los.py"
+  "dual_ascent|aeronet/allocation/dual_ascent.py aeronet/allocation/dual_ascent_steps.py|tests/test_allocation_dual.py"
   "allocators|aeronet/allocation/equal.py aeronet/allocation/exact.py aeronet/allocation/proportional_fair.py aeronet/allocation/common.py|tests/test_allocation_cases.py tests/test_allocation_exact.py tests/test_behaviour_allocation.py"
 )
 

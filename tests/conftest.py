@@ -20,3 +20,23 @@ def _deterministic_torch() -> None:
 @pytest.fixture
 def paper_yaml() -> Path:
     return ROOT / "scenarios" / "paper.yaml"
+
+
+def require_plugin_package(dist: str) -> None:
+    """The repository's plugin packages (``plugins/``) are part of the README's set-up, so a
+    test that needs one *fails* when it is missing: a deleted or uninstalled package must not
+    turn into a quiet skip. ``AERONET_ALLOW_MISSING_PLUGINS=1`` downgrades that to a skip for a
+    partial install (``pip install -e .`` only)."""
+    import os
+    from importlib import metadata
+
+    try:
+        metadata.distribution(dist)
+    except metadata.PackageNotFoundError:
+        why = (
+            f"distribution {dist!r} is not installed, so its entry points do not exist: "
+            f"pip install -e plugins/{dist} (the README's set-up and .ci/run do this)"
+        )
+        if os.environ.get("AERONET_ALLOW_MISSING_PLUGINS") == "1":
+            pytest.skip(why)
+        pytest.fail(why)

@@ -7,6 +7,7 @@ from pydantic import ValidationError
 
 from aeronet.config import load_scenario, read_yaml
 from aeronet.errors import ConfigError
+from tests.conftest import require_plugin_package
 
 
 def bad(paper_yaml, *overrides: str) -> str:
@@ -64,7 +65,7 @@ def test_moved_channel_key_says_where_it_went(paper_yaml, key):
 
 
 def test_rician_keys_are_rejected_by_another_channel_plugin(paper_yaml):
-    pytest.importorskip("aeronet_propagation_3gpp")
+    require_plugin_package("aeronet-propagation-3gpp")
     msg = bad(paper_yaml, "channel.model.name=tr36777_uma")
     assert "channel.model.params.kappa_db: unknown key 'kappa_db'" in msg
 

@@ -112,10 +112,9 @@ def test_plugin_packages_are_checked() -> None:
         ("los", "tr36777_uma"),
         ("channel", "tr36777_umi"),
     ]:
-        if name not in registry(kind):
-            pytest.skip(
-                f"{name!r} not registered: pip install -e plugins/... (see docs/plugins.md)"
-            )
+        assert name in registry(kind), (
+            f"{name!r} not registered: pip install -e plugins/... (see docs/plugins.md)"
+        )
         assert registry(kind).origin(name).startswith("entry point")
 
 

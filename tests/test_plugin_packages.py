@@ -18,6 +18,7 @@ from aeronet.config import load_scenario
 from aeronet.core.simulator import Simulator
 from aeronet.errors import ConfigError
 from aeronet.registry import registry
+from tests.conftest import require_plugin_package
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.yaml"
 
@@ -39,13 +40,7 @@ ENTRY_POINTS = [
 
 
 def require(dist: str) -> None:
-    try:
-        metadata.distribution(dist)
-    except metadata.PackageNotFoundError:
-        pytest.skip(
-            f"distribution {dist!r} is not installed, so its entry points do not exist: "
-            f"pip install -e plugins/{dist} (.ci/run does this)"
-        )
+    require_plugin_package(dist)
 
 
 @pytest.mark.parametrize(

@@ -11,6 +11,7 @@ import pytest
 from aeronet.config import load_scenario
 from aeronet.experiments import timeseries
 from aeronet.experiments.studies import StudyContext
+from tests.conftest import require_plugin_package
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -103,12 +104,10 @@ def test_robustness_regime_of_another_channel_plugin_is_skipped_not_an_error() -
 
     paper = load_scenario(ROOT / "scenarios/paper.yaml")
     assert not_applicable(("channel.model.params.alpha_nlos=3.0",), paper) is None
-    try:
-        other = load_scenario(
-            ROOT / "scenarios/paper.yaml",
-            ["channel.model.name=tr36777_uma", "channel.model.params={fc_ghz: 2.0}"],
-        )
-    except Exception:  # the propagation plugin package is not installed
-        pytest.skip("tr36777_uma not installed")
+    require_plugin_package("aeronet-propagation-3gpp")
+    other = load_scenario(
+        ROOT / "scenarios/paper.yaml",
+        ["channel.model.name=tr36777_uma", "channel.model.params={fc_ghz: 2.0}"],
+    )
     why = not_applicable(("channel.model.params.alpha_nlos=3.0",), other)
     assert why is not None and "tr36777_uma" in why
