@@ -186,3 +186,48 @@ def test_random_planner_is_uniform_in_the_speed_disc_and_seeded_per_episode() ->
     assert not torch.equal(fresh, first)
     other = make_planner("random", sim)
     assert torch.equal(other.act(), fresh)
+
+
+def test_random_planner_radius_and_heading_are_independent() -> None:
+    """Uniform in the disc means the radius and the heading are independent: the share of
+    draws with (r / v_max dt)^2 < 1/2 is the same (1/2) in each half of the circle."""
+    sim = sim_of(PAPER, num_envs=64)
+    planner = make_planner("random", sim)
+    d = torch.stack([planner.act() for _ in range(40)]).double().reshape(-1, 2)  # 2560 draws
+    inner = (d**2).sum(-1) / V_MAX_DT_M**2 < 0.5
+    heading = torch.atan2(d[:, 1], d[:, 0])
+    for half in (heading < 0, heading >= 0):  # binomial sd of each share: ~0.014
+        assert abs(float(inner[half].double().mean()) - 0.5) < 0.06
+
+
+def test_kmeans_seeds_by_farthest_point_traversal_from_the_user_nearest_the_centroid() -> None:
+    """With no Lloyd iteration the centres are the docstring's deterministic start: the user
+    nearest the centroid, then each time the user farthest from the centres so far."""
+    from aeronet.core.kmeans import kmeans
+
+    pts = torch.tensor(
+        [[[0.0, 0.0], [10.0, 0.0], [4.0, 1.0], [0.0, 9.0], [3.0, 3.0]]], dtype=torch.float64
+    )  # centroid (3.4, 2.6): the nearest user is (3, 3)
+    c = kmeans(pts, 3, iterations=0)[0]
+    # From (3, 3): (10, 0) is farthest (d^2 = 58); then min-distance to {(3,3), (10,0)}:
+    # (0, 9) has min(45, 181) = 45, the largest.
+    torch.testing.assert_close(c, torch.tensor([[3.0, 3.0], [10.0, 0.0], [0.0, 9.0]]).double())
+    # Batched: a second environment with its own layout gets its own start.
+    both = torch.cat((pts, pts.flip(-1)))
+    torch.testing.assert_close(kmeans(both, 3, iterations=0)[1], c.flip(-1))
+
+
+def test_greedy_decides_each_environment_as_if_alone() -> None:
+    """A batch of environments gives each the decision it gets on its own (no mixing of the
+    candidate worlds across environments): users east in one, north in the other."""
+    east, north = greedy_case(), greedy_case(users_at=(150.0, 260.0))
+    both = Simulator.from_scenario(
+        PAPER, 2, ["world.horizon_slots=30", "city={name: explicit, params: {buildings: []}}"]
+    )
+    both.uav_xy_m[:] = torch.tensor([150.0, 150.0])
+    both.mob.user_xy_m[0] = east.mob.user_xy_m[0]
+    both.mob.user_xy_m[1] = north.mob.user_xy_m[0]
+    a = make_planner("greedy", both).act()
+    torch.testing.assert_close(a[0], make_planner("greedy", east).act()[0], atol=1e-4, rtol=0)
+    torch.testing.assert_close(a[1], make_planner("greedy", north).act()[0], atol=1e-4, rtol=0)
+    assert float(a[0, 0, 0]) > 8.0 and float(a[1, 0, 1]) > 8.0  # east, north
