@@ -216,3 +216,82 @@ def test_options_give_valid_allocations(alloc) -> None:
     for cf in (500e6, 10e6):
         out = alloc.allocate(a, act, budget(cf))
         assert check_allocation(out, a, act, budget(cf), tol=1e-9) == {}
+
+
+def test_check_allocation_names_each_violation_with_its_relative_size() -> None:
+    """The validator itself (every allocator test leans on it): a valid allocation gives {},
+    and each hand-made break is reported under its own key with its relative size."""
+    from aeronet.allocation.common import check_allocation
+    from aeronet.interfaces import Allocation
+
+    bud = Budget(B_HZ, P_W, RMIN, 10e6)
+    gain = torch.tensor([[3e6, 3e6, 3e6]], dtype=torch.float64)  # about 2 Mbit/s each below
+    act = torch.tensor([[True, True, False]])
+
+    def alloc(b=(8e6, 8e6, 0.0), p=(0.5, 0.5, 0.0), s=(0.0, 0.0, 0.0), r=None, feasible=True):
+        b_t, p_t = torch.tensor([b], dtype=torch.float64), torch.tensor([p], dtype=torch.float64)
+        if r is None:  # the achievable rate on active users, 0 elsewhere
+            r = (b_t * torch.log2(1 + gain * p_t / b_t.clamp_min(1e-30))).tolist()[0]
+        return Allocation(
+            b_t,
+            p_t,
+            torch.tensor([s], dtype=torch.float64),
+            torch.tensor([r]).double(),
+            torch.tensor([feasible]),
+        )
+
+    ok = alloc()
+    assert 2 * RMIN < float(ok.rate_bps.sum()) < 10e6 and float(ok.rate_bps[0, 2]) == 0.0
+    assert check_allocation(ok, gain, act, bud) == {}
+    rate_ok = ok.rate_bps[0].tolist()
+
+    def only(key: str, value: float, got: dict[str, float]) -> None:
+        assert set(got) == {key}, got
+        assert got[key] == pytest.approx(value, rel=1e-6), got
+
+    only("bandwidth", 0.5, check_allocation(alloc(b=(15e6, 15e6, 0.0)), gain, act, bud))
+    only("power", 0.25, check_allocation(alloc(p=(1.25, 1.25, 0.0)), gain, act, bud))
+    only("slack_range", 0.1, check_allocation(alloc(s=(2e5, 0.0, 0.0)), gain, act, bud))
+    # an inactive user given a slack of R_min / 20: 0.05 of R_min
+    only("inactive", 0.05, check_allocation(alloc(s=(0.0, 0.0, 5e4)), gain, act, bud))
+    # no rows at all: nothing to violate
+    none = torch.zeros(0, 3, dtype=torch.float64)
+    empty = Allocation(none, none, none, none, torch.zeros(0, dtype=torch.bool))
+    assert check_allocation(empty, none, act, bud) == {}
+    # an inactive user given 2 MHz: 2e6 / B = 0.1 of the band
+    got = check_allocation(alloc(b=(8e6, 8e6, 2e6)), gain, act, bud)
+    only("inactive", 0.1, got)
+    # a delivered rate 10 % above the Shannon rate of its band and power
+    only(
+        "achievable",
+        0.1,
+        check_allocation(alloc(r=(rate_ok[0] * 1.1, rate_ok[1], 0.0)), gain, act, bud),
+    )
+    # flagged feasible, one user at half of R_min: (R_min - R) / R_min = 0.5
+    got = check_allocation(alloc(r=(rate_ok[0], 0.5 * RMIN, 0.0)), gain, act, bud)
+    only("qos", 0.5, got)
+    # the same rates flagged infeasible are valid
+    assert (
+        check_allocation(alloc(r=(rate_ok[0], 0.5 * RMIN, 0.0), feasible=False), gain, act, bud)
+        == {}
+    )
+    only(
+        "negative",
+        0.5 / P_W,
+        check_allocation(
+            alloc(p=(-0.5, 0.5, 0.0), r=(0.0, rate_ok[1], 0.0), feasible=False), gain, act, bud
+        ),
+    )
+    assert check_allocation(alloc(b=(8e6, 8e6), r=(1e6, 1e6, 0.0)), gain, act, bud) == {
+        "shape": 1.0
+    }
+    nan = alloc(p=(float("nan"), 0.5, 0.0), r=(1e6, 1e6, 0.0))
+    assert check_allocation(nan, gain, act, bud) == {"non_finite": 1.0}
+    # the tolerance is strict: a violation of exactly tol is not reported
+    edge = alloc(b=(10e6 + 10.0, 10e6 + 10.0, 0.0), r=(rate_ok[0], rate_ok[1], 0.0))
+    assert check_allocation(edge, gain, act, bud, tol=1e-6) == {}
+    only("bandwidth", 1e-6, check_allocation(edge, gain, act, bud, tol=0.5e-6))
+    # NaN gains count as 0: every positive rate on them is unachievable
+    nan_gain = gain.clone()
+    nan_gain[0, 0] = float("nan")
+    assert "achievable" in check_allocation(ok, nan_gain, act, bud)
