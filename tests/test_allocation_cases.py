@@ -98,17 +98,18 @@ def test_fronthaul_far_below_the_optimum_caps_the_sum_rate(name: str) -> None:
     assert bool(out.feasible.all())
 
 
+@pytest.mark.parametrize("cf", [200e6, 15e6], ids=["loose", "binding_fronthaul"])
 @pytest.mark.parametrize("name", sorted(ALLOCATORS))
-def test_rows_do_not_depend_on_the_batch(name: str) -> None:
+def test_rows_do_not_depend_on_the_batch(name: str, cf: float) -> None:
     a = torch.cat(
         [typical_gains(3, 9), 10.0 ** torch.linspace(4.5, 10.0, 9, dtype=torch.float64)[None]]
     )
     active = torch.ones_like(a, dtype=torch.bool)
     active[1, ::3] = False
     alloc = ALLOCATORS[name]()
-    whole = alloc.allocate(a, active, budget(200e6))
+    whole = alloc.allocate(a, active, budget(cf))
     for i in range(a.shape[0]):
-        alone = alloc.allocate(a[i : i + 1], active[i : i + 1], budget(200e6))
+        alone = alloc.allocate(a[i : i + 1], active[i : i + 1], budget(cf))
         for field in ("bandwidth_hz", "power_w", "slack_bps", "rate_bps"):
             torch.testing.assert_close(
                 getattr(alone, field)[0], getattr(whole, field)[i], rtol=1e-12, atol=1e-6
@@ -295,3 +296,14 @@ def test_check_allocation_names_each_violation_with_its_relative_size() -> None:
     nan_gain = gain.clone()
     nan_gain[0, 0] = float("nan")
     assert "achievable" in check_allocation(ok, nan_gain, act, bud)
+
+
+@pytest.mark.parametrize("name", sorted(ALLOCATORS))
+def test_cells_with_no_users_are_empty_and_feasible(name: str) -> None:
+    """N cells of K = 0 users: every field is (N, 0) in the gain's dtype, every cell feasible."""
+    gain = torch.zeros(3, 0, dtype=torch.float32)
+    out = ALLOCATORS[name]().allocate(gain, torch.zeros(3, 0, dtype=torch.bool), budget())
+    for field in ("bandwidth_hz", "power_w", "slack_bps", "rate_bps"):
+        t = getattr(out, field)
+        assert t.shape == (3, 0) and t.dtype == torch.float32, (name, field)
+    assert out.feasible.tolist() == [True, True, True]
