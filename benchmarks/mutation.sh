@@ -13,6 +13,9 @@
 #   MUTATION_JOBS  mutants run in parallel (default 1; the machine is shared)
 #   MUTATION_SAMPLE  run every Nth mutant only (default 1: all), a deterministic sample by
 #                  mutant name for the big modules on a busy machine; say so when quoting it
+#   MUTATION_NAMES  a file of mutant names (one per line, e.g. a previous run's survivors):
+#                  run only those, to re-check survivors after tests were added (the tests
+#                  only grow, so mutants killed before stay killed); say so when quoting it
 #   MUTATION_TIMEOUT_MULTIPLIER  mutmut's timeout_multiplier (default 50: a loaded machine
 #                  makes the default 15 kill slow-but-correct runs as "timeouts")
 # Output: $MUTATION_DIR/summary.tsv (one line per module), $MUTATION_DIR/<key>/results.txt
@@ -23,6 +26,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 OUT="${MUTATION_DIR:-/tmp/aeronet-mutation}"
 JOBS="${MUTATION_JOBS:-1}"
 SAMPLE="${MUTATION_SAMPLE:-1}"
+NAMES="${MUTATION_NAMES:-}"
 TMULT="${MUTATION_TIMEOUT_MULTIPLIER:-50}"
 
 # key | module(s) to mutate (space separated) | test files (space separated). The selections
@@ -73,7 +77,11 @@ run_one() {
   } >"$dir/setup.cfg"
   echo "== $key: mutating $sources with $tests (every ${SAMPLE}th mutant)" >&2
   local names=()
-  if [[ "$SAMPLE" -gt 1 ]]; then
+  if [[ -n "$NAMES" ]]; then
+    # Only the listed mutants of this module (the names carry the module path).
+    mapfile -t names < <(grep -F "$(tr ' ' '\n' <<<"$sources" | sed 's#/#.#g; s#\.py$#.#')" "$NAMES" | sed 's/^ *//; s/: [a-z ]*$//' | sort -u)
+    (cd "$dir" && OMP_NUM_THREADS=1 nice -n 19 mutmut run "no.such.mutant*" >"$dir/prepare.log" 2>&1) || true
+  elif [[ "$SAMPLE" -gt 1 ]]; then
     # Generate the mutants and the coverage stats without running any, then pick the sample.
     (cd "$dir" && OMP_NUM_THREADS=1 nice -n 19 mutmut run "no.such.mutant*" >"$dir/prepare.log" 2>&1) || true
     (cd "$dir" && mutmut results --all true 2>/dev/null) | sed 's/^ *//; s/: [a-z ]*$//' | sort >"$dir/all.txt"

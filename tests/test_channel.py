@@ -64,6 +64,18 @@ def test_rayleigh_power_is_exponential() -> None:
     assert float(g2.var()) == pytest.approx(1.0, abs=0.02)  # Exp(1)
 
 
+@pytest.mark.parametrize("kappa_db", [0.0, 10.0])
+def test_rician_power_has_the_noncentral_chi2_law(kappa_db: float) -> None:
+    """The whole law, not only its moments: 2 (K + 1) |g|^2 ~ noncentral chi^2 with 2 degrees
+    of freedom and non-centrality 2K (Kolmogorov-Smirnov against scipy's ncx2, alpha = 0.001).
+    A wrong Box-Muller phase keeps E|g|^2 and its variance but not this law."""
+    from scipy import stats
+
+    k = 10 ** (kappa_db / 10)
+    g2 = fading_samples(model(kappa_db=kappa_db), los=True).numpy()
+    assert stats.kstest(2 * (k + 1) * g2, stats.ncx2(df=2, nc=2 * k).cdf).pvalue > 1e-3
+
+
 def test_pathloss_hand_values() -> None:
     m = model()
     d = torch.tensor([100.0, 100.0, 1.0, 0.25, 0.0], dtype=torch.float64)
@@ -128,6 +140,8 @@ def test_gain_hz_per_w() -> None:
     assert inst.tolist() == pytest.approx([5e10, 2e8])
     assert gain_hz_per_w(beta, g2, n0, csi="mean").tolist() == pytest.approx([1e11, 1e8])
     assert gain_hz_per_w(beta, g2, n0).tolist() == pytest.approx([1e11, 1e8])  # default: mean
+    # statistical CSI plans on the mean gain too (the user then gets the delivered rate)
+    assert gain_hz_per_w(beta, g2, n0, csi="statistical").tolist() == pytest.approx([1e11, 1e8])
     with pytest.raises(ValueError):
         gain_hz_per_w(beta, g2, 0.0)
     with pytest.raises(ValueError):
