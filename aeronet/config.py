@@ -158,6 +158,13 @@ class TrainConfig(Strict):
         description="zero the actor's output layer so the untrained policy's mean action is 0: "
         "with action.mode residual it starts as the look-ahead's own decision (greedy)",
     )
+    correction_weight: float = Field(
+        0.0,
+        ge=0.0,
+        description="training only, action.mode residual: subtract this times the squared norm "
+        "of the (unit-disc) correction from each training reward, so PPO keeps the "
+        "look-ahead's decision unless a correction pays for itself",
+    )
     torch_threads: int = Field(2, ge=1)
     seed: int = 0
     warm_start: WarmStartConfig = Field(default_factory=WarmStartConfig)

@@ -101,7 +101,11 @@ def make_runner(
     """
     from rsl_rl.runners import OnPolicyRunner
 
-    env = AeroNetVecEnv(sim, cfg={"scenario": sim.scenario.to_dict()})
+    env = AeroNetVecEnv(
+        sim,
+        cfg={"scenario": sim.scenario.to_dict()},
+        correction_weight=train.correction_weight,
+    )
     torch.manual_seed(train.seed)
     # rsl-rl prints the model architectures on construction; keep the console for progress.
     with contextlib.redirect_stdout(io.StringIO()):

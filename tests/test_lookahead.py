@@ -331,3 +331,29 @@ def test_zero_residual_policy_is_greedy_with_three_uavs(tmp_path):
         trace[planner] = torch.stack(xs)
     torch.testing.assert_close(trace["ppo"], trace["greedy"])
     assert float((trace["greedy"][-1] - trace["greedy"][0]).norm(dim=-1).max()) > 1.0
+
+
+def test_correction_weight_charges_the_squared_correction_in_training_only(paper_yaml):
+    """``train.correction_weight`` subtracts w * ||a||^2 (a clipped to the unit disc) from the
+    rsl-rl view's rewards in residual mode, leaves the world (and so evaluation) untouched, and
+    does nothing in displacement mode."""
+    from aeronet.envs.vec import AeroNetVecEnv
+
+    resid = [*SHORT, "action.mode=residual", "observation.lookahead.enabled=true"]
+    act = torch.tensor([[0.3, -0.4], [3.0, 4.0]])  # norms 0.5 and 5 (clipped to 1)
+    out = {}
+    for name, extra in (
+        ("plain", resid),
+        ("charged", [*resid, "train.correction_weight=0.1"]),
+        ("displacement", [*SHORT, "action.mode=displacement", "train.correction_weight=0.1"]),
+        ("displacement_plain", [*SHORT, "action.mode=displacement"]),
+    ):
+        sc = load_scenario(paper_yaml, extra)
+        vec = AeroNetVecEnv(Simulator(sc, num_envs=2), correction_weight=sc.train.correction_weight)
+        vec.sim.reset(seeds=torch.tensor([5, 6]))
+        vec._refresh()
+        _, rew, _, _ = vec.step(act.clone())
+        out[name] = (rew, vec.sim.uav_xy_m.clone())
+    torch.testing.assert_close(out["charged"][1], out["plain"][1])  # same flight
+    torch.testing.assert_close(out["plain"][0] - out["charged"][0], torch.tensor([0.025, 0.1]))
+    torch.testing.assert_close(out["displacement"][0], out["displacement_plain"][0])
