@@ -15,8 +15,8 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from aeronet.core.simulator import Simulator
 from aeronet.core.kinematics import clip_to_disc
+from aeronet.core.simulator import Simulator
 from aeronet.envs.actions import policy_displacement
 
 
