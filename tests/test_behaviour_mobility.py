@@ -194,12 +194,17 @@ def test_members_follow_their_reference_point(slots) -> None:
 def test_the_groups_change_by_join_and_leave(slots) -> None:
     """With p_join = p_leave = 0.5 users do join and leave during the run (membership is live);
     only individuals (since the slot began) join, only members leave, nobody does both in one
-    slot, and the flags say exactly who changed."""
+    slot, and the flags say exactly who changed. A leaver leaves because its proposed offset
+    (its offset plus its walk step) is beyond d_g, and it takes that walk step: it ends the
+    slot beyond d_g from where its RP was (away from the walls)."""
     joined = left = 0
     for s in slots:
         g0, g1 = s["group0"], s["group1"]
         assert torch.equal(s["joined"], (g0 < 0) & (g1 >= 0))
         assert torch.equal(s["left"], (g0 >= 0) & (g1 < 0))
+        leaver = s["left"] & away_from_walls(s["xy0"])
+        away = torch.sqrt(((s["xy1"] - rp_of(s["rp0"], g0)) ** 2).sum(-1))[leaver]
+        assert bool((away > D_G_M * (1 - 1e-5)).all()), away
         assert torch.equal(g1[(g0 >= 0) & (g1 >= 0)], g0[(g0 >= 0) & (g1 >= 0)])  # no switch
         joined, left = joined + int(s["joined"].sum()), left + int(s["left"].sum())
     assert joined > 20 and left > 20, (joined, left)
