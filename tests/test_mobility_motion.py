@@ -338,3 +338,283 @@ def test_reflected_paths_of_a_batch_match_shapely() -> None:
         reflected += len(path.coords) > 2
         assert bool(blocked[0, k]) == hit, (a, s)
     assert checked > 400 and reflected > 60
+
+
+# -- the rule by hand: an independent oracle of one mover's slot (closed-form reflection of
+# -- the clamped unfolded segment, shapely for the buildings, the golden-ratio retries) ------
+
+_GOLD = (math.sqrt(5.0) - 1.0) / 2.0
+
+
+def _unfolded_path(a, s, area=AREA) -> LineString:
+    """The mover's path: the straight segment ``a -> u`` (``u = a + s`` clamped to
+    ``[-L, 2L]`` per axis) mirrored into the area, broken at each wall crossing."""
+    u = [min(max(a[i] + s[i], -area[i]), 2.0 * area[i]) for i in range(2)]
+    ts = []
+    for i in range(2):
+        if u[i] < 0:
+            ts.append(a[i] / (a[i] - u[i]))
+        elif u[i] > area[i]:
+            ts.append((area[i] - a[i]) / (u[i] - a[i]))
+    pts = [tuple(a)]
+    for t in [*sorted(ts), 1.0]:
+        raw = [a[i] + t * (u[i] - a[i]) if t < 1.0 else u[i] for i in range(2)]
+        pts.append(tuple(_fold_1d(raw[i], area[i]) for i in range(2)))
+    return LineString(pts)
+
+
+def _oracle(a, s, u, retries, shrink, blocking, area=AREA):
+    """``(end, blocked)`` of one mover by the rule, or None when a try it needs grazes a
+    footprint (within 1 mm: float rounding decides)."""
+    length = math.hypot(*s)
+    tries = [tuple(s)]
+    for r in range(1, retries + 1):
+        theta = 2.0 * math.pi * ((u + (r - 1) * _GOLD) % 1.0)
+        step = length * shrink**r
+        tries.append((step * math.cos(theta), step * math.sin(theta)))
+    for t in tries:
+        path = _unfolded_path(a, t, area)
+        hit = path.intersects(blocking)
+        depth = path.intersection(blocking).length if hit else path.distance(blocking)
+        if depth < 1e-3:
+            return None
+        if not hit:
+            return path.coords[-1], False
+    return tuple(a), True
+
+
+def _movers_near(city_union, n, gen, reach=8.0, area=AREA) -> torch.Tensor:
+    """``(n, 2)`` float64 starts outside every footprint, within ``reach`` of one."""
+    out = []
+    while len(out) < n:
+        p = torch.rand((4 * n, 2), generator=gen, dtype=torch.float64) * torch.tensor(area)
+        d = shapely.distance(shapely.points(p.numpy()), city_union)
+        out.extend(p[torch.as_tensor((d > 1e-2) & (d < reach))].tolist())
+    return torch.tensor(out[:n], dtype=torch.float64)
+
+
+def _random_steps(n, gen, lo, hi) -> torch.Tensor:
+    length = lo + (hi - lo) * torch.rand(n, generator=gen, dtype=torch.float64)
+    angle = 2 * math.pi * torch.rand(n, generator=gen, dtype=torch.float64)
+    return torch.stack((length * torch.cos(angle), length * torch.sin(angle)), -1)
+
+
+def _check_against_oracle(xy, step, u, new, blocked, retries, shrink, union, area=AREA):
+    """Every non-grazing mover ends where the rule says; returns (checked, first-try
+    blocked and moved by a retry, stayed put)."""
+    checked = retried = stayed = 0
+    for k in range(xy.shape[0]):
+        a, s = tuple(xy[k].double().tolist()), tuple(step[k].double().tolist())
+        want = _oracle(a, s, float(u[k]), retries, shrink, union, area)
+        if want is None:
+            continue
+        checked += 1
+        end, stuck = want
+        assert bool(blocked[k]) == stuck, (k, a, s)
+        torch.testing.assert_close(new[k].double(), torch.tensor(end).double(), rtol=0, atol=1e-3)
+        first = _unfolded_path(a, s, area).intersects(union)
+        retried += first and not stuck
+        stayed += stuck
+    return checked, retried, stayed
+
+
+def test_retries_match_the_rule_by_hand() -> None:
+    """A batch of movers near the buildings (steps of 1-25 m, and 100-400 m ones whose retries
+    are longer than the area and get clamped): each ends where the hand-computed rule says
+    (first free of the step and the golden-ratio retries of length ``|s| shrink^r``, else it
+    stays put and is blocked)."""
+    gen = torch.Generator().manual_seed(6)
+    n = 240
+    xy = _movers_near(_UNION, n, gen)
+    step = torch.cat((_random_steps(160, gen, 1.0, 25.0), _random_steps(80, gen, 100.0, 400.0)))
+    u = torch.rand(n, generator=gen, dtype=torch.float64).clamp(1e-6, 1 - 1e-6).float()
+    new, blocked = move(xy.float()[None], step.float()[None], AREA, _CITY, _rng([0]), "t",
+                        retries=3, shrink=0.6, retry_uniform=u[None])  # fmt: skip
+    assert bool(((new >= 0) & (new <= torch.tensor(AREA))).all())
+    checked, retried, stayed = _check_against_oracle(
+        xy.float(), step.float(), u, new[0], blocked[0], 3, 0.6, _UNION
+    )
+    assert checked > 200 and retried > 20 and stayed > 5, (checked, retried, stayed)
+    assert not bool(_CITY.contains(new)[~blocked].any())
+
+
+def test_large_batches_take_the_other_path_with_the_same_result() -> None:
+    """Over ``_SPECULATE`` candidate paths, the first try and the retries are tested in two
+    rounds: the result equals the per-environment (one-round) result bitwise and the rule."""
+    gen = torch.Generator().manual_seed(7)
+    num_envs, num_movers = 60, 40
+    xy = _movers_near(_UNION, num_envs * num_movers, gen).float().view(num_envs, num_movers, 2)
+    step = _random_steps(num_envs * num_movers, gen, 2.0, 30.0).float().view_as(xy)
+    seeds = list(range(100, 100 + num_envs))
+    new, blocked = move(xy, step, AREA, _CITY, _rng(seeds), "t")
+    for e in range(num_envs):
+        one, one_blocked = move(xy[e : e + 1], step[e : e + 1], AREA, _CITY, _rng([seeds[e]]), "t")
+        assert torch.equal(one[0], new[e]) and torch.equal(one_blocked[0], blocked[e]), e
+    u = _rng(seeds[:6]).uniform("t", (num_movers,))
+    flat = slice(0, 6)
+    checked, retried, stayed = _check_against_oracle(
+        xy[flat].reshape(-1, 2), step[flat].reshape(-1, 2), u.reshape(-1),
+        new[flat].reshape(-1, 2), blocked[flat].reshape(-1), 8, 0.5, _UNION,
+    )  # fmt: skip
+    assert checked > 200 and retried > 20, (checked, retried, stayed)
+
+
+def test_many_movers_whose_short_retries_are_clear() -> None:
+    """1100 movers with one retry (the two-round path) 3 m west of the block step 10 m into it:
+    the first try is rejected and the retry (2.5 m at ``2 pi u``) cannot reach the block: every
+    mover ends exactly there."""
+    n = 1100
+    gen = torch.Generator().manual_seed(8)
+    u = torch.rand((1, n), generator=gen).clamp(1e-6, 1 - 1e-6)
+    xy = torch.tensor([37.0, 40.0]).expand(1, n, 2)
+    step = torch.tensor([10.0, 0.0]).expand(1, n, 2)
+    new, blocked = move(
+        xy, step, AREA, _CITY, _rng([0]), "t", retries=1, shrink=0.25, retry_uniform=u
+    )
+    assert not blocked.any()
+    theta = 2 * math.pi * u[0].double()
+    want = torch.stack((37.0 + 2.5 * torch.cos(theta), 40.0 + 2.5 * torch.sin(theta)), -1)
+    torch.testing.assert_close(new[0].double(), want, rtol=0, atol=1e-5)
+
+
+def _ring() -> CityGeometry:
+    """Walls 3-4 m around (20, 20), with a 0.6 m gap due east."""
+    walls = [box(16, 16, 17, 24), box(16, 23, 24, 24), box(16, 16, 24, 17),
+             box(23, 20.3, 24, 24), box(23, 16, 24, 19.7)]  # fmt: skip
+    return CityGeometry.from_buildings([Building(w, 10.0) for w in walls])
+
+
+def test_default_is_eight_retries_then_stay_put() -> None:
+    """In a ring with one narrow gap, retries 1-8 of the golden sequence hit a wall and retry 9
+    (at 1 degree) goes through the gap: with the default 8 retries the mover stays put."""
+    ring = _ring()
+    u = 1.0 - (8 * _GOLD) % 1.0 + 1.0 / 360.0  # theta_9 = 1 degree; theta_1..8 >= 20 deg away
+    xy, step = torch.tensor([[[20.0, 20.0]]]), torch.tensor([[[0.0, 10.0]]])
+    kw = {"shrink": 1.0, "retry_uniform": torch.tensor([[u]])}
+    new, blocked = move(xy, step, AREA, ring, _rng([1]), "t", **kw)
+    assert blocked.all() and torch.equal(new, xy)
+    new, blocked = move(xy, step, AREA, ring, _rng([1]), "t", retries=9, **kw)
+    assert not blocked.any()
+    want = [20 + 10 * math.cos(math.radians(1)), 20 + 10 * math.sin(math.radians(1))]
+    torch.testing.assert_close(new[0, 0], torch.tensor(want), rtol=0, atol=1e-4)
+
+
+def test_bounce_off_a_wall_into_a_building_is_blocked() -> None:
+    """Paths that come back from a wall: the end is nearer the start than the path is long,
+    and the building lies on the way back (or on a double bounce in the corner)."""
+    posts = CityGeometry.from_buildings(
+        [Building(box(1.0, 0.0, 1.5, 1.0), 5.0), Building(box(98.7, 79.9, 99.0, 80.0), 5.0)]
+    )
+    xy = [[5.0, 0.1], [5.0, 3.0], [99.5, 79.5], [99.5, 75.0]]
+    step = [[-9.0, 0.0], [-9.0, 0.0], [2.0, 0.6], [2.0, 0.6]]
+    new, blocked = _one(xy, step, posts, retries=0)
+    assert blocked.tolist() == [True, False, True, False]
+    want = [[5.0, 0.1], [4.0, 3.0], [99.5, 79.5], [98.5, 75.6]]
+    torch.testing.assert_close(new, torch.tensor(want), rtol=0, atol=1e-5)
+    # with one retry (due west, 4.5 m: into the post as well) the first mover still stays put
+    u = torch.tensor([[0.5, 0.5, 0.5, 0.5]])
+    new, blocked = _one(xy, step, posts, retries=1, retry_uniform=u)
+    assert blocked.tolist() == [True, False, False, False]
+    want[2] = [99.5 - 0.5 * math.hypot(2.0, 0.6), 79.5]  # retry 1 clears the corner post
+    torch.testing.assert_close(new, torch.tensor(want), rtol=0, atol=1e-5)
+
+
+def test_a_step_just_into_a_building_is_rejected_from_anywhere() -> None:
+    """Starts every 0.1 mm in front of the block, each step ending 0.5 mm inside it: every one
+    is rejected (no start is skipped as 'clear'), without retries (4000 movers) and with one
+    retry due west (1000 movers, one exact query), which then succeeds."""
+    for n, retries in ((4000, 0), (1000, 1)):
+        x = 37.45 + 1e-4 * torch.arange(n, dtype=torch.float64)
+        xy = torch.stack((x, torch.full_like(x, 40.0)), -1)
+        step = torch.stack((40.0005 - x, torch.zeros_like(x)), -1)
+        end = shapely.points((xy + step).numpy())
+        assert bool(shapely.contains(_CITY.buildings[0].footprint, end).all())
+        u = torch.full((1, n), 0.5)
+        new, blocked = move(xy.float()[None], step.float()[None], AREA, _CITY, _rng([0]), "t",
+                            retries=retries, retry_uniform=u)  # fmt: skip
+        if retries == 0:
+            assert blocked.all() and torch.equal(new[0], xy.float())
+        else:
+            assert not blocked.any()
+            want = torch.stack((x - 0.5 * (40.0005 - x), torch.full_like(x, 40.0)), -1)
+            torch.testing.assert_close(new[0].double(), want, rtol=0, atol=1e-4)
+
+
+def test_clearance_is_tight_in_front_of_a_wall() -> None:
+    """In front of an axis-aligned wall the raster bound is within one cell of the distance
+    (the per-edge slack is half a cell), and never above it."""
+    one = CityGeometry.from_buildings([Building(box(40, 30, 60, 50), 10.0)])
+    obs = obstacles(one, -math.inf, AREA, torch.float32)
+    gen = torch.Generator().manual_seed(9)
+    t = torch.rand((2, 3000), generator=gen, dtype=torch.float64)
+    pts = torch.stack((60.0 + 10.0 * t[0], 31.0 + 18.0 * t[1]), -1)
+    dist = pts[:, 0] - 60.0
+    lower = obs.clearance_at(pts.float()).double()
+    assert bool((lower <= dist + 1e-5).all())
+    assert bool((lower >= dist - obs.cell_m - 1e-4).all()), float((dist - lower).max())
+
+
+def test_raster_size_dtype_and_the_last_cell_of_a_square_area() -> None:
+    """The raster covers the area (``ny * nx`` cells, in the caller's dtype); on a square area
+    the walls ``x = L`` and ``y = L`` fall on the last cell's far edge and still see posts."""
+    square = (80.0, 80.0)
+    posts = [box(79.9, 30, 80, 32), box(30, 79.9, 32, 80)]
+    city = CityGeometry.from_buildings([Building(p, 10.0) for p in posts])
+    for dtype in (torch.float32, torch.float64):
+        obs = obstacles(city, -math.inf, square, dtype)
+        assert obs.clearance_m.dtype == dtype
+        assert obs.nx * obs.ny == obs.clearance_m.numel() and (obs.nx, obs.ny) == (256, 256)
+    obs = obstacles(_CITY, -math.inf, AREA, torch.float32)
+    assert obs.nx * obs.ny == obs.clearance_m.numel() and obs.ny < obs.nx
+    on_wall = torch.tensor([[[80.0, 31.0], [31.0, 80.0], [80.0, 33.0], [33.0, 80.0]]])
+    assert points_blocked(on_wall, square, city).tolist() == [[True, True, False, False]]
+    assert points_blocked(on_wall, square, city, 5.0).tolist() == [[True, True, False, False]]
+    new, blocked = move(torch.tensor([[[78.0, 31.0]]]), torch.tensor([[[3.0, 0.0]]]), square, city,
+                        _rng([0]), "t", retries=0)  # fmt: skip
+    assert blocked.all() and new.tolist() == [[[78.0, 31.0]]]
+
+
+def test_float64_movers_keep_float64_precision() -> None:
+    """A float64 caller gets float64 arithmetic: walls of an area not representable in float32,
+    float64 retry uniforms (from ``stream``) and the retry directions computed in float64."""
+    area = (100.1, 80.3)
+    xy = torch.tensor([[[99.0, 1.0], [50.0, 79.0]]], dtype=torch.float64)
+    step = torch.tensor([[[3.0, -3.0], [0.5, 2.5]]], dtype=torch.float64)
+    want = torch.tensor([[[2 * 100.1 - 102.0, 2.0], [50.5, 2 * 80.3 - 81.5]]], dtype=torch.float64)
+    torch.testing.assert_close(reflect(xy, step, area), want, rtol=0, atol=1e-12)
+    new, blocked = move(xy, step, area, None, _rng([0]), "t")
+    assert new.dtype == torch.float64 and not blocked.any()
+    torch.testing.assert_close(new, want, rtol=0, atol=1e-12)
+    city = _city()
+    xy = torch.tensor([[[35.0, 40.0], [37.0, 45.0]]], dtype=torch.float64)
+    step = torch.tensor([[[10.0, 0.0], [8.0, 1.0]]], dtype=torch.float64)
+    new, blocked = move(xy, step, area, city, _rng([3]), "t")
+    u = _rng([3]).uniform("t", (2,), torch.float64)
+    given, _ = move(xy, step, area, city, _rng([3]), "x", retry_uniform=u)
+    assert new.dtype == torch.float64 and torch.equal(new, given) and not blocked.any()
+    union = shapely.union_all([b.footprint for b in city.buildings])
+    for k in range(2):
+        a, s = tuple(xy[0, k].tolist()), tuple(step[0, k].tolist())
+        end, stuck = _oracle(a, s, float(u[0, k]), 8, 0.5, union, area)
+        assert not stuck
+        torch.testing.assert_close(new[0, k], torch.tensor(end, dtype=torch.float64),
+                                   rtol=0, atol=1e-9)  # fmt: skip
+
+
+def test_shapes_and_inactive_movers_in_a_building() -> None:
+    """``(E, M)`` results with and without near movers, and an inactive mover that stands in a
+    building (a UAV below a roof) stays put and is not blocked."""
+    city = _city()
+    far = torch.tensor([[20.0, 20.0], [60.0, 70.0]]).expand(3, 2, 2)
+    step = torch.tensor([[1.0, 0.5], [-1.0, 0.0]]).expand(3, 2, 2)
+    for c in (None, city):
+        new, blocked = move(far, step, AREA, c, _rng([1, 2, 3]), "t")
+        assert new.shape == (3, 2, 2) and blocked.shape == (3, 2) and not blocked.any()
+        torch.testing.assert_close(new, far + step)
+    xy = torch.tensor([[[50.0, 40.0], [35.0, 40.0]], [[20.0, 20.0], [50.0, 40.0]]])
+    step = torch.tensor([[[1.0, 0.0], [10.0, 0.0]], [[1.0, 0.0], [1.0, 0.0]]])
+    active = torch.tensor([[False, True], [True, False]])
+    new, blocked = move(xy, step, AREA, city, _rng([1, 2]), "t", retries=0, active=active)
+    assert blocked.tolist() == [[False, True], [False, False]]
+    assert torch.equal(new[0], xy[0]) and torch.equal(new[1, 1], xy[1, 1])
+    assert new[1, 0].tolist() == [21.0, 20.0]
