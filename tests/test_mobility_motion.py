@@ -503,18 +503,23 @@ def test_bounce_off_a_wall_into_a_building_is_blocked() -> None:
     """Paths that come back from a wall: the end is nearer the start than the path is long,
     and the building lies on the way back (or on a double bounce in the corner)."""
     posts = CityGeometry.from_buildings(
-        [Building(box(1.0, 0.0, 1.5, 1.0), 5.0), Building(box(98.7, 79.9, 99.0, 80.0), 5.0)]
+        [
+            Building(box(1.0, 0.0, 1.5, 1.0), 5.0),
+            Building(box(98.7, 79.9, 99.0, 80.0), 5.0),
+            Building(box(0.72, 0.0, 0.9, 1.0), 5.0),
+        ]
     )
-    xy = [[5.0, 0.1], [5.0, 3.0], [99.5, 79.5], [99.5, 75.0]]
-    step = [[-9.0, 0.0], [-9.0, 0.0], [2.0, 0.6], [2.0, 0.6]]
+    # the last mover bounces off the south wall 0.1-0.2 m west of a post and misses it
+    xy = [[5.0, 0.1], [5.0, 3.0], [99.5, 79.5], [99.5, 75.0], [0.5, 5.0]]
+    step = [[-9.0, 0.0], [-9.0, 0.0], [2.0, 0.6], [2.0, 0.6], [0.2, -9.0]]
     new, blocked = _one(xy, step, posts, retries=0)
-    assert blocked.tolist() == [True, False, True, False]
-    want = [[5.0, 0.1], [4.0, 3.0], [99.5, 79.5], [98.5, 75.6]]
+    assert blocked.tolist() == [True, False, True, False, False]
+    want = [[5.0, 0.1], [4.0, 3.0], [99.5, 79.5], [98.5, 75.6], [0.7, 4.0]]
     torch.testing.assert_close(new, torch.tensor(want), rtol=0, atol=1e-5)
     # with one retry (due west, 4.5 m: into the post as well) the first mover still stays put
-    u = torch.tensor([[0.5, 0.5, 0.5, 0.5]])
+    u = torch.tensor([[0.5] * 5])
     new, blocked = _one(xy, step, posts, retries=1, retry_uniform=u)
-    assert blocked.tolist() == [True, False, False, False]
+    assert blocked.tolist() == [True, False, False, False, False]
     want[2] = [99.5 - 0.5 * math.hypot(2.0, 0.6), 79.5]  # retry 1 clears the corner post
     torch.testing.assert_close(new, torch.tensor(want), rtol=0, atol=1e-5)
 
@@ -599,6 +604,16 @@ def test_float64_movers_keep_float64_precision() -> None:
         assert not stuck
         torch.testing.assert_close(new[0, k], torch.tensor(end, dtype=torch.float64),
                                    rtol=0, atol=1e-9)  # fmt: skip
+    # retry 9 of the ring (r = 8 in the sequence): the direction is float64 as well
+    u9 = 1.0 - (8 * _GOLD) % 1.0 + 1.0 / 360.0
+    theta = 2 * math.pi * ((u9 + 8 * _GOLD) % 1.0)
+    new, blocked = move(torch.tensor([[[20.0, 20.0]]], dtype=torch.float64),
+                        torch.tensor([[[0.0, 10.0]]], dtype=torch.float64), AREA, _ring(),
+                        _rng([1]), "t", retries=9, shrink=1.0,
+                        retry_uniform=torch.tensor([[u9]], dtype=torch.float64))  # fmt: skip
+    assert not blocked.any()
+    want = torch.tensor([20 + 10 * math.cos(theta), 20 + 10 * math.sin(theta)], dtype=torch.float64)
+    torch.testing.assert_close(new[0, 0], want, rtol=0, atol=1e-9)
 
 
 def test_shapes_and_inactive_movers_in_a_building() -> None:
@@ -618,3 +633,14 @@ def test_shapes_and_inactive_movers_in_a_building() -> None:
     assert blocked.tolist() == [[False, True], [False, False]]
     assert torch.equal(new[0], xy[0]) and torch.equal(new[1, 1], xy[1, 1])
     assert new[1, 0].tolist() == [21.0, 20.0]
+
+
+def test_min_height_points_next_to_a_taller_building() -> None:
+    """``points_blocked`` with a height: a point in a short building that touches a tall one
+    (so the tall one's raster sends it to the exact test) is not blocked; in the tall one it is."""
+    pair = CityGeometry.from_buildings(
+        [Building(box(40, 30, 50, 50), 30.0), Building(box(50, 30, 60, 50), 5.0)]
+    )
+    pts = torch.tensor([[[50.1, 40.0], [49.9, 40.0], [55.0, 40.0]]])
+    assert points_blocked(pts, AREA, pair, 20.0).tolist() == [[False, True, False]]
+    assert points_blocked(pts, AREA, pair).tolist() == [[True, True, True]]
