@@ -6,6 +6,13 @@ from pathlib import Path
 
 import pytest
 import torch
+from hypothesis import settings
+
+# Property tests are part of a deterministic suite: fixed example generation and no example
+# database. A saved failing example would otherwise be replayed by every later run (in a
+# mutation run, by every later mutant, each then counted as killed).
+settings.register_profile("aeronet", derandomize=True, database=None, print_blob=True)
+settings.load_profile("aeronet")
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.yaml"))

@@ -644,3 +644,18 @@ def test_min_height_points_next_to_a_taller_building() -> None:
     pts = torch.tensor([[[50.1, 40.0], [49.9, 40.0], [55.0, 40.0]]])
     assert points_blocked(pts, AREA, pair, 20.0).tolist() == [[False, True, False]]
     assert points_blocked(pts, AREA, pair).tolist() == [[True, True, True]]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known gap (session 4): an axis-parallel segment lying exactly on a footprint's "
+    "edge is missed by the slab test (0 * 1/_TINY = 0 collapses the degenerate slab), while "
+    "CityGeometry.contains counts the boundary as inside",
+)
+def test_a_segment_along_a_footprint_edge_that_ends_on_its_corner_is_blocked() -> None:
+    """Measure zero for continuous draws, but Hypothesis found it: from (1, 0) straight north
+    along the post's east edge x = 1 to its corner (1, 39)."""
+    city = _city()
+    a, b = torch.tensor([[[1.0, 0.0]]]), torch.tensor([[[1.0, 39.0]]])
+    assert bool(city.contains(b)[0, 0])
+    assert bool(city.segment_blocked(a, b)[0, 0])
