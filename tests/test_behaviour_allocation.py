@@ -259,6 +259,12 @@ REFERENCE_CASES = {
     "fronthaul slack, close gains": ([1e10, 9e9, 8e9, 7e9, 6e9, 5e9], 5.97e6, 200),
     # 30 kbit/s of fronthaul slack first, then the band still has to move to the weak user
     "fronthaul slack, then transfer": ([*STAIR, 3.8e5], 7.97e6, 200),
+    # near-equal gains: the argmin of chi changes every few slack steps, so each loop takes
+    # several passes over several users (fronthaul: 100 kbit/s over 4 users; power: I_max = 0)
+    "fronthaul slack, the argmin changes": ([1.0e9, 1.03e9, 1.06e9, 1.09e9], 3.9e6, 200),
+    "power slack, the argmin changes": ([1.42e6, 1.44e6, 1.46e6, 1.48e6], 500e6, 0),
+    # one user short of power: no second chi bounds the jump, the need alone must stop it
+    "power slack, one user": ([3.4e5], 500e6, 200),
     # an easy cell: equal band, water-filling alone, then capped by C_f
     "water-filling": ([1e10, 6e9, 3e9, 1.5e9, 7e8], 500e6, 200),
     "water-filling under C_f": ([1e10, 6e9, 3e9, 1.5e9, 7e8], 60e6, 200),
