@@ -107,6 +107,19 @@ def test_the_eq11_variant_also_moves_bandwidth_to_the_weak_user() -> None:
     assert bool((r >= 0.9 * RMIN_BPS * (1 - 1e-9)).all()) and bool(out.feasible.all())
 
 
+def test_one_eq11_step_is_the_band_in_proportion_to_one_over_chi() -> None:
+    """The eq. (11) update itself, by hand (one step, before it can oscillate): from the equal
+    band, b_k = B w_k / sum_j w_j with w_k = 1 / chi_k = (2^(R_min / b_k) - 1) / a_k."""
+    a = [*STAIR, 3.8e5]
+    b0 = B_HZ / len(a)
+    w = [(2.0 ** (RMIN_BPS / b0) - 1.0) / x for x in a]
+    want = torch.tensor([B_HZ * x / sum(w) for x in w], dtype=torch.float64)
+    gain = torch.tensor([a], dtype=torch.float64)
+    out = allocate("qos_heuristic", gain, max_iters=1, bandwidth_update="inverse_chi")
+    torch.testing.assert_close(out.bandwidth_hz[0], want, rtol=1e-9, atol=1e-3)
+    assert float(out.bandwidth_hz[0, -1]) > 0.99 * B_HZ  # almost all of it to the weak user
+
+
 def cells_with_a_weak_user(n: int, k: int = 22, seed: int = 5) -> torch.Tensor:
     """``n`` cells: ``k - 1`` LoS users at 100-180 m (exponent 2.2, Rician K = 10) and one NLoS
     user at 150-250 m (exponent 3.5, Rayleigh). beta0 = -50 dB, N0 = -170 dBm/Hz."""
