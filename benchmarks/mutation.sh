@@ -37,7 +37,7 @@ MODULES=(
   "association|aeronet/core/association.py|tests/test_behaviour_association.py"
   "reward|aeronet/envs/reward.py|tests/test_behaviour_reward.py"
   "hybrid|aeronet/mobility/hybrid.py|tests/test_behaviour_mobility.py"
-  "planners|aeronet/planners/baselines.py aeronet/planners/greedy.py aeronet/core/kmeans.py|tests/test_behaviour_planners.py"
+  "planners|aeronet/planners/baselines.py aeronet/planners/greedy.py aeronet/core/kmeans.py aeronet/core/lookahead.py|tests/test_behaviour_planners.py tests/test_lookahead.py"
   "membership|aeronet/mobility/membership.py|tests/test_mobility_membership.py tests/test_behaviour_mobility.py"
   "motion|aeronet/core/motion.py|tests/test_mobility_motion.py"
   "channel|aeronet/channel/fading.py aeronet/channel/los_geometric.py aeronet/channel/los_statistical.py aeronet/channel/rate.py|tests/test_channel.py tests/test_los.py"
