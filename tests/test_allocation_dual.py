@@ -187,3 +187,76 @@ def test_least_chain_slack_is_the_least_that_fits() -> None:
     assert bool((use(sig * (1 - 1e-9))[inside] > 1.0).all())
     assert bool(((t * c.sum(1) <= 1.0) == (sig == 0)).all())
     assert bool((sig[(~inside) & (sig > 0)] > s.n[(~inside) & (sig > 0)] * smax).all())
+
+
+def _random_sorted(rows: int, k: int, seed: int):
+    gen = torch.Generator().manual_seed(seed)
+    a = 10 ** (4 * torch.rand(rows, k, generator=gen, dtype=torch.float64))
+    reach = (torch.rand(rows, k, generator=gen) < 0.8).double()
+    s = sort_users(a, reach)
+    bw = 3 * torch.rand(rows, k, generator=gen, dtype=torch.float64) * s.reach
+    pw = 3 * torch.rand(rows, k, generator=gen, dtype=torch.float64) * s.reach
+    return s, bw, pw
+
+
+def test_strongest_count_by_hand() -> None:
+    """How many of the strongest users fit one budget at ``low`` each, the last one counted by
+    the share of its bits that still fit: a plain loop over the users of each row."""
+    from aeronet.allocation.dual_ascent_steps import strongest_count
+
+    s, c, _ = _random_sorted(200, 7, seed=1)
+    low = 0.12
+    got = strongest_count(c, low, s)
+    for i in range(c.shape[0]):
+        count, left = 0.0, 1.0
+        for j in range(int(s.n[i])):
+            need = low * float(c[i, j])
+            if need <= left:
+                count, left = count + 1.0, left - need
+            else:
+                count += left / need
+                break
+        assert float(got[i]) == pytest.approx(count, abs=1e-9), i
+    assert 0 < int((got % 1 > 0).sum()) < 200  # both whole and fractional counts occur
+
+
+def _least_violating_by_definition(b: list, p: list, k: int, low: float, cap: float) -> list:
+    """One row, plain Python: the largest m with the m strongest at ``low`` inside both
+    budgets and the fronthaul; then the common rate of the rest by bisection."""
+    n = len(b)
+
+    def fits(m: int) -> bool:
+        return low * sum(b[:m]) <= 1 and low * sum(p[:m]) <= 1 and m * low <= cap * (1 + 1e-12)
+
+    m = max(j for j in range(n + 1) if fits(j))
+
+    def ok(r: float) -> bool:
+        used_b = low * sum(b[:m]) + r * sum(b[m:])
+        used_p = low * sum(p[:m]) + r * sum(p[m:])
+        return used_b <= 1 + 1e-12 and used_p <= 1 + 1e-12 and m * low + r * (n - m) <= cap
+
+    lo_r, hi_r = (low, low) if ok(low) else (0.0, low)
+    for _ in range(100):
+        mid = 0.5 * (lo_r + hi_r)
+        lo_r, hi_r = (mid, hi_r) if ok(mid) else (lo_r, mid)
+    return [low] * m + [lo_r] * (n - m) + [0.0] * (k - n)
+
+
+@pytest.mark.parametrize("cap", [100.0, 0.35], ids=["loose_fronthaul", "tight_fronthaul"])
+def test_least_violating_targets_by_their_definition(cap: float) -> None:
+    """The largest m strongest users at ``low`` that fit both budgets and the fronthaul, then one
+    common rate for the other reachable users, the largest the leftovers allow (found here by
+    bisection, not by the closed form), never above ``low``."""
+    from aeronet.allocation.dual_ascent_steps import least_violating
+
+    s, bw, pw = _random_sorted(200, 7, seed=2)
+    low = 0.1
+    got = least_violating(bw, pw, low, cap, s)
+    for i in range(bw.shape[0]):
+        n = int(s.n[i])
+        want = _least_violating_by_definition(
+            bw[i, :n].tolist(), pw[i, :n].tolist(), bw.shape[1], low, cap
+        )
+        torch.testing.assert_close(
+            got[i], torch.tensor(want, dtype=torch.float64), atol=1e-9, rtol=0
+        )
