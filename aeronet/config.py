@@ -131,6 +131,20 @@ class WarmStartConfig(Strict):
     critic: bool = Field(True, description="also fit the critic to the rollouts' returns")
 
 
+class SelectConfig(Strict):
+    """Checkpoint selection on validation episodes (early stopping, ``aeronet.train``): off
+    unless ``every`` > 0. The policy is snapshotted every ``every`` iterations; at the end each
+    snapshot and the final policy fly ``num_seeds`` validation episodes (seeds ``seed_start
+    ...``, which must not meet the evaluation's) and the best mean reward per slot is kept as
+    ``policy.pt`` and ``checkpoint.pt``. Every candidate is a PPO policy of this training run."""
+
+    every: int = Field(0, ge=0, description="snapshot interval in iterations; 0 = off")
+    num_seeds: int = Field(32, ge=1, description="validation episodes per candidate")
+    seed_start: int = Field(
+        20000, ge=0, description="first validation episode seed (disjoint from evaluation's)"
+    )
+
+
 class TrainConfig(Strict):
     """PPO (rsl-rl-lib) training budget and hyper-parameters."""
 
@@ -168,6 +182,7 @@ class TrainConfig(Strict):
     torch_threads: int = Field(2, ge=1)
     seed: int = 0
     warm_start: WarmStartConfig = Field(default_factory=WarmStartConfig)
+    select: SelectConfig = Field(default_factory=SelectConfig)
 
 
 class EvalConfig(Strict):
@@ -357,6 +372,19 @@ class Scenario(WorldScenario):
     train: TrainConfig = Field(default_factory=TrainConfig)
     evaluation: EvalConfig = Field(default_factory=EvalConfig)
     studies: dict[str, StudySpec] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _validation_seeds_are_not_evaluation_seeds(self) -> Scenario:
+        sel, ev = self.train.select, self.evaluation
+        if sel.every > 0:
+            lo, hi = sel.seed_start, sel.seed_start + sel.num_seeds
+            if lo < ev.seed_start + ev.num_seeds and ev.seed_start < hi:
+                raise ValueError(
+                    f"train.select: validation seeds {lo}..{hi - 1} overlap the evaluation "
+                    f"seeds {ev.seed_start}..{ev.seed_start + ev.num_seeds - 1}: move "
+                    "train.select.seed_start (a policy chosen on the test episodes is not tested)"
+                )
+        return self
 
     def run_config(self) -> RunConfig:
         """The run part alone."""

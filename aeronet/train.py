@@ -32,6 +32,8 @@ from aeronet.envs.vec import AeroNetVecEnv
 CHECKPOINT = "checkpoint.pt"
 POLICY = "policy.pt"
 CURVE = "training_curve.csv"
+CANDIDATES = "candidates"  # train.select's snapshots: policy_<it>.pt, checkpoint_<it>.pt
+SELECTION = "selection.json"
 
 
 def rsl_rl_config(train: TrainConfig) -> dict[str, Any]:
@@ -81,6 +83,8 @@ class TrainResult:
     iterations: int
     wall_s: float
     curve: list[dict[str, float]] = field(default_factory=list)
+    #: iteration of the kept policy (``train.select``; the last iteration without selection)
+    selected_iteration: int | None = None
 
 
 def _distributed() -> tuple[int, int, int]:
@@ -226,6 +230,13 @@ def train_policy(
         row["eta_s"] = (time.time() - t0) / (it + 1 - start) * (total - it - 1)
         if rank == 0 and (it + 1) % train.save_interval == 0 and it + 1 < total:
             _save(runner, ckpt_path, it + 1, curve_rows, scenario)
+        every = train.select.every
+        # Snapshots for train.select (the final policy is a candidate anyway).
+        if rank == 0 and every and (it + 1) % every == 0 and it + 1 < total:
+            cand = out / CANDIDATES
+            cand.mkdir(exist_ok=True)
+            _save(runner, cand / f"checkpoint_{it + 1}.pt", it + 1, curve_rows, scenario)
+            export_policy(runner, cand / f"policy_{it + 1}.pt")
         if progress is not None and rank == 0:
             with contextlib.redirect_stdout(console):  # rsl-rl's prints are muted, not ours
                 progress({**row, "total": total})
@@ -245,7 +256,49 @@ def train_policy(
             _save(runner, ckpt_path, total, curve_rows, scenario)
         export_policy(runner, out / POLICY)
         write_curve(curve_rows, out / CURVE)
-    return TrainResult(out, ckpt_path, out / POLICY, total, time.time() - t0, curve_rows)
+    selected = total
+    if rank == 0 and train.select.every and start < total:
+        selected = select_checkpoint(scenario, out, total)
+    return TrainResult(out, ckpt_path, out / POLICY, total, time.time() - t0, curve_rows, selected)
+
+
+def select_checkpoint(scenario: Scenario, out: Path, total: int) -> int:
+    """``train.select``: fly every snapshot in ``out/candidates`` and the final policy on the
+    validation episodes, keep the best (mean reward per slot; a tie keeps the later one) as
+    ``out/policy.pt`` and ``out/checkpoint.pt`` (its ``infos`` then say which iteration it is)
+    and write ``out/selection.json``. Returns the kept iteration."""
+    import shutil
+
+    from aeronet.experiments.evaluate import rollout
+    from aeronet.experiments.paired import per_seed_reward
+
+    sel = scenario.train.select
+    cand = out / CANDIDATES
+    found = sorted(int(p.stem.split("_")[1]) for p in cand.glob("policy_*.pt"))
+    snapshots = [it for it in found if it < total]
+    if not snapshots:
+        return total
+    final_policy, final_ckpt = cand / f"policy_{total}.pt", cand / f"checkpoint_{total}.pt"
+    shutil.copyfile(out / POLICY, final_policy)
+    shutil.copyfile(out / CHECKPOINT, final_ckpt)
+    seeds = list(range(sel.seed_start, sel.seed_start + sel.num_seeds))
+    table = []
+    for it in [*snapshots, total]:
+        ro = rollout(
+            scenario, "ppo", seeds, planner_params={"policy_path": str(cand / f"policy_{it}.pt")}
+        )
+        table.append({"iteration": it, "validation_reward": float(per_seed_reward(ro).mean())})
+    best = max(table, key=lambda r: (r["validation_reward"], r["iteration"]))["iteration"]
+    if best != total:
+        ckpt = torch.load(cand / f"checkpoint_{best}.pt", map_location="cpu", weights_only=False)
+        ckpt["infos"]["selected_from"] = best
+        ckpt["infos"]["iteration"] = total  # training is done: a resume must not retrain
+        ckpt["iter"] = total
+        _atomic_save(ckpt, out / CHECKPOINT)
+        shutil.copyfile(cand / f"policy_{best}.pt", out / POLICY)
+    report = {"selected": best, "validation_seeds": [seeds[0], seeds[-1]], "candidates": table}
+    (out / SELECTION).write_text(json.dumps(report, indent=1) + "\n")
+    return best
 
 
 def _save(runner: Any, path: Path, iteration: int, curve: list[dict], scenario: Scenario) -> None:

@@ -86,3 +86,41 @@ def test_short_training_beats_hover_by_half_the_greedy_gap(paper_yaml, tmp_path)
     assert greedy > hover  # the task has headroom at all
     share = (ppo - hover) / (greedy - hover)
     assert share >= 0.5, (ppo, hover, greedy, share)
+
+
+def test_select_keeps_the_best_candidate_on_the_validation_episodes(paper_yaml, tmp_path):
+    """``train.select``: snapshots every 2 iterations plus the final one fly the validation
+    episodes; policy.pt is the byte copy of the best one, which its own rollout confirms."""
+    import json
+
+    from aeronet.experiments.paired import per_seed_reward
+
+    sel = ["train.select.every=2", "train.select.num_seeds=3", "train.select.seed_start=777"]
+    s = load_scenario(paper_yaml, [*TINY, *sel])
+    res = train_policy(s, tmp_path, iterations=6, tensorboard=False)
+    report = json.loads((tmp_path / "selection.json").read_text())
+    table = {row["iteration"]: row["validation_reward"] for row in report["candidates"]}
+    assert sorted(table) == [2, 4, 6] and report["validation_seeds"] == [777, 779]
+    best = report["selected"]
+    assert table[best] == max(table.values()) and res.selected_iteration == best
+    cand = tmp_path / "candidates" / f"policy_{best}.pt"
+    assert res.policy.read_bytes() == cand.read_bytes()
+    # An independent check of the recorded figure: fly the kept policy on the same episodes.
+    ro = rollout(s, "ppo", seeds=[777, 778, 779], planner_params={"policy_path": str(res.policy)})
+    assert float(per_seed_reward(ro).mean()) == pytest.approx(table[best], rel=1e-9)
+    ckpt = torch.load(res.checkpoint, weights_only=False)
+    assert ckpt["infos"]["iteration"] == 6  # done: a resume does not train again
+    assert ckpt["infos"].get("selected_from", 6) == best
+    # Without selection no candidates are written.
+    res0 = train_policy(load_scenario(paper_yaml, TINY), tmp_path / "plain", iterations=2)
+    assert res0.selected_iteration == 2 and not (tmp_path / "plain" / "candidates").exists()
+
+
+def test_validation_seeds_must_not_be_the_evaluation_seeds(paper_yaml):
+    from aeronet.errors import ConfigError
+
+    s = load_scenario(paper_yaml)
+    clash = f"train.select.seed_start={s.evaluation.seed_start + 5}"
+    with pytest.raises(ConfigError, match="overlap the evaluation seeds"):
+        load_scenario(paper_yaml, ["train.select.every=25", clash])
+    load_scenario(paper_yaml, [clash])  # selection off: no clash
