@@ -110,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
                 "collect_s_per_it": statistics.mean(r["collect_s"] for r in curve),
                 "update_s_per_it": statistics.mean(r["update_s"] for r in curve),
                 "final_action_std": curve[-1]["action_std"],
+                "selected_iteration": res.selected_iteration,
             }
             train_info[name].append(info)
             policies[name].append(res.policy)
@@ -117,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"  trained {name} seed {ts}: {wall:.0f} s, {info['env_steps_per_s']:.0f} "
                 f"env-steps/s, update {info['update_s_per_it'] * 1e3:.0f} ms/it, "
-                f"reward/slot {rows[name][-1].mean():.4f}",
+                f"reward/slot {rows[name][-1].mean():.4f} (kept iteration {res.selected_iteration})",
                 flush=True,
             )
     base_rows = {p: per_seed(base, p, seeds) for p in ("kmeans_hover", "greedy")}
