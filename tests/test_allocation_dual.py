@@ -260,3 +260,57 @@ def test_least_violating_targets_by_their_definition(cap: float) -> None:
         torch.testing.assert_close(
             got[i], torch.tensor(want, dtype=torch.float64), atol=1e-9, rtol=0
         )
+
+
+def test_no_users_or_no_cells_give_empty_feasible_allocations_and_zero_prices() -> None:
+    for n, k in ((3, 0), (0, 4)):
+        gain = torch.zeros(n, k, dtype=torch.float64)
+        out, info = DualAscent().solve(
+            gain, torch.zeros(n, k, dtype=torch.bool), Budget(B_HZ, P_W, RMIN, 5e8)
+        )
+        for f in ("bandwidth_hz", "power_w", "slack_bps", "rate_bps"):
+            assert getattr(out, f).shape == (n, k), f
+        assert out.feasible.tolist() == [True] * n
+        assert info.converged.tolist() == [True] * n and info.converged.dtype == torch.bool
+        for f in ("iterations", "gap", "lam_b", "lam_p", "eta"):
+            assert getattr(info, f).tolist() == [0.0] * n, f
+        assert info.nu.shape == (n, k)
+
+
+@pytest.mark.parametrize("cf", [500e6, 0.95e6], ids=["loose", "fronthaul_slack"])
+def test_a_single_user_gets_the_whole_cell(cf: float) -> None:
+    """K = 1: all of B and P_max, the Shannon rate capped by C_f; below R_min the gap is slack
+    (0.05 R_min here, inside R_min / 10), as exact says."""
+    a = torch.tensor([[3e7]], dtype=torch.float64)
+    act = torch.ones_like(a, dtype=torch.bool)
+    bud = Budget(B_HZ, P_W, RMIN, cf)
+    out, info = DualAscent().solve(a, act, bud)
+    ref = ExactAllocator().allocate(a, act, bud)
+    shannon = B_HZ * math.log2(1 + float(a) * P_W / B_HZ)
+    assert float(out.rate_bps) == pytest.approx(min(shannon, cf), rel=1e-6)
+    assert float(out.bandwidth_hz) == pytest.approx(B_HZ, rel=1e-9)
+    assert float(out.slack_bps) == pytest.approx(float(ref.slack_bps), abs=1.0)
+    assert bool(out.feasible[0]) and bool(ref.feasible[0])
+    assert float(info.iterations[0]) >= 0
+
+
+def test_infeasible_slots_get_exacts_least_violating_rates() -> None:
+    """Where no allocation serves everyone (SPEC 4: the strongest at 0.9 R_min, max-min over
+    the rest), dual_ascent serves exactly as many users as exact, and its common level for the
+    others is exact's to 5 % (it is set at dual_ascent's own per-bit prices: measured up to
+    4.3 % apart on these slots)."""
+    gain = paper_slots("instantaneous", envs=64, steps=4, seed=11) * 0.02  # a weak cell
+    act = torch.ones_like(gain, dtype=torch.bool)
+    bud = Budget(B_HZ, P_W, RMIN, 500e6)
+    ref = ExactAllocator().allocate(gain, act, bud)
+    out, info = DualAscent().solve(gain, act, bud)
+    bad = ~ref.feasible
+    assert int(bad.sum()) >= 8
+    assert not bool(out.feasible[bad].any())
+    low = 0.9 * RMIN * (1 - 1e-6)
+    served, served_ref = (out.rate_bps[bad] >= low).sum(1), (ref.rate_bps[bad] >= low).sum(1)
+    assert served.tolist() == served_ref.tolist()
+    torch.testing.assert_close(
+        out.rate_bps[bad].min(1).values, ref.rate_bps[bad].min(1).values, rtol=0.05, atol=100.0
+    )
+    assert bool((info.iterations >= 0).all())
