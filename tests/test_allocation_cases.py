@@ -43,7 +43,12 @@ def typical_gains(n: int, k: int = 22, seed: int = 0) -> torch.Tensor:
 def test_registered_under_its_name(name: str) -> None:
     assert get_plugin("allocator", name) is ALLOCATORS[name]
     cls = ALLOCATORS[name]
-    assert isinstance(cls(cls.Params(), None), cls)
+    params = cls.Params()
+    built = cls(params, None)
+    assert isinstance(built, cls)
+    # the plugin carries the typed Params it was given, and its defaults when given none
+    assert built.params is params
+    assert cls().params == cls.Params()
 
 
 @pytest.mark.parametrize("name", sorted(ALLOCATORS))
@@ -307,3 +312,203 @@ def test_cells_with_no_users_are_empty_and_feasible(name: str) -> None:
         t = getattr(out, field)
         assert t.shape == (3, 0) and t.dtype == torch.float32, (name, field)
     assert out.feasible.tolist() == [True, True, True]
+
+
+# ----------------------------------------------------------------------------------------
+# Edge cases and contracts pinned by the mutation run of the allocators (issue #15)
+# ----------------------------------------------------------------------------------------
+PLAIN = ("exact", "proportional_fair", "equal", "qos_heuristic")
+
+
+@pytest.mark.parametrize("name", PLAIN)
+def test_integer_gains_give_float32_allocations(name: str) -> None:
+    """Non-float gains (int64 Hz/W) are allocated as floats and returned as float32."""
+    a = typical_gains(2, 6).round()
+    act = torch.ones_like(a, dtype=torch.bool)
+    alloc = ALLOCATORS[name]()
+    out = alloc.allocate(a.to(torch.int64), act, budget())
+    ref = alloc.allocate(a, act, budget())
+    for field in ("bandwidth_hz", "power_w", "slack_bps", "rate_bps"):
+        got = getattr(out, field)
+        assert got.dtype == torch.float32, field
+        torch.testing.assert_close(got.double(), getattr(ref, field), rtol=1e-6, atol=1e-3)
+
+
+@pytest.mark.parametrize("name", ["exact", "equal"])
+def test_full_budget_snr_saturates_at_its_clamp(name: str) -> None:
+    """A gain beyond the clamp is allocated as the clamp: one user with 1e300 Hz/W (full-band
+    SNR 1e293) gets B log2(1 + A_BAR_MAX) under a fronthaul that does not bind."""
+    from aeronet.allocation.common import A_BAR_MAX
+
+    a = torch.tensor([[1e300, 1e9]], dtype=torch.float64)
+    act = torch.tensor([[True, False]])
+    out = ALLOCATORS[name]().allocate(a, act, budget(1e12))
+    assert float(out.rate_bps[0, 0]) == pytest.approx(B_HZ * math.log2(A_BAR_MAX), rel=1e-12)
+    assert float(out.rate_bps[0, 1]) == 0.0 and bool(out.feasible[0])
+
+
+@pytest.mark.parametrize("name", sorted(ALLOCATORS))
+def test_slack_stays_below_a_tenth_of_a_tiny_r_min(name: str) -> None:
+    """R_min = 1 bit/s: a zero-gain user is short by all of it, and its slack is 0.1 bit/s."""
+    from aeronet.allocation.common import check_allocation
+
+    bud = Budget(B_HZ, P_W, 1.0, 500e6)
+    a = torch.tensor([[1e10, 0.0]], dtype=torch.float64)
+    act = torch.ones_like(a, dtype=torch.bool)
+    out = ALLOCATORS[name]().allocate(a, act, bud)
+    assert float(out.slack_bps[0, 1]) == pytest.approx(0.1, rel=1e-9)
+    assert not bool(out.feasible[0])
+    assert check_allocation(out, a, act, bud, tol=1e-9) == {}
+
+
+@pytest.mark.parametrize("name", PLAIN)
+def test_budgets_hold_exactly_after_the_cast_to_float32(name: str) -> None:
+    """Summed without rounding (fsum of the float32 values), band and power stay within their
+    budgets: the shrink before the cast covers its rounding."""
+    a = typical_gains(4, 22, seed=1).float()
+    act = torch.ones_like(a, dtype=torch.bool)
+    out = ALLOCATORS[name]().allocate(a, act, budget())
+    for i in range(4):
+        assert math.fsum(out.bandwidth_hz[i].double().tolist()) <= B_HZ
+        assert math.fsum(out.power_w[i].double().tolist()) <= P_W
+
+
+def test_h_matches_its_taylor_series_for_small_snr() -> None:
+    """h(g) = sum_{n>=2} (-1)^n g^n / (n (n-1)), summed here to 12 terms (exact to an ulp for
+    g < 1e-3, where h switches to its own short series)."""
+    from aeronet.allocation.common import h
+
+    g = torch.logspace(-6, math.log10(0.99e-3), 50, dtype=torch.float64)
+    ref = torch.tensor(
+        [math.fsum((-1) ** n * x**n / (n * (n - 1)) for n in range(2, 14)) for x in g.tolist()],
+        dtype=torch.float64,
+    )
+    torch.testing.assert_close(h(g), ref, rtol=1e-9, atol=0.0)
+
+
+def test_cost_tables_saturate_outside_their_range() -> None:
+    """The interpolated per-bit costs are finite and constant beyond the tabulated v range."""
+    from aeronet.allocation.common import costs_log
+
+    for v in ([600.0, 1e3, 1e5], [-800.0, -1e4, -1e6]):
+        vt = torch.tensor(v, dtype=torch.float64)
+        bw, pw = costs_log(vt, torch.ones_like(vt), accurate=False)
+        for c in (bw, pw):
+            assert bool(torch.isfinite(c).all())
+            assert float(c.max()) == float(c.min())
+
+
+def test_check_allocation_reports_negative_slack_and_rate() -> None:
+    from aeronet.allocation.common import check_allocation
+    from aeronet.interfaces import Allocation
+
+    bud = Budget(B_HZ, P_W, RMIN, 10e6)
+    gain = torch.tensor([[3e6, 3e6]], dtype=torch.float64)
+    act = torch.ones_like(gain, dtype=torch.bool)
+    b = torch.tensor([[10e6, 10e6]], dtype=torch.float64)
+    p = torch.tensor([[1.0, 1.0]], dtype=torch.float64)
+    ok = (b * torch.log2(1 + gain * p / b)).tolist()[0]
+    no = torch.tensor([False])
+
+    def alloc(s, r) -> Allocation:
+        f64 = torch.float64
+        return Allocation(b, p, torch.tensor([s], dtype=f64), torch.tensor([r], dtype=f64), no)
+
+    got = check_allocation(alloc((0.0, 0.0), (-0.5 * RMIN, ok[1])), gain, act, bud)
+    assert set(got) == {"negative"} and got["negative"] == pytest.approx(0.5, rel=1e-9)
+    got = check_allocation(alloc((-0.25 * RMIN, 0.0), ok), gain, act, bud)
+    assert set(got) == {"negative"} and got["negative"] == pytest.approx(0.25, rel=1e-9)
+
+
+def test_proportional_fair_under_a_tight_fronthaul_spends_only_what_the_rates_need() -> None:
+    """Equal rates C_f/K are affordable with resources to spare: every user's (b, p) gives exactly
+    its delivered rate, and most of the band and power stay unspent."""
+    from aeronet.allocation.common import rate
+
+    a = typical_gains(1, 5)
+    out = ProportionalFair().allocate(a, torch.ones(1, 5, dtype=torch.bool), budget(20e6))
+    torch.testing.assert_close(out.rate_bps, torch.full((1, 5), 4e6, dtype=torch.float64))
+    torch.testing.assert_close(
+        rate(out.bandwidth_hz, out.power_w, a), out.rate_bps, rtol=1e-9, atol=0.0
+    )
+    assert float(out.bandwidth_hz.sum()) < 0.5 * B_HZ and float(out.power_w.sum()) < 0.5 * P_W
+
+
+def test_proportional_fair_holds_a_weak_user_at_qos() -> None:
+    """A user whose fair share is below R_min is held at R_min, the others share the rest; sum log R
+    beats the exact allocation (a valid one that maximises the sum rate instead)."""
+    from aeronet.allocation.common import check_allocation
+
+    a = torch.tensor([[1e10, 1e10, 8e9, 3e9, 1e6, 2e6]], dtype=torch.float64)
+    act = torch.ones_like(a, dtype=torch.bool)
+    pf = ProportionalFair().allocate(a, act, budget())
+    ex = ExactAllocator().allocate(a, act, budget())
+    assert check_allocation(pf, a, act, budget(), tol=1e-9) == {} and bool(pf.feasible[0])
+    r = pf.rate_bps[0]
+    assert float(r[4]) == pytest.approx(RMIN, rel=1e-9)
+    assert bool((r[[0, 1, 2, 3, 5]] > 1.1 * RMIN).all())
+    assert float(r[0]) == pytest.approx(float(r[1]), rel=1e-9)  # identical users, equal rates
+    assert float(r.log().sum()) > float(ex.rate_bps.log().sum()) + 1.0
+
+
+@pytest.mark.parametrize("name", ["exact", "proportional_fair"])
+def test_zero_gain_user_gets_nothing_and_padding_changes_nothing(name: str) -> None:
+    """An active user with zero gain cannot be served: it gets no band, no power, no rate and the
+    full slack R_min/10 (the slot is infeasible); the others still get 0.9 R_min or more. An
+    extra inactive user changes no one's allocation."""
+    a = torch.tensor([[1e10, 5e9, 0.0, 2e9, 3e9]], dtype=torch.float64)
+    act = torch.tensor([[True, True, True, True, False]])
+    alloc = ALLOCATORS[name]()
+    out = alloc.allocate(a, act, budget())
+    assert not bool(out.feasible[0])
+    for field in ("bandwidth_hz", "power_w", "rate_bps"):
+        assert float(getattr(out, field)[0, 2]) == 0.0, field
+        assert float(getattr(out, field)[0, 4]) == 0.0, field
+    torch.testing.assert_close(
+        out.slack_bps[0], torch.tensor([1e5, 1e5, 1e5, 1e5, 0.0], dtype=torch.float64)
+    )
+    assert bool((out.rate_bps[0, [0, 1, 3]] >= 0.9 * RMIN * (1 - 1e-9)).all())
+    assert float(out.bandwidth_hz.sum()) == pytest.approx(B_HZ, rel=1e-9)
+    alone = alloc.allocate(a[:, :4], act[:, :4], budget())
+    for field in ("bandwidth_hz", "power_w", "slack_bps", "rate_bps"):
+        torch.testing.assert_close(
+            getattr(alone, field)[0], getattr(out, field)[0, :4], rtol=1e-12, atol=1e-6
+        )
+
+
+@pytest.mark.parametrize("k", [4, 6])
+def test_fronthaul_below_k_times_0_9_r_min_serves_the_strongest(k: int) -> None:
+    """C_f = 3.2 Mbps < K 0.9 R_min: the three strongest users get 0.9 R_min (the most that fit),
+    the other K - 3 share the remaining 0.5 Mbps equally (max-min); infeasible."""
+    a = typical_gains(1, k, seed=4)
+    out = ExactAllocator().allocate(a, torch.ones(1, k, dtype=torch.bool), budget(3.2e6))
+    order = a[0].argsort(descending=True)
+    expect = torch.full((k,), 0.5e6 / (k - 3), dtype=torch.float64)
+    expect[:3] = 0.9 * RMIN
+    torch.testing.assert_close(out.rate_bps[0, order], expect, rtol=1e-9, atol=0.0)
+    assert not bool(out.feasible[0])
+    assert float(out.slack_bps.min()) == pytest.approx(0.1 * RMIN, rel=1e-12)
+
+
+@pytest.mark.parametrize("name", PLAIN)
+def test_fronthaul_of_exactly_k_times_0_9_r_min_is_feasible(name: str) -> None:
+    """C_f = K 0.9 R_min exactly: every user at 0.9 R_min with slack R_min/10 fits."""
+    a = typical_gains(2, 6, seed=4)
+    out = ALLOCATORS[name]().allocate(a, torch.ones(2, 6, dtype=torch.bool), budget(5.4e6))
+    assert out.feasible.tolist() == [True, True]
+    torch.testing.assert_close(out.rate_bps, torch.full((2, 6), 0.9e6, dtype=torch.float64))
+    torch.testing.assert_close(out.slack_bps, torch.full((2, 6), 1e5, dtype=torch.float64))
+
+
+def test_identical_users_keep_their_order_under_exact() -> None:
+    """Ties are broken by the user index: of 240 identical strongest users the first one listed
+    takes the spare resources, the others sit at R_min."""
+    k = 300
+    a = torch.full((1, k), 1e12, dtype=torch.float64)
+    a[0, ::7] = 3e11
+    act = torch.ones_like(a, dtype=torch.bool)
+    act[0, ::5] = False
+    out = ExactAllocator().allocate(a, act, budget(5e9))
+    assert bool(out.feasible[0])
+    assert int(out.rate_bps[0].argmax()) == 1  # user 0 is inactive
+    assert float(out.rate_bps[0, 1]) > 2 * RMIN
