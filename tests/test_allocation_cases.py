@@ -264,6 +264,10 @@ def test_check_allocation_names_each_violation_with_its_relative_size() -> None:
     none = torch.zeros(0, 3, dtype=torch.float64)
     empty = Allocation(none, none, none, none, torch.zeros(0, dtype=torch.bool))
     assert check_allocation(empty, none, act, bud) == {}
+    # cells without users: nothing to violate either (this used to raise inside min())
+    no_users = torch.zeros(2, 0, dtype=torch.float64)
+    cells = Allocation(no_users, no_users, no_users, no_users, torch.ones(2, dtype=torch.bool))
+    assert check_allocation(cells, no_users, torch.zeros(2, 0, dtype=torch.bool), bud) == {}
     # an inactive user given 2 MHz: 2e6 / B = 0.1 of the band
     got = check_allocation(alloc(b=(8e6, 8e6, 2e6)), gain, act, bud)
     only("inactive", 0.1, got)

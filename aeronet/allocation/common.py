@@ -373,7 +373,7 @@ def check_allocation(
     f64 = {name: t.detach().to(torch.float64).cpu() for name, t in fields.items()}
     if not all(bool(torch.isfinite(t).all()) for t in f64.values()):
         return {"non_finite": 1.0}
-    if n == 0:  # no cells: nothing to violate (and torch's min() has no identity to return)
+    if n == 0 or k == 0:  # no cells or no users: nothing to violate (min() of nothing fails)
         return {}
     b, p, s, r = f64["b"], f64["p"], f64["s"], f64["r"]
     bw, pw = float(budget.bandwidth_hz), float(budget.power_w)
