@@ -147,6 +147,25 @@ def test_lambertw_identity_and_scipy() -> None:
     torch.testing.assert_close(w[1:], ref, rtol=1e-10, atol=1e-12)
 
 
+def test_lambertw_starts_close_and_converges_cubically() -> None:
+    """The docstring's claims one by one: inputs below -1/e are clamped to the branch point
+    (W = -1), and from its starting guesses (a few per cent off) two Halley steps already give
+    1e-9 relative error over [-1/e, 1e6] (Newton steps or a poor start would not)."""
+    from scipy import special
+
+    assert lambertw0(torch.tensor([-5.0, -1.0 / math.e - 1e-3])).tolist() == [-1.0, -1.0]
+    x = torch.cat(
+        [
+            -torch.logspace(-6, math.log10(1 / math.e) - 1e-9, 300, dtype=torch.float64),
+            torch.logspace(-6, 6, 300, dtype=torch.float64),
+        ]
+    )
+    ref = torch.from_numpy(special.lambertw(x.numpy(), 0).real)
+    torch.testing.assert_close(lambertw0(x, iters=2), ref, rtol=1e-9, atol=1e-12)
+    start = lambertw0(x, iters=0)
+    assert float(((start - ref).abs() / ref.abs().clamp_min(1e-3)).max()) < 0.1
+
+
 def test_lambertw_odd_inputs_are_finite() -> None:
     x = torch.tensor([float("nan"), float("inf"), -float("inf"), -5.0, 1e300])
     w = lambertw0(x)
