@@ -200,21 +200,52 @@ def test_random_planner_radius_and_heading_are_independent() -> None:
         assert abs(float(inner[half].double().mean()) - 0.5) < 0.06
 
 
-def test_kmeans_seeds_by_farthest_point_traversal_from_the_user_nearest_the_centroid() -> None:
-    """With no Lloyd iteration the centres are the docstring's deterministic start: the user
-    nearest the centroid, then each time the user farthest from the centres so far."""
+def _kmeans_by_hand(pts: list, k: int, iterations: int) -> list:
+    """The docstring's algorithm in plain Python: farthest-point traversal from the point
+    nearest the centroid (ties to the lowest index), then Lloyd steps; an empty cluster keeps
+    its centre."""
+
+    def d2(p, q):
+        return (p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2
+
+    mean = [sum(p[0] for p in pts) / len(pts), sum(p[1] for p in pts) / len(pts)]
+    if k == 1:
+        return [mean]
+    cs = [min(pts, key=lambda p: d2(p, mean))]
+    while len(cs) < k:
+        far = max(range(len(pts)), key=lambda i: (min(d2(pts[i], c) for c in cs), -i))
+        cs.append(pts[far])
+    for _ in range(iterations):
+        groups = [[] for _ in cs]
+        for p in pts:
+            groups[min(range(k), key=lambda j: (d2(p, cs[j]), j))].append(p)
+        cs = [
+            [sum(q[0] for q in g) / len(g), sum(q[1] for q in g) / len(g)] if g else c
+            for g, c in zip(groups, cs)
+        ]
+    return cs
+
+
+@pytest.mark.parametrize("iterations", [0, 1, 3, 20])
+def test_kmeans_is_the_docstrings_algorithm(iterations: int) -> None:
+    """Random layouts (batched), a far outlier (a one-user cluster) and repeated points (an
+    empty cluster), against the plain-Python algorithm."""
     from aeronet.core.kmeans import kmeans
 
-    pts = torch.tensor(
-        [[[0.0, 0.0], [10.0, 0.0], [4.0, 1.0], [0.0, 9.0], [3.0, 3.0]]], dtype=torch.float64
-    )  # centroid (3.4, 2.6): the nearest user is (3, 3)
-    c = kmeans(pts, 3, iterations=0)[0]
-    # From (3, 3): (10, 0) is farthest (d^2 = 58); then min-distance to {(3,3), (10,0)}:
-    # (0, 9) has min(45, 181) = 45, the largest.
-    torch.testing.assert_close(c, torch.tensor([[3.0, 3.0], [10.0, 0.0], [0.0, 9.0]]).double())
-    # Batched: a second environment with its own layout gets its own start.
-    both = torch.cat((pts, pts.flip(-1)))
-    torch.testing.assert_close(kmeans(both, 3, iterations=0)[1], c.flip(-1))
+    g = torch.Generator().manual_seed(iterations)
+    pts = torch.rand(5, 12, 2, generator=g, dtype=torch.float64) * 300.0
+    pts[1, 0] = torch.tensor([5000.0, 5000.0], dtype=torch.float64)  # a singleton cluster
+    pts[2, :] = pts[2, :1]  # all at one point but two: clusters may stay empty
+    pts[2, 1] = pts[2, 0] + 50.0
+    # found by search: a Lloyd step leaves a cluster with one user away from its centre
+    lone = [[4, 2], [10, 7], [5, 7], [0, 5], [17, 5], [2, 13], [19, 3], [19, 20], [14, 4]]
+    pts[3, :9] = torch.tensor(lone, dtype=torch.float64) * 10.0
+    pts[3, 9:] = pts[3, :3]
+    for k in (1, 3, 4, 6):
+        got = kmeans(pts, k, iterations=iterations)
+        for e in range(pts.shape[0]):
+            want = _kmeans_by_hand(pts[e].tolist(), k, iterations)
+            torch.testing.assert_close(got[e], torch.tensor(want, dtype=torch.float64))
 
 
 def test_greedy_decides_each_environment_as_if_alone() -> None:
@@ -231,3 +262,42 @@ def test_greedy_decides_each_environment_as_if_alone() -> None:
     torch.testing.assert_close(a[0], make_planner("greedy", east).act()[0], atol=1e-4, rtol=0)
     torch.testing.assert_close(a[1], make_planner("greedy", north).act()[0], atol=1e-4, rtol=0)
     assert float(a[0, 0, 0]) > 8.0 and float(a[1, 0, 1]) > 8.0  # east, north
+
+
+def test_centroid_with_two_uavs_chases_each_uavs_nearest_centre() -> None:
+    """Two UAVs (the several-UAV rule from U = 2 on), and UAVs that all sit near the *same*
+    centre: each heads for the centre nearest to *it* (not for the UAV nearest each centre)."""
+    from aeronet.core.kmeans import kmeans
+
+    sim = sim_of(MULTI, num_envs=2, extra=("uav.count=2",))
+    planner = make_planner("centroid", sim)
+    torch.testing.assert_close(planner.act(), torch.zeros_like(sim.uav_xy_m), atol=0.05, rtol=0)
+    sim.uav_xy_m.copy_(sim.uav_xy_m.flip(1).clone())  # swapped: each still sits on a centre
+    torch.testing.assert_close(planner.act(), torch.zeros_like(sim.uav_xy_m), atol=0.05, rtol=0)
+    sim3 = sim_of(MULTI, num_envs=2)
+    centres = kmeans(sim3.mob.user_xy_m.double(), 3)
+    near = centres[:, :1] + torch.tensor([[[3.0, 0.0], [0.0, 3.0], [-3.0, 0.0]]]).double()
+    sim3.uav_xy_m.copy_(near.to(sim3.uav_xy_m.dtype))
+    a = make_planner("centroid", sim3).act().double()
+    torch.testing.assert_close(a, (centres[:, :1] - near), atol=0.05, rtol=0)
+
+
+def test_random_planner_reset_restarts_only_the_masked_environments() -> None:
+    sim = sim_of(PAPER, num_envs=2)
+    planner = make_planner("random", sim)
+    first, second = planner.act(), planner.act()
+    planner.reset(torch.tensor([True, False]))
+    again = planner.act()
+    assert torch.equal(again[0], first[0])  # env 0 starts its stream again
+    assert not torch.equal(again[1], first[1]) and not torch.equal(again[1], second[1])
+
+
+def test_greedy_flies_over_a_building_lower_than_its_altitude() -> None:
+    """Only buildings at least as tall as H block a UAV's chord: with a 60 m block (H = 100 m)
+    east of a UAV off the diagonal, greedy still takes the full step east toward the users."""
+    block = (170.0, 95.0, 190.0, 115.0)
+    sim = greedy_case(f"[{{rect: [{', '.join(map(str, block))}], height_m: 60}}]")
+    sim.uav_xy_m[:] = torch.tensor([170.0, 105.0])
+    sim.mob.user_xy_m[:] = sim.mob.user_xy_m - torch.tensor([0.0, 45.0])  # users due east
+    a = make_planner("greedy", sim).act()[0, 0]
+    torch.testing.assert_close(a, torch.tensor([V_MAX_DT_M, 0.0]), atol=1e-3, rtol=0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from aeronet.config import load_scenario
@@ -39,6 +40,39 @@ def test_scores_are_the_reward_of_the_moved_world(paper_yaml):
         radio = sim.radio(uav, sim.mob.user_xy_m, sim.rng, csi="mean")
         want = sim.reward_model(sim.outcome(radio, uav - sim.uav_xy_m))[:, 0]
         torch.testing.assert_close(score[:, 0, c], want)
+
+
+@pytest.mark.parametrize("stand_in", [None, "equal"], ids=["own_allocator", "equal_stand_in"])
+def test_three_uav_scores_are_the_team_reward_of_each_moved_world(stand_in):
+    """Three UAVs, two environments: score[e, u, c] is the sum over all UAVs of the reward the
+    simulator computes (``sim.radio`` on the whole world, its own path) when UAV u alone moves
+    by candidate c, scored with the look-ahead's allocator (the scenario's or a stand-in)."""
+    from aeronet.registry import get_plugin
+
+    sim = Simulator.from_scenario(
+        "scenarios/multi_uav.yaml", 2, ["world.horizon_slots=6", "channel.csi=mean"]
+    )
+    sim.step(torch.zeros(2, 3, 2))
+    alloc = None if stand_in is None else get_plugin("allocator", stand_in)()
+    offsets = candidate_offsets(8, (0.5, 1.0), sim.step_max_m, sim.dtype, sim.device)
+    score, blocked = Lookahead(sim, offsets, allocator=alloc).scores()
+    assert score.shape == (2, 3, 17)
+    start = sim.uav_xy_m[:, :, None].expand(2, 3, 17, 2)
+    chord = sim.city.segment_blocked(  # each UAV's own chord, at the flight altitude
+        start.reshape(2, -1, 2), (start + offsets).reshape(2, -1, 2), sim.world.altitude_m
+    )
+    assert torch.equal(blocked, chord.reshape(2, 3, 17))
+    area = torch.tensor(sim.area_m, dtype=sim.dtype)
+    for u in range(3):
+        for c in (0, 4, 11, 16):
+            uav = sim.uav_xy_m.clone()
+            uav[:, u] = torch.minimum((uav[:, u] + offsets[c]).clamp(min=0.0), area)
+            radio = sim.radio(uav, sim.mob.user_xy_m, sim.rng, csi="mean", allocator=alloc)
+            want = sim.reward_model(sim.outcome(radio, uav - sim.uav_xy_m, uav)).sum(-1)
+            torch.testing.assert_close(score[:, u, c], want, msg=f"uav {u} candidate {c}")
+    if stand_in is not None:  # the stand-in really is used: the own allocator scores differ
+        own, _ = Lookahead(sim, offsets).scores()
+        assert not torch.allclose(own, score)
 
 
 def test_greedy_flies_the_best_unblocked_candidate(paper_yaml):
@@ -357,3 +391,30 @@ def test_correction_weight_charges_the_squared_correction_in_training_only(paper
     torch.testing.assert_close(out["charged"][1], out["plain"][1])  # same flight
     torch.testing.assert_close(out["plain"][0] - out["charged"][0], torch.tensor([0.025, 0.1]))
     torch.testing.assert_close(out["displacement"][0], out["displacement_plain"][0])
+
+
+def test_blocked_is_each_candidates_own_chord_through_a_tall_building(paper_yaml):
+    """``blocked[e, u, c]``: the chord from UAV u's position (off the diagonal, so x and y
+    cannot be mixed up) to its candidate c crosses a building at least as tall as H (shapely)."""
+    import shapely
+    from shapely.geometry import LineString, box
+
+    tower = (128.0, 160.0, 140.0, 185.0)
+    sim = Simulator.from_scenario(
+        paper_yaml,
+        2,
+        [
+            *SHORT,
+            f"city={{name: explicit, params: {{buildings: [{{rect: {list(tower)}, height_m: 150}}]}}}}",
+        ],
+    )
+    start = torch.tensor([[[120.0, 170.0]], [[60.0, 240.0]]])
+    sim.uav_xy_m.copy_(start)
+    offsets = candidate_offsets(8, (0.5, 1.0), sim.step_max_m, sim.dtype, sim.device)
+    _, blocked = Lookahead(sim, offsets).scores()
+    for e in range(2):
+        for c in range(offsets.shape[0]):
+            a = start[e, 0].double().numpy()
+            chord = LineString([a, a + offsets[c].double().numpy()]) if c else shapely.Point(a)
+            assert bool(blocked[e, 0, c]) == shapely.intersects(chord, box(*tower)), (e, c)
+    assert bool(blocked[0].any()) and not bool(blocked[1].any())
