@@ -333,3 +333,20 @@ def test_infeasible_slots_get_exacts_least_violating_rates() -> None:
         out.rate_bps[bad].min(1).values, ref.rate_bps[bad].min(1).values, rtol=0.05, atol=100.0
     )
     assert bool((info.iterations >= 0).all())
+
+
+def test_inactive_users_inside_a_row_change_nothing_for_the_others() -> None:
+    """A row whose inactive users sit between active ones (other cells' users): they get
+    nothing, and the active users get what exact gives them (the same optimum)."""
+    gain = paper_slots("mean", envs=8, steps=2)
+    act = torch.rand(gain.shape, generator=torch.Generator().manual_seed(4)) < 0.7
+    bud = Budget(B_HZ, P_W, RMIN, 200e6)
+    out = DualAscent().allocate(gain, act, bud)
+    ref = ExactAllocator().allocate(gain, act, bud)
+    for f in ("bandwidth_hz", "power_w", "rate_bps"):
+        assert bool((getattr(out, f)[~act] == 0).all()), f
+    assert torch.equal(out.feasible, ref.feasible) and bool(ref.feasible.any())
+    ok = ref.feasible
+    torch.testing.assert_close(
+        out.rate_bps.sum(1)[ok], ref.rate_bps.sum(1)[ok], rtol=1e-4, atol=0.0
+    )

@@ -42,28 +42,31 @@ def test_scores_are_the_reward_of_the_moved_world(paper_yaml):
         torch.testing.assert_close(score[:, 0, c], want)
 
 
+@pytest.mark.parametrize("count", [2, 3], ids=["two_uavs", "three_uavs"])
 @pytest.mark.parametrize("stand_in", [None, "equal"], ids=["own_allocator", "equal_stand_in"])
-def test_three_uav_scores_are_the_team_reward_of_each_moved_world(stand_in):
+def test_multi_uav_scores_are_the_team_reward_of_each_moved_world(stand_in, count):
     """Three UAVs, two environments: score[e, u, c] is the sum over all UAVs of the reward the
     simulator computes (``sim.radio`` on the whole world, its own path) when UAV u alone moves
     by candidate c, scored with the look-ahead's allocator (the scenario's or a stand-in)."""
     from aeronet.registry import get_plugin
 
     sim = Simulator.from_scenario(
-        "scenarios/multi_uav.yaml", 2, ["world.horizon_slots=6", "channel.csi=mean"]
+        "scenarios/multi_uav.yaml",
+        2,
+        ["world.horizon_slots=6", "channel.csi=mean", f"uav.count={count}"],
     )
-    sim.step(torch.zeros(2, 3, 2))
+    sim.step(torch.zeros(2, count, 2))
     alloc = None if stand_in is None else get_plugin("allocator", stand_in)()
     offsets = candidate_offsets(8, (0.5, 1.0), sim.step_max_m, sim.dtype, sim.device)
     score, blocked = Lookahead(sim, offsets, allocator=alloc).scores()
-    assert score.shape == (2, 3, 17)
-    start = sim.uav_xy_m[:, :, None].expand(2, 3, 17, 2)
+    assert score.shape == (2, count, 17)
+    start = sim.uav_xy_m[:, :, None].expand(2, count, 17, 2)
     chord = sim.city.segment_blocked(  # each UAV's own chord, at the flight altitude
         start.reshape(2, -1, 2), (start + offsets).reshape(2, -1, 2), sim.world.altitude_m
     )
-    assert torch.equal(blocked, chord.reshape(2, 3, 17))
+    assert torch.equal(blocked, chord.reshape(2, count, 17))
     area = torch.tensor(sim.area_m, dtype=sim.dtype)
-    for u in range(3):
+    for u in range(count):
         for c in (0, 4, 11, 16):
             uav = sim.uav_xy_m.clone()
             uav[:, u] = torch.minimum((uav[:, u] + offsets[c]).clamp(min=0.0), area)
@@ -418,3 +421,16 @@ def test_blocked_is_each_candidates_own_chord_through_a_tall_building(paper_yaml
             chord = LineString([a, a + offsets[c].double().numpy()]) if c else shapely.Point(a)
             assert bool(blocked[e, 0, c]) == shapely.intersects(chord, box(*tower)), (e, c)
     assert bool(blocked[0].any()) and not bool(blocked[1].any())
+
+
+def test_map_features_give_blocked_candidates_the_worst_open_value():
+    """Hand-built scores: each moving candidate's score minus hovering's; a blocked one takes
+    the worst unblocked value of its row (never above 0), a row with every move blocked is 0."""
+    look = Lookahead.__new__(Lookahead)  # map_features reads only its arguments
+    score = torch.tensor([[[1.0, 1.5, 0.2, 3.0, 0.9]], [[1.0, 0.4, 2.0, 0.7, 3.0]], [[1.0] * 5]])
+    blocked = torch.tensor(
+        [[[False, False, True, False, True]], [[False, False, True, False, False]], [[True] * 5]]
+    )
+    got = look.map_features(score, blocked)
+    want = torch.tensor([[[0.5, 0.0, 2.0, 0.0]], [[-0.6, -0.6, -0.3, 2.0]], [[0.0] * 4]])
+    torch.testing.assert_close(got, want)
