@@ -108,7 +108,8 @@ run_one() {
   printf "%s\t%s\t%s\t%s\t%s\t%s\t%s\t%s\n" "$key" "$killed" "$timeout" "$survived" "$notests" \
     "$other" "$total" "$rate" | tee -a "$SUMMARY"
   : >"$dir/survivors.diff"
-  grep -E ': (survived|no tests)$' "$dir/results.txt" | sed 's/^ *//; s/: [a-z ]*$//' |
+  # (no survivors: grep finds nothing, which must not end the run under `set -e -o pipefail`)
+  { grep -E ': (survived|no tests)$' "$dir/results.txt" || true; } | sed 's/^ *//; s/: [a-z ]*$//' |
     while read -r name; do (cd "$dir" && mutmut show "$name" >>"$dir/survivors.diff" 2>&1) || true; done
 }
 
