@@ -124,3 +124,39 @@ def test_terminates_is_one_bool_per_world() -> None:
         got = PaperReward(PaperReward.Params(terminate_on_infeasible=strict)).terminates(three)
         assert got.dtype == torch.bool and got.shape == (3,)
         assert got.tolist() == want
+
+
+def test_difference_reward_is_the_team_minus_the_team_without_the_uav() -> None:
+    """``cooperation: difference``: G - G_{-u}, where without UAV u its users are each scored
+    as unserved (log(eps) - lambda R_min, rate 0); by hand on the two-world batch."""
+    eps, lam = 0.01, 1.0
+    r = PaperReward(PaperReward.Params(cooperation="difference", action_weight=0.0, scale=2.0))
+    got = r(outcome([[True, True], [True, True]]))
+    own = by_hand(eps, lam, 1.0, 0.0, 1.0)
+    null_user = math.log(eps) - lam * 1.0
+    want = []
+    for e in range(2):
+        counts = [sum(1 for k in range(3) if SERVING[e][k] == u) for u in range(2)]
+        want.append([2.0 * (own[e][u] - null_user * counts[u]) for u in range(2)])
+    torch.testing.assert_close(got, torch.tensor(want, dtype=torch.float64))
+
+
+def test_fly_to_point_is_minus_the_distance_over_the_diagonal() -> None:
+    from aeronet.envs.reward import FlyToPoint
+    from aeronet.interfaces import BuildContext, UserLayout, WorldSpec
+
+    world = WorldSpec((400.0, 300.0), 1.0, 10, 100.0, 2, UserLayout(0, 1, 3))
+    r = FlyToPoint(FlyToPoint.Params(target_m=(100.0, 50.0), scale=3.0), BuildContext(world=world))
+    base = outcome([[True, True], [True, False]])
+    uav = torch.tensor([[[100.0, 50.0], [130.0, 90.0]], [[0.0, 0.0], [400.0, 300.0]]]).double()
+    got = r(SlotOutcome(**{**base.__dict__, "uav_xy_m": uav}))
+    d = [[0.0, 50.0], [math.hypot(100, 50), math.hypot(300, 250)]]
+    want = [[-3.0 * x / 500.0 for x in row] for row in d]  # the 400 x 300 area's diagonal
+    torch.testing.assert_close(got, torch.tensor(want, dtype=torch.float64))
+    assert r.terminates(base).tolist() == [False, False]
+    assert FlyToPoint().diagonal_m == math.hypot(300.0, 300.0)  # without a context
+    assert FlyToPoint().params.target_m == (250.0, 250.0)
+    import pytest
+
+    with pytest.raises(ValueError, match="uav_xy_m"):
+        r(base)

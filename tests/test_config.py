@@ -153,7 +153,9 @@ def test_scenario_splits_into_world_and_run(paper_yaml):
     s = load_scenario(paper_yaml)
     world, run = s.world_scenario(), s.run_config()
     assert type(world) is WorldScenario and isinstance(run, RunConfig)
-    assert set(WorldScenario.model_fields) | set(RunConfig.model_fields) == set(type(s).model_fields)
+    assert set(WorldScenario.model_fields) | set(RunConfig.model_fields) == set(
+        type(s).model_fields
+    )
     assert not set(WorldScenario.model_fields) & set(RunConfig.model_fields)
     assert {"train", "evaluation", "studies"} == set(RunConfig.model_fields)
     assert world.channel == s.channel and run.train == s.train
