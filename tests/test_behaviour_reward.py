@@ -128,9 +128,13 @@ def test_terminates_is_one_bool_per_world() -> None:
 
 def test_difference_reward_is_the_team_minus_the_team_without_the_uav() -> None:
     """``cooperation: difference``: G - G_{-u}, where without UAV u its users are each scored
-    as unserved (log(eps) - lambda R_min, rate 0); by hand on the two-world batch."""
-    eps, lam = 0.01, 1.0
-    r = PaperReward(PaperReward.Params(cooperation="difference", action_weight=0.0, scale=2.0))
+    as unserved (log(eps) - lambda R_min, rate 0); by hand on the two-world batch, with
+    lambda = 1.5 and R_min = 1 Mbps, then the null user's value alone at R_min = 2 Mbps."""
+    eps, lam = 0.01, 1.5
+    params = PaperReward.Params(
+        cooperation="difference", action_weight=0.0, scale=2.0, qos_weight=lam
+    )
+    r = PaperReward(params)
     got = r(outcome([[True, True], [True, True]]))
     own = by_hand(eps, lam, 1.0, 0.0, 1.0)
     null_user = math.log(eps) - lam * 1.0
@@ -139,6 +143,13 @@ def test_difference_reward_is_the_team_minus_the_team_without_the_uav() -> None:
         counts = [sum(1 for k in range(3) if SERVING[e][k] == u) for u in range(2)]
         want.append([2.0 * (own[e][u] - null_user * counts[u]) for u in range(2)])
     torch.testing.assert_close(got, torch.tensor(want, dtype=torch.float64))
+    # At R_min = 2 Mbps: difference minus own is -scale * (log(eps) - lambda R_min) per user.
+    base = outcome([[True, True], [True, True]])
+    two = SlotOutcome(**{**base.__dict__, "budget": Budget(20e6, 2.0, 2e6, 5e6)})
+    own_two = PaperReward(params.model_copy(update={"cooperation": "own"}))(two)
+    users = torch.tensor([[1.0, 2.0], [1.0, 2.0]], dtype=torch.float64)  # users per UAV
+    want_two = -2.0 * (math.log(eps) - lam * 2.0) * users
+    torch.testing.assert_close(r(two) - own_two, want_two)
 
 
 def test_fly_to_point_is_minus_the_distance_over_the_diagonal() -> None:
@@ -146,17 +157,27 @@ def test_fly_to_point_is_minus_the_distance_over_the_diagonal() -> None:
     from aeronet.interfaces import BuildContext, UserLayout, WorldSpec
 
     world = WorldSpec((400.0, 300.0), 1.0, 10, 100.0, 2, UserLayout(0, 1, 3))
-    r = FlyToPoint(FlyToPoint.Params(target_m=(100.0, 50.0), scale=3.0), BuildContext(world=world))
+    target = (100.1, 50.3)  # not float32 numbers: the target must keep the positions' dtype
+    r = FlyToPoint(FlyToPoint.Params(target_m=target, scale=3.0), BuildContext(world=world))
     base = outcome([[True, True], [True, False]])
-    uav = torch.tensor([[[100.0, 50.0], [130.0, 90.0]], [[0.0, 0.0], [400.0, 300.0]]]).double()
+    uav = torch.tensor(
+        [[[100.1, 50.3], [130.1, 90.3]], [[0.0, 0.0], [400.0, 300.0]]], dtype=torch.float64
+    )
     got = r(SlotOutcome(**{**base.__dict__, "uav_xy_m": uav}))
-    d = [[0.0, 50.0], [math.hypot(100, 50), math.hypot(300, 250)]]
+    d = [
+        [math.dist(p, target) for p in row]
+        for row in ([[100.1, 50.3], [130.1, 90.3]], [[0.0, 0.0], [400.0, 300.0]])
+    ]
     want = [[-3.0 * x / 500.0 for x in row] for row in d]  # the 400 x 300 area's diagonal
-    torch.testing.assert_close(got, torch.tensor(want, dtype=torch.float64))
-    assert r.terminates(base).tolist() == [False, False]
+    torch.testing.assert_close(got, torch.tensor(want, dtype=torch.float64), rtol=0, atol=1e-12)
+    three = SlotOutcome(**{**base.__dict__, "feasible": torch.ones(3, 2, dtype=torch.bool)})
+    done = r.terminates(three)
+    assert done.dtype == torch.bool and done.tolist() == [False, False, False]
     assert FlyToPoint().diagonal_m == math.hypot(300.0, 300.0)  # without a context
     assert FlyToPoint().params.target_m == (250.0, 250.0)
     import pytest
 
-    with pytest.raises(ValueError, match="uav_xy_m"):
+    with pytest.raises(
+        ValueError, match=r"^fly_to_point needs outcome\.uav_xy_m \(the UAV positions\)$"
+    ):
         r(base)
