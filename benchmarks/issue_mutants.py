@@ -106,8 +106,8 @@ MUTANTS = [
     (
         "Fig. 7 claim with the wrong sign",
         "aeronet/experiments/fig7.py",
-        '                "cv_within",\n                +1,',
-        '                "cv_within",\n                -1,',
+        '        "cv_within",\n        +1,\n        "K",',
+        '        "cv_within",\n        -1,\n        "K",',
         ["tests/test_behaviour_claims.py"],
     ),
 ]
