@@ -221,4 +221,36 @@ def test_outage_hand_cases() -> None:
     # the tolerance; 5: plan met within the tolerance, delivery did not; 6: slack lowers the
     # target to 0.7e6 (plan meets it, delivery 0.6e6 does not)
     assert got.tolist() == [True, False, False, False, False, True, True]
-    assert outage(planned, deliv, slack, served, r_min, rel_tol=0.0).tolist()[4:6] == [True, False]
+    exact = outage(planned, deliv, slack, served, r_min, rel_tol=0.0).tolist()
+    assert exact == [True, False, False, False, True, False, True]  # 1: delivered == target
+
+
+def test_pathloss_clamp_is_the_configured_minimum_distance() -> None:
+    """Links shorter than ``min_distance_m`` (2 m here) get the gain at 2 m, for LoS and NLoS."""
+    m = model(min_distance_m=2.0)
+    d = torch.tensor([0.0, 1.0, 2.0], dtype=torch.float64)
+    got = m.pathloss_gain(d, torch.tensor([True, False, True]))
+    want = [1e-5 * 2.0**-2.2, 1e-5 * 2.0**-3.5, 1e-5 * 2.0**-2.2]
+    assert got.tolist() == pytest.approx(want, rel=1e-12)
+
+
+def test_float32_fading_phase_uses_its_whole_24_bit_field() -> None:
+    """The second uniform of a float32 draw is a 24-bit field of the hash: its low 8 bits take
+    every value (a field cut to 8 bits would leave the phase 256 values)."""
+    m = model()
+    rng = rng_for(64)
+    rng.advance()
+    _, u2 = m._uniforms(rng, (1, 2000), torch.float32)
+    field = (u2.double() * 2**24).floor().long()
+    assert int(torch.unique(field).numel()) > 100_000
+    assert int(torch.unique(field % 256).numel()) == 256
+
+
+def test_csi_and_noise_errors_name_the_value() -> None:
+    beta, g2 = torch.tensor([1e-9]), torch.tensor([1.0])
+    with pytest.raises(ValueError, match=r"^noise_psd_w_per_hz must be > 0, got 0\.0$"):
+        gain_hz_per_w(beta, g2, 0.0)
+    with pytest.raises(
+        ValueError, match=r"^csi must be one of mean, statistical, instantaneous, got 'perfect'$"
+    ):
+        gain_hz_per_w(beta, g2, 1e-20, csi="perfect")  # type: ignore[arg-type]

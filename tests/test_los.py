@@ -222,7 +222,7 @@ def itu_p_los(r_m: float, h_tx: float, h_rx: float, alpha=0.3, beta=500.0, gamma
     return p
 
 
-@pytest.mark.parametrize("r_m", [50.0, 100.0, 300.0, 700.0])
+@pytest.mark.parametrize("r_m", [50.0, 81.7, 100.0, 300.0, 700.0])
 def test_itu_p1410_probability_and_frequency(r_m: float) -> None:
     model = ItuP1410LoS(ItuP1410LoS.Params())
     uav, user = ring_of_users(8, 500, r_m)
@@ -231,6 +231,8 @@ def test_itu_p1410_probability_and_frequency(r_m: float) -> None:
     assert empirical_los(model, uav, user, slots=5) == pytest.approx(p, abs=0.015)
     if r_m == 50.0:
         assert p == 1.0  # fewer than one building crossed
+    if r_m == 81.7:  # just past the first building (81.65 m): one building, P < 1
+        assert p < 1.0
     if r_m == 300.0:  # m = 3: heights 83.3, 50, 16.7 m above the ground at the three buildings
         want = (1 - math.exp(-((250 / 3) ** 2) / 450)) * (1 - math.exp(-2500 / 450))
         assert p == pytest.approx(want * (1 - math.exp(-((50 / 3) ** 2) / 450)))
@@ -340,3 +342,21 @@ def test_statistical_models_use_both_heights_per_uav() -> None:
         theta = math.degrees(math.atan2(h - 1.5, r_m))
         want = 1.0 / (1.0 + a * math.exp(-b * (theta - a)))
         assert hou[0, u].tolist() == pytest.approx([want] * 8, rel=1e-9)
+
+
+def test_itu_p1410_with_no_users_is_empty() -> None:
+    model = ItuP1410LoS(ItuP1410LoS.Params())
+    uav = torch.zeros(2, 1, 3)
+    user = torch.zeros(2, 0, 3)
+    assert model.probability(uav, user).shape == (2, 1, 0)
+    assert model.los(uav, user, BatchedRNG(2)).shape == (2, 1, 0)
+
+
+def test_geometric_los_without_a_city_says_so() -> None:
+    from aeronet.channel.los_geometric import GeometricLoS
+    from aeronet.interfaces import BuildContext
+
+    with pytest.raises(
+        ValueError, match=r"^geometric LoS needs the city: build it with ctx\.city set$"
+    ):
+        GeometricLoS(GeometricLoS.Params(), BuildContext(world=None))
