@@ -9,6 +9,13 @@ import torch
 from aeronet.core.kinematics import clip_to_disc
 
 
+def unit_disc(action: torch.Tensor) -> torch.Tensor:
+    """Raw actions ``(..., 2)`` read in units of ``v_max * dt``: non-finite entries as zero (a
+    diverged policy hovers instead of poisoning the world), then clipped radially to the unit
+    disc."""
+    return clip_to_disc(torch.nan_to_num(action, nan=0.0, posinf=0.0, neginf=0.0), 1.0)
+
+
 def action_to_displacement(
     action: torch.Tensor,
     step_max_m: float,
@@ -31,8 +38,7 @@ def action_to_displacement(
     that the (dead-zoned, unit-disc) action is added to, the sum clipped to the unit disc again;
     with the look-ahead's best move as the base, a zero action flies the look-ahead's decision.
     """
-    action = torch.nan_to_num(action, nan=0.0, posinf=0.0, neginf=0.0)
-    unit = clip_to_disc(action, 1.0)
+    unit = unit_disc(action)
     if deadzone > 0.0:
         r = unit.norm(dim=-1, keepdim=True)
         scale = ((r - deadzone) / (1.0 - deadzone)).clamp(min=0.0) / r.clamp(min=1e-12)

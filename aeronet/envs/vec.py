@@ -15,9 +15,8 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from aeronet.core.kinematics import clip_to_disc
 from aeronet.core.simulator import Simulator
-from aeronet.envs.actions import policy_displacement
+from aeronet.envs.actions import policy_displacement, unit_disc
 
 
 class EpisodeTracker:
@@ -81,9 +80,10 @@ class AeroNetVecEnv(VecEnv):
         self, sim: Simulator, cfg: dict[str, Any] | None = None, correction_weight: float = 0.0
     ) -> None:
         """``correction_weight``: ``train.correction_weight`` (training-only reward shaping of
-        a residual action; 0 gives the world's own rewards)."""
+        a residual action; 0, or a displacement action, gives the world's own rewards)."""
         self.sim = sim
-        self.correction_weight = float(correction_weight)
+        residual = sim.scenario.action.mode == "residual"
+        self.correction_weight = float(correction_weight) if residual else 0.0
         self.num_uavs = sim.num_uavs
         self.num_envs = sim.num_envs * sim.num_uavs
         self.num_actions = 2
@@ -123,12 +123,11 @@ class AeroNetVecEnv(VecEnv):
         done = res.terminated | res.truncated
         finished = self.tracker.add(metrics, done)
         rewards = res.reward.reshape(-1).to(torch.float32)
-        weight = self.correction_weight
-        if weight > 0.0 and self.sim.scenario.action.mode == "residual":
+        if self.correction_weight > 0.0:
             # Training-only shaping: a correction costs its squared length in units of the
             # unit disc, so noise in PPO's advantages cannot drift the mean off greedy for free.
-            unit = clip_to_disc(torch.nan_to_num(actions, nan=0.0), 1.0)
-            rewards = rewards - weight * unit.pow(2).sum(-1).to(torch.float32)
+            unit = unit_disc(actions)
+            rewards = rewards - self.correction_weight * unit.pow(2).sum(-1).to(torch.float32)
         time_outs = res.truncated.repeat_interleave(u)
         dones = done.repeat_interleave(u)
         if bool(done.any()):
