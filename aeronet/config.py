@@ -221,6 +221,13 @@ class LookaheadConfig(Strict):
         "blocked) as (dx, dy) / (v_max * dt): the look-ahead's own decision, which a policy "
         "can follow or refine",
     )
+    pursue_far: bool = Field(
+        False,
+        description="the best move (and a residual action's base) is the best open candidate "
+        "of the whole map: one beyond one slot (step fraction > 1) is flown toward along its "
+        "chord at v_max, as greedy flies such candidates (planner greedy_far); false = the best "
+        "candidate within one step",
+    )
 
     @field_validator("step_fractions")
     @classmethod

@@ -291,6 +291,7 @@ _BUILTINS: dict[str, dict[str, str]] = {
         "kmeans_hover": "aeronet.planners.baselines:KMeansHover",
         "centroid": "aeronet.planners.baselines:Centroid",
         "greedy": "aeronet.planners.greedy:Greedy",
+        "greedy_far": "aeronet.planners.greedy:GreedyFar",
         "random": "aeronet.planners.baselines:RandomPlanner",
     },
     "reward": {

@@ -70,6 +70,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--eq13-only", action="store_true", help="train and fly ppo_eq13 alone (not ppo)"
     )
+    ap.add_argument(
+        "--baselines",
+        nargs="*",
+        default=["greedy_far"],
+        help="further baseline planners, each paired with greedy and with ppo",
+    )
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", type=Path, default=None, help="policies folder (default: temp)")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
@@ -121,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"reward/slot {rows[name][-1].mean():.4f} (kept iteration {res.selected_iteration})",
                 flush=True,
             )
-    base_rows = {p: per_seed(base, p, seeds) for p in ("kmeans_hover", "greedy")}
+    names = dict.fromkeys(["kmeans_hover", "greedy", *args.baselines])
+    base_rows = {p: per_seed(base, p, seeds) for p in names}
     hover, greedy = base_rows["kmeans_hover"], base_rows["greedy"]
 
     print(
@@ -152,7 +159,16 @@ def main(argv: list[str] | None = None) -> int:
         )
     for p, r in base_rows.items():
         summary[p] = {"reward_per_slot": float(r.mean())}
-        print(f"{p:14s}   {r.mean():.4f}")
+        line = f"{p:14s}   {r.mean():.4f}"
+        if p not in ("kmeans_hover", "greedy"):
+            d, half = paired_difference(r, greedy)
+            summary[p].update(minus_greedy=d, minus_greedy_ci95=half)
+            line += f"   vs greedy {d:+.4f} +- {half:.4f}"
+            if rows["ppo"]:
+                dp, hp = paired_difference(np.mean(np.stack(rows["ppo"]), 0), r)
+                summary["ppo"][f"minus_{p}"], summary["ppo"][f"minus_{p}_ci95"] = dp, hp
+                line += f"   ppo - {p} {dp:+.4f} +- {hp:.4f}"
+        print(line)
 
     print("\ndecision cost per UAV and slot [ms] (CPU, batched)")
     cost: dict[str, dict[int, float]] = {}

@@ -21,6 +21,7 @@ from typing import Any
 
 import torch
 
+from aeronet.core.kinematics import clip_to_disc
 from aeronet.interfaces import ChannelSample
 
 #: Salt of the look-ahead's RNG: a statistical LoS draw in a candidate world must never peek at
@@ -113,13 +114,27 @@ class Lookahead:
         ).reshape(e, u, c)
         return score, blocked
 
-    def best_move(self, score: torch.Tensor, blocked: torch.Tensor) -> torch.Tensor:
-        """``(E, U, 2)`` the best reachable candidate (step at most ``step_max_m``, not
-        blocked) as a displacement / ``step_max_m``; hover when none is open."""
-        reach = self.offsets.norm(dim=-1) <= self.sim.step_max_m * (1 + 1e-6)  # (C,)
-        ok = reach & ~blocked
+    def best_move(
+        self, score: torch.Tensor, blocked: torch.Tensor, pursue_far: bool = False
+    ) -> torch.Tensor:
+        """``(E, U, 2)`` the look-ahead's decision as a displacement / ``step_max_m``; hover
+        when no candidate is open.
+
+        ``pursue_far=False``: the best reachable candidate (step at most ``step_max_m``, not
+        blocked). ``pursue_far=True``: the best open candidate of the whole map, a farther one
+        (step fraction > 1, a view beyond one slot) pursued along its open chord at full speed
+        (clipped to one step), as the greedy planner flies the same candidates. For a map
+        within one step both are the same move.
+        """
+        ok = ~blocked
+        if not pursue_far:
+            reach = self.offsets.norm(dim=-1) <= self.sim.step_max_m * (1 + 1e-6)  # (C,)
+            ok = ok & reach
         best = torch.where(ok, score, torch.full_like(score, -float("inf"))).argmax(-1)
-        return self.offsets[best] / self.sim.step_max_m
+        move = self.offsets[best]
+        if pursue_far:
+            move = clip_to_disc(move, self.sim.step_max_m)
+        return move / self.sim.step_max_m
 
     def map_features(self, score: torch.Tensor, blocked: torch.Tensor) -> torch.Tensor:
         """``(E, U, C - 1)`` the observation form of ``scores()``: each moving candidate's

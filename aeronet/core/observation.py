@@ -97,7 +97,9 @@ class Observer:
         if self.lookahead is not None:
             score, blocked = self.lookahead.scores()
             parts.append(self.lookahead.map_features(score, blocked).to(sim.dtype))
-            self.last_best_move = self.lookahead.best_move(score, blocked).to(sim.dtype)
+            self.last_best_move = self.lookahead.best_move(
+                score, blocked, pursue_far=self.cfg.lookahead.pursue_far
+            ).to(sim.dtype)
             if self.cfg.lookahead.best_move:
                 parts.append(self.last_best_move)
         return torch.cat(parts, -1)

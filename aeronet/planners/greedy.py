@@ -42,3 +42,12 @@ class Greedy:
         score = torch.where(blocked, torch.full_like(score, -float("inf")), score)
         best = score.argmax(-1)  # (E,U)
         return self.offsets[best]
+
+
+class GreedyFar(Greedy):
+    """Greedy with a view beyond one slot: candidates up to 4 x ``v_max dt`` away, the best
+    pursued at full speed along its open chord. The base of ``ppo``'s residual action when
+    ``observation.lookahead.pursue_far`` is on (a zero correction flies this planner)."""
+
+    class Params(Greedy.Params):
+        step_fractions: tuple[float, ...] = Field((0.5, 1.0, 2.0, 4.0))

@@ -1,0 +1,104 @@
+"""The look-ahead beyond one slot: ``observation.lookahead.pursue_far`` and ``greedy_far``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from aeronet.config import load_scenario
+from aeronet.core.kinematics import clip_to_disc
+from aeronet.core.lookahead import Lookahead, candidate_offsets
+from aeronet.core.simulator import Simulator
+from aeronet.planners.base import make_planner
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+FAR = [
+    "observation.lookahead.enabled=true",
+    "observation.lookahead.allocator=null",
+    "observation.lookahead.best_move=true",
+    "observation.lookahead.step_fractions=[0.5,1.0,2.0,4.0]",
+    "observation.lookahead.pursue_far=true",
+    "action.mode=residual",
+]
+
+
+class _ZeroPolicy(torch.nn.Module):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.zeros(x.shape[0], 2, dtype=x.dtype)
+
+
+class _FakeSim:
+    step_max_m = 16.0
+
+
+def _lookahead(fractions: tuple[float, ...]) -> Lookahead:
+    offsets = candidate_offsets(4, fractions, 16.0, torch.float64, torch.device("cpu"))
+    return Lookahead(_FakeSim(), offsets)
+
+
+def test_a_far_best_is_pursued_at_full_speed_and_a_blocked_one_is_not():
+    """Candidates: hover, 4 headings at 16 m, 4 at 64 m. The best score is the 64 m candidate
+    at +y: pursued, the move is one full step toward it. Blocked, the best open candidate wins
+    (here the 16 m one at -x). Without ``pursue_far`` only the 16 m ring counts."""
+    la = _lookahead((1.0, 4.0))
+    score = torch.zeros(1, 1, 9, dtype=torch.float64)
+    score[0, 0, 6] = 5.0  # 64 m at +y (index 1 + 4 + 1)
+    score[0, 0, 3] = 2.0  # 16 m at -x
+    score[0, 0, 1] = 1.0  # 16 m at +x
+    open_ = torch.zeros(1, 1, 9, dtype=torch.bool)
+    far = la.best_move(score, open_, pursue_far=True)
+    torch.testing.assert_close(far, torch.tensor([[[0.0, 1.0]]], dtype=torch.float64))
+    near = la.best_move(score, open_, pursue_far=False)
+    torch.testing.assert_close(near, torch.tensor([[[-1.0, 0.0]]], dtype=torch.float64))
+    blocked = open_.clone()
+    blocked[0, 0, 6] = True
+    torch.testing.assert_close(la.best_move(score, blocked, pursue_far=True), near)
+    every = torch.ones_like(open_)
+    hover = la.best_move(score, every, pursue_far=True)
+    assert hover.abs().max().item() == 0.0
+
+
+def test_pursue_far_changes_nothing_for_a_map_within_one_step():
+    la = _lookahead((0.5, 1.0))
+    gen = torch.Generator().manual_seed(3)
+    score = torch.randn(5, 2, 9, generator=gen, dtype=torch.float64)
+    blocked = torch.rand(5, 2, 9, generator=gen) < 0.3
+    torch.testing.assert_close(
+        la.best_move(score, blocked, pursue_far=True), la.best_move(score, blocked)
+    )
+
+
+def test_best_move_feature_is_greedy_fars_clipped_move(paper_yaml):
+    sim = Simulator(load_scenario(paper_yaml, ["world.horizon_slots=6", *FAR]), num_envs=4)
+    planner = make_planner("greedy_far", sim)
+    far_chosen = 0
+    for _ in range(4):
+        best = sim.observations()[..., -2:]
+        act = planner.act()
+        far_chosen += int((act.norm(dim=-1) > sim.step_max_m * 1.01).sum())
+        torch.testing.assert_close(best * sim.step_max_m, clip_to_disc(act, sim.step_max_m))
+        sim.step(act)
+    assert far_chosen > 0  # the far rings really decide on these seeds
+
+
+@pytest.mark.parametrize("scenario", ["paper.yaml", "multi_uav.yaml"])
+def test_zero_residual_on_the_far_map_flies_greedy_far(scenario, tmp_path):
+    """A residual policy that outputs zero is ``greedy_far`` slot for slot, one UAV and three,
+    and it is not ``greedy``: the far rings change the flight."""
+    path = tmp_path / "zero.pt"
+    torch.jit.script(_ZeroPolicy()).save(str(path))
+    sc = load_scenario(SCENARIOS / scenario, ["world.horizon_slots=6", *FAR])
+    trace = {}
+    for planner in ("ppo", "greedy_far", "greedy"):
+        sim = Simulator(sc, num_envs=3)
+        kw = {"policy_path": str(path)} if planner == "ppo" else {}
+        p = make_planner(planner, sim, **kw)
+        xs = []
+        for _ in range(5):
+            sim.step(p.act())
+            xs.append(sim.uav_xy_m.clone())
+        trace[planner] = torch.stack(xs)
+    torch.testing.assert_close(trace["ppo"], trace["greedy_far"])
+    assert float((trace["greedy_far"] - trace["greedy"]).abs().max()) > 1.0
