@@ -21,7 +21,9 @@ class StrongestGain:
 
     def associate(self, gain: torch.Tensor, uav_xy_m: torch.Tensor, user_xy_m: torch.Tensor) -> Any:
         """``gain (E,U,K)`` -> ``(E,K)`` int64 serving UAV index."""
-        return gain.argmax(1)
+        # max(1).indices is argmax(1) (the first maximum on ties, as documented), several
+        # times faster on CPU for a strided dim of a few UAVs.
+        return gain.max(1).indices
 
 
 class Nearest:

@@ -45,6 +45,28 @@ def candidate_offsets(
     return torch.cat(offsets, 0).to(device)
 
 
+def _repeat_radio(radio: Any, times: int) -> Any:
+    """``radio`` with every environment's row repeated ``times`` times (dim 0)."""
+    a = radio.allocation
+
+    def rep(x: torch.Tensor | None) -> torch.Tensor | None:
+        return None if x is None else x.repeat_interleave(times, 0)
+
+    return type(radio)(
+        rep(radio.los),
+        rep(radio.pathloss_gain),
+        rep(radio.fading_power),
+        rep(radio.serving_uav),
+        rep(radio.served),
+        type(a)(
+            *(rep(x) for x in (a.bandwidth_hz, a.power_w, a.slack_bps, a.rate_bps)),
+            feasible=rep(a.feasible),
+        ),
+        planned_rate_bps=rep(radio.planned_rate_bps),
+        outage=rep(radio.outage),
+    )
+
+
 class Lookahead:
     """Scores the candidate moves of every UAV of a simulator.
 
@@ -89,6 +111,9 @@ class Lookahead:
         # Candidate worlds (E, U_moving, C, U, ...): UAV j moved by offset c, the others still.
         eye = torch.eye(u, dtype=torch.bool, device=sim.device)[None, :, None, :]  # (1,U,1,U)
         cand = torch.where(eye[..., None], moved[:, :, :, None, :], base[:, None, None])
+        rows = e * u * c
+        users_r = users[:, None].expand(e, u * c, k, 2).reshape(rows, k, 2)
+        reuse = None
         if u == 1:
             gain, los = gain_m[:, :, :, None], los_m[:, :, :, None]  # (E,1,C,1,K)
         else:
@@ -97,13 +122,29 @@ class Lookahead:
                 eye[..., None], gain_m[:, :, :, None], ch_0.pathloss_gain[:, None, None]
             )
             los = torch.where(eye[..., None], los_m[:, :, :, None], los_0[:, None, None])
-        rows = e * u * c
+            # The cells of the UAVs held still keep the hovering world's allocation where
+            # their users stay theirs: most of the U * C * U cells need no allocation at all.
+            hover = sim.serve(
+                los_0,
+                ChannelSample(ch_0.pathloss_gain, torch.ones_like(ch_0.pathloss_gain)),
+                base,
+                users,
+                csi="mean",
+                allocator=self.allocator,
+            )
+            moving = eye.expand(e, u, c, u).reshape(rows, u)
+            reuse = (_repeat_radio(hover, u * c), moving)
         gain = gain.reshape(rows, u, k)
         sample = ChannelSample(pathloss_gain=gain, fading_power=torch.ones_like(gain))
         cand = cand.reshape(rows, u, 2)
-        users_r = users[:, None].expand(e, u * c, k, 2).reshape(rows, k, 2)
         radio = sim.serve(
-            los.reshape(rows, u, k), sample, cand, users_r, csi="mean", allocator=self.allocator
+            los.reshape(rows, u, k),
+            sample,
+            cand,
+            users_r,
+            csi="mean",
+            allocator=self.allocator,
+            reuse=reuse,
         )
         disp = cand - base.repeat_interleave(u * c, 0)
         score = sim.reward_model(sim.outcome(radio, disp, cand)).sum(-1).reshape(e, u, c)

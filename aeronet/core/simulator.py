@@ -134,6 +134,36 @@ class Radio:
     outage: torch.Tensor | None = None  # bool: plan met QoS, delivery did not (statistical CSI)
 
 
+def _allocate_changed_cells(
+    allocate: Any,
+    gain: torch.Tensor,
+    served: torch.Tensor,
+    budget: Budget,
+    previous: Radio,
+    changed: torch.Tensor,
+) -> Allocation:
+    """The allocation of cells ``(E, U, K)``: ``previous``'s where a cell's links
+    (``changed (E, U)`` False) and users are the same, ``allocate`` on the others."""
+    e, u, k = served.shape
+    fresh = (changed | (served != previous.served).any(-1)).reshape(-1)  # (E*U,)
+    prev = previous.allocation
+    planned = prev.rate_bps if previous.planned_rate_bps is None else previous.planned_rate_bps
+    fields = [
+        x.reshape(e * u, k).clone() for x in (prev.bandwidth_hz, prev.power_w, prev.slack_bps)
+    ]
+    rate = planned.reshape(e * u, k).clone()
+    feasible = prev.feasible.reshape(e * u).clone()
+    rows = fresh.nonzero().squeeze(-1)
+    if rows.numel():
+        new = allocate(gain.reshape(e * u, k)[rows], served.reshape(e * u, k)[rows], budget)
+        for dst, src in zip(
+            (*fields, rate), (new.bandwidth_hz, new.power_w, new.slack_bps, new.rate_bps)
+        ):
+            dst.index_copy_(0, rows, src.to(dst.dtype))
+        feasible.index_copy_(0, rows, new.feasible)
+    return Allocation(*fields, rate_bps=rate, feasible=feasible)
+
+
 @dataclass
 class StepResult:
     """``reward (E,U)``, ``terminated (E,)`` and ``truncated (E,)`` of one slot."""
@@ -392,8 +422,16 @@ class Simulator:
         user_xy_m: torch.Tensor,
         csi: CsiMode | None = None,
         allocator: Any | None = None,
+        reuse: tuple[Radio, torch.Tensor] | None = None,
     ) -> Radio:
-        """Association and allocation on given links (``(E,U,K)``); see :meth:`radio`."""
+        """Association and allocation on given links (``(E,U,K)``); see :meth:`radio`.
+
+        ``reuse = (radio, changed)``: a radio of the same shapes whose cell ``(e, u)`` has the
+        same links wherever ``changed (E, U)`` is False (a look-ahead's candidate worlds, where
+        one UAV moves). Such a cell keeps that radio's allocation when its users are the same
+        too; only the other cells are allocated. Allocators work cell by cell, so the result is
+        the full allocation's exactly (tested).
+        """
         e, u, k = uav_xy_m.shape[0], uav_xy_m.shape[1], user_xy_m.shape[1]
         serving = self.association.associate(sample.pathloss_gain, uav_xy_m, user_xy_m)
         served = torch.nn.functional.one_hot(serving, u).permute(0, 2, 1).bool()  # (E,U,K)
@@ -401,9 +439,11 @@ class Simulator:
         gain = gain_hz_per_w(
             sample.pathloss_gain, sample.fading_power, self.noise_psd_w_per_hz, mode
         )
-        alloc = (allocator or self.allocator).allocate(
-            gain.reshape(e * u, k), served.reshape(e * u, k), self.budget
-        )
+        allocate = (allocator or self.allocator).allocate
+        if reuse is None:
+            alloc = allocate(gain.reshape(e * u, k), served.reshape(e * u, k), self.budget)
+        else:
+            alloc = _allocate_changed_cells(allocate, gain, served, self.budget, *reuse)
         bandwidth = alloc.bandwidth_hz.reshape(e, u, k).to(self.dtype)
         power = alloc.power_w.reshape(e, u, k).to(self.dtype)
         slack = alloc.slack_bps.reshape(e, u, k).to(self.dtype)
