@@ -220,6 +220,8 @@ def test_best_move_feature_is_greedys_move(paper_yaml):
             "observation.lookahead.enabled=true",
             "observation.lookahead.best_move=true",
             "observation.lookahead.allocator=null",
+            "observation.lookahead.step_fractions=[0.5,1.0]",
+            "observation.lookahead.pursue_far=false",
         ],
     )
     sim = Simulator(sc, num_envs=4)
@@ -280,6 +282,7 @@ def test_zero_residual_policy_flies_exactly_like_greedy(paper_yaml, tmp_path):
         "observation.lookahead.enabled=true",
         "observation.lookahead.allocator=null",
         "observation.lookahead.step_fractions=[0.5,1.0,2.0]",
+        "observation.lookahead.pursue_far=false",
     ]
     trace = {}
     for mode, planner in (("residual", "ppo"), ("residual", "greedy"), ("displacement", "ppo")):

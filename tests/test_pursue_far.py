@@ -102,3 +102,42 @@ def test_zero_residual_on_the_far_map_flies_greedy_far(scenario, tmp_path):
         trace[planner] = torch.stack(xs)
     torch.testing.assert_close(trace["ppo"], trace["greedy_far"])
     assert float((trace["greedy_far"] - trace["greedy"]).abs().max()) > 1.0
+
+
+@pytest.mark.parametrize("allocator", [None, "equal", "dual_ascent"])
+def test_multi_uav_scores_reuse_the_still_cells_exactly(allocator, monkeypatch):
+    """The look-ahead allocates only the cells whose links or users change in a candidate
+    world; the scores are bit for bit those of allocating every cell of every world."""
+    from aeronet.core import simulator as simulator_module
+    from aeronet.registry import get_plugin
+
+    sim = Simulator.from_scenario(
+        SCENARIOS / "multi_uav.yaml", 3, ["world.horizon_slots=6", "channel.csi=mean"]
+    )
+    gen = torch.Generator().manual_seed(5)
+    for _ in range(3):  # spread the UAVs so that candidate moves hand users over
+        sim.step((torch.rand(3, 3, 2, generator=gen) - 0.5) * 2 * sim.step_max_m)
+    alloc = None if allocator is None else get_plugin("allocator", allocator)()
+    offsets = candidate_offsets(8, (0.5, 1.0, 4.0), sim.step_max_m, sim.dtype, sim.device)
+    la = Lookahead(sim, offsets, allocator=alloc)
+    calls = []
+    real = simulator_module._allocate_changed_cells
+
+    def spy(allocate, gain, served, budget, previous, changed):
+        fresh = changed | (served != previous.served).any(-1)
+        calls.append((int(fresh.sum()), int(changed.sum()), fresh.numel()))
+        return real(allocate, gain, served, budget, previous, changed)
+
+    monkeypatch.setattr(simulator_module, "_allocate_changed_cells", spy)
+    fast = la.scores()
+    ((fresh, moving, cells),) = calls
+    assert moving < fresh < cells  # some hand-overs, and most cells reused
+    serve = simulator_module.Simulator.serve
+    monkeypatch.setattr(
+        simulator_module.Simulator,
+        "serve",
+        lambda self, *a, reuse=None, **k: serve(self, *a, **k),
+    )
+    full = la.scores()
+    torch.testing.assert_close(fast[0], full[0], rtol=0, atol=0)
+    assert bool((fast[1] == full[1]).all())

@@ -40,6 +40,7 @@ CASES: dict[str, tuple[str, tuple[str, ...], int, int]] = {
             "channel.csi=instantaneous",
             "observation.lookahead.allocator=equal",
             "observation.lookahead.step_fractions=[0.5,1.0,2.0]",
+            "observation.lookahead.pursue_far=false",  # recorded before the option
         ),
         2,
         10,
@@ -50,6 +51,7 @@ CASES: dict[str, tuple[str, tuple[str, ...], int, int]] = {
             "channel.csi=instantaneous",
             "observation.lookahead.allocator=equal",
             "observation.lookahead.step_fractions=[1.0,2.0]",
+            "observation.lookahead.pursue_far=false",  # recorded before the option
         ),
         1,
         6,
