@@ -61,8 +61,9 @@ reward:
   params: {scale: 0.05, cooperation: team}
 
 observation:                    # eq. (13) plus the look-ahead map (docs/learning.md), scored
-  # with the scenario's own allocator at greedy's candidates, so the best move is greedy's
-  lookahead: {enabled: true, step_fractions: [0.5, 1.0], allocator: null, best_move: true}
+  # with the scenario's own allocator at greedy's candidates and two rings beyond one slot;
+  # the best move pursues the map's best candidate (= the greedy_far planner)
+  lookahead: {enabled: true, step_fractions: [0.5, 1.0, 2.0, 4.0], allocator: null, best_move: true, pursue_far: true}
 
 action:                         # PPO learns a correction to each UAV's look-ahead decision
   mode: residual
@@ -78,7 +79,7 @@ train:
 evaluation:
   num_seeds: 20
   num_envs: 20
-  planners: [{name: ppo}, {name: ppo_eq13}, {name: kmeans_hover}, {name: centroid}, {name: greedy}, {name: random}]
+  planners: [{name: ppo}, {name: ppo_eq13}, {name: kmeans_hover}, {name: centroid}, {name: greedy}, {name: greedy_far}, {name: random}]
 
 studies:
   fig3:                         # trajectories of all three UAVs and the 60 users

@@ -71,11 +71,10 @@ observation:
   lookahead:
     enabled: true
     num_directions: 8
-    step_fractions: [0.5, 1.0]        # greedy's candidates (a 2.0 ring, a view one slot
-                                      # further, measured no better with the residual action)
-    allocator: null                   # the scenario's own (qos_heuristic): the map's best
-                                      # move is then exactly greedy's decision
-    best_move: true                   # also the map's best reachable move
+    step_fractions: [0.5, 1.0, 2.0, 4.0]  # greedy's candidates and two rings beyond one slot
+    allocator: null                   # the scenario's own (qos_heuristic)
+    best_move: true                   # also the map's decision: its best open candidate,
+    pursue_far: true                  # a far one pursued at v_max (= the greedy_far planner)
 
 # PPO learns a correction to the look-ahead's decision (docs/learning.md): the raw action is
 # added to the best move, and a correction shorter than half the disc is no correction at all,
@@ -89,15 +88,14 @@ train:
   num_envs: 128
   init_noise_std: 0.3           # explore around the look-ahead's decision, not across the area
   zero_init_actions: true       # the untrained policy is the look-ahead's decision (greedy)
-  iterations: 300               # faded rewards are noisier: 300 x 128 x 24 measured +0.0016 per
-                                # slot over 150 (3 training seeds, docs/learning.md; ~3 min)
+  iterations: 150               # = paper.yaml with channel.csi=instantaneous (docs/learning.md)
   torch_threads: 1              # as fast as 2 here, and 2 threads slow down ~50x on a busy machine
 
 evaluation:                     # the planner comparison
   seed_start: 10000             # held-out seeds 10000..10099 (training never sees them)
   num_seeds: 100
   num_envs: 100
-  planners: [{name: ppo}, {name: ppo_eq13}, {name: kmeans_hover}, {name: centroid}, {name: greedy}, {name: random}]
+  planners: [{name: ppo}, {name: ppo_eq13}, {name: kmeans_hover}, {name: centroid}, {name: greedy}, {name: greedy_far}, {name: random}]
 
 # The paper's figures (Section V), run by the pipeline after training (aeronet.experiments.studies).
 # Every policy is trained first (cached by config), then the evaluation cells run on --executor.

@@ -50,15 +50,13 @@ def test_default_is_mean() -> None:
     assert load_scenario(ROOT / "scenarios/paper.yaml").channel.csi == "mean"
     fading = load_scenario(ROOT / "scenarios/paper_fading.yaml")
     assert fading.channel.csi == "instantaneous"
-    # paper_fading is paper.yaml but for the CSI mode, its name and the training budget (the
-    # noisier faded reward trains for 300 iterations: docs/learning.md)
+    # paper_fading is paper.yaml but for the CSI mode and its name (the same training budget:
+    # docs/learning.md measures it as paper.yaml with channel.csi=instantaneous)
     base = load_scenario(ROOT / "scenarios/paper.yaml").to_dict()
     other = fading.to_dict()
-    assert (base["train"]["iterations"], other["train"]["iterations"]) == (150, 300)
     for d in (base, other):
         d.pop("name"), d.pop("description")
         d["channel"].pop("csi")
-        d["train"].pop("iterations")
     assert base == other
 
 

@@ -352,14 +352,15 @@ def test_time_feature_is_the_elapsed_fraction_and_resets(paper_yaml):
 
 
 def test_zero_residual_policy_is_greedy_with_three_uavs(tmp_path):
-    """multi_uav.yaml as shipped: each UAV's zero correction is greedy's move for that UAV."""
+    """multi_uav.yaml as shipped: each UAV's zero correction is the look-ahead's move for that
+    UAV (``greedy_far``: the shipped map pursues its best candidate)."""
     from pathlib import Path
 
     multi = Path(__file__).resolve().parents[1] / "scenarios" / "multi_uav.yaml"
     path = tmp_path / "zero.pt"
     torch.jit.script(_ZeroPolicy()).save(str(path))
     trace = {}
-    for planner in ("ppo", "greedy"):
+    for planner in ("ppo", "greedy_far"):
         sim = Simulator(load_scenario(multi, ["world.horizon_slots=4"]), num_envs=2)
         assert sim.scenario.action.mode == "residual"
         kw = {"policy_path": str(path)} if planner == "ppo" else {}
@@ -369,8 +370,8 @@ def test_zero_residual_policy_is_greedy_with_three_uavs(tmp_path):
             sim.step(p.act())
             xs.append(sim.uav_xy_m.clone())
         trace[planner] = torch.stack(xs)
-    torch.testing.assert_close(trace["ppo"], trace["greedy"])
-    assert float((trace["greedy"][-1] - trace["greedy"][0]).norm(dim=-1).max()) > 1.0
+    torch.testing.assert_close(trace["ppo"], trace["greedy_far"])
+    assert float((trace["greedy_far"][-1] - trace["greedy_far"][0]).norm(dim=-1).max()) > 1.0
 
 
 def test_correction_weight_charges_the_squared_correction_in_training_only(paper_yaml):
