@@ -9,6 +9,10 @@ users held at their current positions (their next move is unknown). With several
 candidates move u alone, the others held still, and are scored on the *sum* of all UAVs'
 rewards (the task is cooperative).
 
+Step fractions above 1 are a view beyond one slot: such a candidate is not reachable in one
+move, and ``best_move(pursue_far=True)`` (the ``greedy_far`` planner's rule) flies toward it at
+full speed when it is the best open one.
+
 Why this exists: eq. (13) gives the policy positions only, and positions do not tell it where
 the city's buildings open or block the links. The map is what a base station can compute from
 its own radio model; measured, it is the information an MLP policy lacks (SPEC section 5).

@@ -192,6 +192,7 @@ class AltitudeSpeedGridStudy(SweepStudy):
             return {c: {"policy_path": str(path)} for c in variants}, 0
         iters = ctx.iterations(params.train_iterations)
         parent = ctx.policy(ctx.scenario) if params.finetune else None
+        ctx.prefetch_policies([(v, params.train_iterations, parent) for v in variants.values()])
         how = {}
         for n, (c, variant) in enumerate(variants.items(), 1):
             ctx.log(f"{name}: ppo policy {n}/{len(variants)} ({iters} iterations)")

@@ -120,6 +120,7 @@ class AltitudeTimeseriesStudy(TimeseriesStudy):
             return [{} for _ in variants], ""
         scratch = ctx.iterations(params.train_iterations)
         if params.finetune_iterations is None:
+            ctx.prefetch_policies([(v, params.train_iterations, None) for v in variants])
             paths = [ctx.policy(v, params.train_iterations) for v in variants]
             return [{"policy_path": str(p)} for p in paths], (
                 f"one policy per altitude, trained from scratch for {scratch} PPO iterations"
@@ -133,6 +134,7 @@ class AltitudeTimeseriesStudy(TimeseriesStudy):
                 "(quick run: no fine-tuning)"
             )
         tune = ctx.iterations(params.finetune_iterations)
+        ctx.prefetch_policies([(v, params.finetune_iterations, base) for v in variants])
         out = []
         for n, variant in enumerate(variants, 1):
             ctx.log(f"{name}: ppo fine-tune {n}/{len(variants)} ({tune} iterations)")

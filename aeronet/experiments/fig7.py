@@ -65,6 +65,8 @@ class UsersTimeseriesStudy(TimeseriesStudy):
             ctx.variant([*fixed, f"users.num_users={k}"], params.train_num_envs) for k in values
         ]
         pparams: list[dict[str, Any]] = []
+        if params.planner == "ppo":
+            ctx.prefetch_policies([(v, params.train_iterations, None) for v in variants])
         for n, variant in enumerate(variants, 1):  # every policy before any evaluation
             if params.planner == "ppo":
                 ctx.log(f"{name}: ppo policy {n}/{len(variants)} (K = {values[n - 1]})")

@@ -244,6 +244,17 @@ class Run:
             return self.main_policy()
         return self.cache.policy_for(sc, it, init_from=init_from)
 
+    def prefetch(
+        self, requests: list[tuple[Scenario, int | None, Path | None]], workers: int
+    ) -> None:
+        """Train a study's independent policies side by side (``workers`` processes); the
+        run's main policy is never among them (it is trained in stage 1)."""
+        main = training_key(self.scenario)
+        rest = [r for r in requests if r[2] is not None or training_key(r[0], r[1]) != main]
+        t = time.time()
+        if self.cache.train_side_by_side(rest, workers):
+            self.log(f"side-by-side training done in {time.time() - t:.1f} s")
+
 
 def resolve_scenario(scenario: Scenario, opts: RunOptions) -> Scenario:
     """The scenario as this run uses it (``--quick``, ``--device``), checked before anything is
@@ -357,6 +368,7 @@ def run_studies(run: Run) -> None:
         progress=progress_bar,
         device=opts.device,
         executor=executor,
+        prefetch=lambda reqs: run.prefetch(reqs, getattr(executor, "workers", 1)),
     )
     run.log(f"studies: evaluation cells on executor {executor.name!r}")
     try:

@@ -11,11 +11,17 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
 from pathlib import Path
 
 from aeronet.config import Scenario
 from aeronet.train import CHECKPOINT, POLICY, train_policy
+
+#: One training request: the scenario, its iterations (None: the scenario's) and the policy it
+#: fine-tunes from (None: from scratch).
+Request = tuple[Scenario, "int | None", "str | Path | None"]
 
 #: Sections of the scenario that do not change what is learned.
 _NOT_TRAINING = ("name", "description", "evaluation", "studies")
@@ -97,3 +103,37 @@ class PolicyCache:
             )
         )
         return folder / POLICY
+
+    def train_side_by_side(self, requests: Sequence[Request], workers: int) -> int:
+        """Train the requests not yet in the cache in ``workers`` processes at once; returns
+        how many were trained. Each is then a cache hit of :meth:`policy_for`.
+
+        Training is seeded and runs with the scenario's ``train.torch_threads`` in whichever
+        process it runs, so a policy trained here is the one :meth:`policy_for` would train:
+        the same weights bit for bit (tested). This only uses the cores that one training
+        leaves idle. Requests must not depend on each other (a fine-tune's parent must
+        already be trained).
+        """
+        todo: dict[Path, Request] = {}
+        for sc, it, init in requests:
+            ckpt = Path(init).parent / CHECKPOINT if init is not None else None
+            folder = self.folder(sc, it, ckpt)
+            if not (folder / "complete.json").is_file():
+                todo.setdefault(folder, (sc, it, init))
+        if workers <= 1 or len(todo) <= 1:
+            return 0  # policy_for trains it (or them) in this process
+        self.log(f"training {len(todo)} PPO policies side by side ({workers} processes)")
+        # spawn: torch's thread pools do not survive fork reliably.
+        ctx = get_context("spawn")
+        with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx) as pool:
+            futures = [pool.submit(_train_in_worker, self.root, *req) for req in todo.values()]
+            for fut in as_completed(futures):
+                self.log(f"trained side by side: {fut.result()}")
+        return len(todo)
+
+
+def _train_in_worker(
+    root: Path, scenario: Scenario, iterations: int | None, init_from: str | Path | None
+) -> Path:
+    """A worker's share of :meth:`PolicyCache.train_side_by_side`."""
+    return PolicyCache(root).policy_for(scenario, iterations, init_from=init_from)

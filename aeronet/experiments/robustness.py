@@ -167,6 +167,15 @@ class RobustnessStudy(StagedStudy):
         points: list[SweepPoint] = []
         how = ""
         main = None
+        if "ppo" in params.planners and not ctx.quick:
+            main = ctx.policy(ctx.scenario)
+            ctx.prefetch_policies(
+                [
+                    (variants[r], params.finetune_iterations, main)
+                    for r in names
+                    if params.regimes[r]
+                ]
+            )
         for r in names:
             for planner in params.planners:
                 pp: dict[str, Any] = {}

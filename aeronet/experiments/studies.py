@@ -98,6 +98,9 @@ class StudyContext:
     progress: Callable[..., Iterable[Any]] = _no_progress
     device: str | None = None
     executor: Executor = field(default_factory=Executor)
+    #: ``prefetch(requests)``: trains independent ``(variant, iterations, init_from)``
+    #: policies side by side before a study's serial loop asks for them (None: no-op).
+    prefetch: Callable[[list[tuple[Scenario, int | None, Path | None]]], None] | None = None
 
     # -- budgets -------------------------------------------------------------------------
     def grid(self, values: Sequence[Any]) -> list[Any]:
@@ -147,6 +150,14 @@ class StudyContext:
         if init_from is None:
             return self.policy_for(variant, it)
         return self.policy_for(variant, it, init_from=init_from)
+
+    def prefetch_policies(
+        self, requests: Sequence[tuple[Scenario, int | None, Path | None]]
+    ) -> None:
+        """Train the policies that ``policy(variant, iterations, init_from)`` will be asked
+        for, side by side where the context can (the same policies, bit for bit)."""
+        if self.prefetch is not None and self.policy_for is not None:
+            self.prefetch([(v, self.iterations(it), init) for v, it, init in requests])
 
     def planner_spec(self, name: str) -> PluginSpec:
         """The scenario's own spec of planner ``name`` if it lists one, else a bare spec."""

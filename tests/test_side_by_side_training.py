@@ -1,0 +1,57 @@
+"""Policies trained side by side (``PolicyCache.train_side_by_side``) are the serial ones:
+the same weights bit for bit, the same actions."""
+
+from __future__ import annotations
+
+import torch
+
+from aeronet.config import load_scenario
+from aeronet.experiments.policy_cache import PolicyCache
+
+TINY = [
+    "world.horizon_slots=6",
+    "train.num_envs=4",
+    "train.num_steps_per_env=6",
+    "train.hidden_dims=[16, 16]",
+]
+
+
+def test_side_by_side_policies_are_the_serial_ones_bit_for_bit(paper_yaml, tmp_path):
+    base = load_scenario(paper_yaml, TINY)
+    requests = [(load_scenario(base.to_dict(), [f"train.seed={s}"]), 2, None) for s in (3, 4)]
+    parallel, serial = PolicyCache(tmp_path / "p"), PolicyCache(tmp_path / "s")
+    assert parallel.train_side_by_side(requests, workers=2) == 2
+    assert parallel.train_side_by_side(requests, workers=2) == 0  # all cached now
+    for sc, it, _ in requests:
+        want = serial.policy_for(sc, it)
+        got = parallel.folder(sc, it) / "policy.pt"
+        assert (got.parent / "complete.json").is_file()
+        # The weights, bit for bit (the TorchScript archive's bytes also carry the process's
+        # name-mangling counter and serialisation id, so they are not compared).
+        a = torch.load(got.parent / "checkpoint.pt", weights_only=False)
+        b = torch.load(want.parent / "checkpoint.pt", weights_only=False)
+        for net in ("actor_state_dict", "critic_state_dict"):
+            assert a[net].keys() == b[net].keys()
+            assert all(torch.equal(a[net][k], b[net][k]) for k in a[net]), net
+        x = torch.rand(5, _obs_dim(sc), generator=torch.Generator().manual_seed(0))
+        assert torch.equal(torch.jit.load(str(got))(x), torch.jit.load(str(want))(x))
+    # The two training seeds really differ (the comparison above can fail).
+    w0, w1 = (
+        torch.load(serial.folder(sc, it) / "checkpoint.pt", weights_only=False)["actor_state_dict"]
+        for sc, it, _ in requests
+    )
+    assert any(not torch.equal(w0[k], w1[k]) for k in w0)
+
+
+def _obs_dim(sc) -> int:
+    from aeronet.core.simulator import Simulator
+
+    return Simulator(sc, num_envs=1).obs_dim
+
+
+def test_one_request_or_one_worker_is_left_to_the_serial_path(paper_yaml, tmp_path):
+    sc = load_scenario(paper_yaml, TINY)
+    cache = PolicyCache(tmp_path)
+    assert cache.train_side_by_side([(sc, 1, None)], workers=2) == 0
+    assert cache.train_side_by_side([(sc, 1, None), (sc, 2, None)], workers=1) == 0
+    assert not (tmp_path / "policies").exists()
