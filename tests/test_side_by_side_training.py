@@ -55,3 +55,13 @@ def test_one_request_or_one_worker_is_left_to_the_serial_path(paper_yaml, tmp_pa
     assert cache.train_side_by_side([(sc, 1, None)], workers=2) == 0
     assert cache.train_side_by_side([(sc, 1, None), (sc, 2, None)], workers=1) == 0
     assert not (tmp_path / "policies").exists()
+
+
+def test_the_longest_training_is_scheduled_first(paper_yaml):
+    from aeronet.experiments.policy_cache import _training_cost
+
+    small = load_scenario(paper_yaml, ["users.num_users=20"])
+    big = load_scenario(paper_yaml, ["users.num_users=50"])
+    assert _training_cost((big, 60, None)) > _training_cost((small, 60, None))
+    assert _training_cost((small, 60, None)) > _training_cost((small, 8, None))
+    assert _training_cost((small, None, None)) == _training_cost((small, 150, None))

@@ -122,14 +122,24 @@ class PolicyCache:
                 todo.setdefault(folder, (sc, it, init))
         if workers <= 1 or len(todo) <= 1:
             return 0  # policy_for trains it (or them) in this process
-        self.log(f"training {len(todo)} PPO policies side by side ({workers} processes)")
+        # Longest first (a rough cost: iterations x rows x users), so that the longest
+        # training does not start last and end alone.
+        jobs = sorted(todo.values(), key=_training_cost, reverse=True)
+        self.log(f"training {len(jobs)} PPO policies side by side ({workers} processes)")
         # spawn: torch's thread pools do not survive fork reliably.
         ctx = get_context("spawn")
         with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx) as pool:
-            futures = [pool.submit(_train_in_worker, self.root, *req) for req in todo.values()]
+            futures = [pool.submit(_train_in_worker, self.root, *req) for req in jobs]
             for fut in as_completed(futures):
                 self.log(f"trained side by side: {fut.result()}")
-        return len(todo)
+        return len(jobs)
+
+
+def _training_cost(request: Request) -> float:
+    """A rough relative cost of a training request (for scheduling only)."""
+    sc, it, _ = request
+    steps = (it if it is not None else sc.train.iterations) * sc.train.num_envs
+    return float(steps * sc.train.num_steps_per_env * sc.users.num_users * sc.uav.count)
 
 
 def _train_in_worker(
