@@ -47,3 +47,34 @@ def require_plugin_package(dist: str) -> None:
         if os.environ.get("AERONET_ALLOW_MISSING_PLUGINS") == "1":
             pytest.skip(why)
         pytest.fail(why)
+
+
+class ZeroPolicy(torch.nn.Module):
+    """A TorchScript-able policy whose every action is zero (a residual policy's "no
+    correction")."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.zeros(x.shape[0], 2, dtype=x.dtype)
+
+
+@pytest.fixture
+def zero_policy(tmp_path: Path) -> Path:
+    """``policy.pt`` of :class:`ZeroPolicy`."""
+    path = tmp_path / "zero.pt"
+    torch.jit.script(ZeroPolicy()).save(str(path))
+    return path
+
+
+def fly(scenario, planner: str, num_envs: int, slots: int, **params) -> torch.Tensor:
+    """``(slots, E, U, 2)`` UAV positions [m] after each slot of ``planner`` flying
+    ``scenario`` (a :class:`~aeronet.config.Scenario`) from its first seeds."""
+    from aeronet.core.simulator import Simulator
+    from aeronet.planners.base import make_planner
+
+    sim = Simulator(scenario, num_envs=num_envs)
+    agent = make_planner(planner, sim, **params)
+    xs = []
+    for _ in range(slots):
+        sim.step(agent.act())
+        xs.append(sim.uav_xy_m.clone())
+    return torch.stack(xs)

@@ -14,6 +14,7 @@ from aeronet.envs.reward import PaperReward
 from aeronet.interfaces import Budget, SlotOutcome
 from aeronet.planners.base import make_planner
 from aeronet.planners.ppo import EQ13_OVERRIDES
+from tests.conftest import fly
 
 SHORT = ["world.horizon_slots=6"]
 
@@ -266,17 +267,10 @@ def test_residual_mode_needs_the_lookahead(paper_yaml):
         load_scenario(paper_yaml, ["action.mode=residual", "observation.lookahead.enabled=false"])
 
 
-class _ZeroPolicy(torch.nn.Module):
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.zeros(x.shape[0], 2, dtype=x.dtype)
-
-
-def test_zero_residual_policy_flies_exactly_like_greedy(paper_yaml, tmp_path):
+def test_zero_residual_policy_flies_exactly_like_greedy(paper_yaml, zero_policy):
     """With the scenario's own allocator in the look-ahead and greedy's reachable candidates,
     a residual policy that outputs zero is the greedy planner, slot for slot; a policy that
     outputs zero in displacement mode hovers. Either mapping is the one every view uses."""
-    path = tmp_path / "zero.pt"
-    torch.jit.script(_ZeroPolicy()).save(str(path))
     over = [
         *SHORT,
         "observation.lookahead.enabled=true",
@@ -286,14 +280,9 @@ def test_zero_residual_policy_flies_exactly_like_greedy(paper_yaml, tmp_path):
     ]
     trace = {}
     for mode, planner in (("residual", "ppo"), ("residual", "greedy"), ("displacement", "ppo")):
-        sim = Simulator(load_scenario(paper_yaml, [*over, f"action.mode={mode}"]), num_envs=3)
-        kw = {"policy_path": str(path)} if planner == "ppo" else {}
-        p = make_planner(planner, sim, **kw)
-        xs = []
-        for _ in range(5):
-            sim.step(p.act())
-            xs.append(sim.uav_xy_m.clone())
-        trace[mode, planner] = torch.stack(xs)
+        sc = load_scenario(paper_yaml, [*over, f"action.mode={mode}"])
+        kw = {"policy_path": str(zero_policy)} if planner == "ppo" else {}
+        trace[mode, planner] = fly(sc, planner, 3, 5, **kw)
     torch.testing.assert_close(trace["residual", "ppo"], trace["residual", "greedy"])
     moved = (trace["residual", "greedy"][-1] - trace["residual", "greedy"][0]).norm(dim=-1)
     assert bool((moved > 1.0).any())  # greedy really flies on these seeds
@@ -351,27 +340,19 @@ def test_time_feature_is_the_elapsed_fraction_and_resets(paper_yaml):
     assert sim.observations()[:, 0, col].tolist() == [0.0, 0.75]
 
 
-def test_zero_residual_policy_is_greedy_with_three_uavs(tmp_path):
+def test_zero_residual_policy_is_greedy_far_with_three_uavs(zero_policy):
     """multi_uav.yaml as shipped: each UAV's zero correction is the look-ahead's move for that
-    UAV (``greedy_far``: the shipped map pursues its best candidate)."""
+    UAV (``greedy_far``: the shipped map pursues its best candidate), and not greedy's."""
     from pathlib import Path
 
     multi = Path(__file__).resolve().parents[1] / "scenarios" / "multi_uav.yaml"
-    path = tmp_path / "zero.pt"
-    torch.jit.script(_ZeroPolicy()).save(str(path))
-    trace = {}
-    for planner in ("ppo", "greedy_far"):
-        sim = Simulator(load_scenario(multi, ["world.horizon_slots=4"]), num_envs=2)
-        assert sim.scenario.action.mode == "residual"
-        kw = {"policy_path": str(path)} if planner == "ppo" else {}
-        p = make_planner(planner, sim, **kw)
-        xs = []
-        for _ in range(3):
-            sim.step(p.act())
-            xs.append(sim.uav_xy_m.clone())
-        trace[planner] = torch.stack(xs)
+    sc = load_scenario(multi, ["world.horizon_slots=4"])
+    assert sc.action.mode == "residual"
+    trace = {p: fly(sc, p, 2, 3) for p in ("greedy_far", "greedy")}
+    trace["ppo"] = fly(sc, "ppo", 2, 3, policy_path=str(zero_policy))
     torch.testing.assert_close(trace["ppo"], trace["greedy_far"])
     assert float((trace["greedy_far"][-1] - trace["greedy_far"][0]).norm(dim=-1).max()) > 1.0
+    assert float((trace["greedy_far"] - trace["greedy"]).abs().max()) > 1.0
 
 
 def test_correction_weight_charges_the_squared_correction_in_training_only(paper_yaml):

@@ -12,6 +12,7 @@ from aeronet.core.kinematics import clip_to_disc
 from aeronet.core.lookahead import Lookahead, candidate_offsets
 from aeronet.core.simulator import Simulator
 from aeronet.planners.base import make_planner
+from tests.conftest import fly
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 FAR = [
@@ -22,11 +23,6 @@ FAR = [
     "observation.lookahead.pursue_far=true",
     "action.mode=residual",
 ]
-
-
-class _ZeroPolicy(torch.nn.Module):
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.zeros(x.shape[0], 2, dtype=x.dtype)
 
 
 class _FakeSim:
@@ -83,23 +79,12 @@ def test_best_move_feature_is_greedy_fars_clipped_move(paper_yaml):
     assert far_chosen > 0  # the far rings really decide on these seeds
 
 
-@pytest.mark.parametrize("scenario", ["paper.yaml", "multi_uav.yaml"])
-def test_zero_residual_on_the_far_map_flies_greedy_far(scenario, tmp_path):
-    """A residual policy that outputs zero is ``greedy_far`` slot for slot, one UAV and three,
-    and it is not ``greedy``: the far rings change the flight."""
-    path = tmp_path / "zero.pt"
-    torch.jit.script(_ZeroPolicy()).save(str(path))
-    sc = load_scenario(SCENARIOS / scenario, ["world.horizon_slots=6", *FAR])
-    trace = {}
-    for planner in ("ppo", "greedy_far", "greedy"):
-        sim = Simulator(sc, num_envs=3)
-        kw = {"policy_path": str(path)} if planner == "ppo" else {}
-        p = make_planner(planner, sim, **kw)
-        xs = []
-        for _ in range(5):
-            sim.step(p.act())
-            xs.append(sim.uav_xy_m.clone())
-        trace[planner] = torch.stack(xs)
+def test_zero_residual_on_the_far_map_flies_greedy_far(paper_yaml, zero_policy):
+    """One UAV: a residual policy that outputs zero is ``greedy_far`` slot for slot, and it
+    is not ``greedy`` (three UAVs: ``test_lookahead.py``, on multi_uav.yaml as shipped)."""
+    sc = load_scenario(paper_yaml, ["world.horizon_slots=6", *FAR])
+    trace = {p: fly(sc, p, 3, 5) for p in ("greedy_far", "greedy")}
+    trace["ppo"] = fly(sc, "ppo", 3, 5, policy_path=str(zero_policy))
     torch.testing.assert_close(trace["ppo"], trace["greedy_far"])
     assert float((trace["greedy_far"] - trace["greedy"]).abs().max()) > 1.0
 
