@@ -108,10 +108,10 @@ def test_multi_uav_scores_reuse_the_still_cells_exactly(allocator, monkeypatch):
     calls = []
     real = simulator_module._allocate_changed_cells
 
-    def spy(allocate, gain, served, budget, previous, changed):
-        fresh = changed | (served != previous.served).any(-1)
+    def spy(allocate, gain, served, budget, previous, changed, repeats):
+        fresh = changed | (served != previous.served.repeat_interleave(repeats, 0)).any(-1)
         calls.append((int(fresh.sum()), int(changed.sum()), fresh.numel()))
-        return real(allocate, gain, served, budget, previous, changed)
+        return real(allocate, gain, served, budget, previous, changed, repeats)
 
     monkeypatch.setattr(simulator_module, "_allocate_changed_cells", spy)
     fast = la.scores()

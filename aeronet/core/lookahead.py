@@ -49,28 +49,6 @@ def candidate_offsets(
     return torch.cat(offsets, 0).to(device)
 
 
-def _repeat_radio(radio: Any, times: int) -> Any:
-    """``radio`` with every environment's row repeated ``times`` times (dim 0)."""
-    a = radio.allocation
-
-    def rep(x: torch.Tensor | None) -> torch.Tensor | None:
-        return None if x is None else x.repeat_interleave(times, 0)
-
-    return type(radio)(
-        rep(radio.los),
-        rep(radio.pathloss_gain),
-        rep(radio.fading_power),
-        rep(radio.serving_uav),
-        rep(radio.served),
-        type(a)(
-            *(rep(x) for x in (a.bandwidth_hz, a.power_w, a.slack_bps, a.rate_bps)),
-            feasible=rep(a.feasible),
-        ),
-        planned_rate_bps=rep(radio.planned_rate_bps),
-        outage=rep(radio.outage),
-    )
-
-
 class Lookahead:
     """Scores the candidate moves of every UAV of a simulator.
 
@@ -137,7 +115,7 @@ class Lookahead:
                 allocator=self.allocator,
             )
             moving = eye.expand(e, u, c, u).reshape(rows, u)
-            reuse = (_repeat_radio(hover, u * c), moving)
+            reuse = (hover, moving, u * c)
         gain = gain.reshape(rows, u, k)
         sample = ChannelSample(pathloss_gain=gain, fading_power=torch.ones_like(gain))
         cand = cand.reshape(rows, u, 2)
@@ -159,6 +137,12 @@ class Lookahead:
         ).reshape(e, u, c)
         return score, blocked
 
+    @staticmethod
+    def best_index(score: torch.Tensor, closed: torch.Tensor) -> torch.Tensor:
+        """``(E, U)`` the index of the best candidate not ``closed`` (hover, index 0, when
+        every candidate is closed)."""
+        return torch.where(closed, torch.full_like(score, -float("inf")), score).argmax(-1)
+
     def best_move(
         self, score: torch.Tensor, blocked: torch.Tensor, pursue_far: bool = False
     ) -> torch.Tensor:
@@ -171,12 +155,11 @@ class Lookahead:
         (clipped to one step), as the greedy planner flies the same candidates. For a map
         within one step both are the same move.
         """
-        ok = ~blocked
+        closed = blocked
         if not pursue_far:
             reach = self.offsets.norm(dim=-1) <= self.sim.step_max_m * (1 + 1e-6)  # (C,)
-            ok = ok & reach
-        best = torch.where(ok, score, torch.full_like(score, -float("inf"))).argmax(-1)
-        move = self.offsets[best]
+            closed = closed | ~reach
+        move = self.offsets[self.best_index(score, closed)]
         if pursue_far:
             move = clip_to_disc(move, self.sim.step_max_m)
         return move / self.sim.step_max_m

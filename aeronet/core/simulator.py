@@ -141,27 +141,29 @@ def _allocate_changed_cells(
     budget: Budget,
     previous: Radio,
     changed: torch.Tensor,
+    repeats: int = 1,
 ) -> Allocation:
-    """The allocation of cells ``(E, U, K)``: ``previous``'s where a cell's links
-    (``changed (E, U)`` False) and users are the same, ``allocate`` on the others."""
-    e, u, k = served.shape
-    fresh = (changed | (served != previous.served).any(-1)).reshape(-1)  # (E*U,)
+    """The allocation of cells ``(N, U, K)``, ``N = E * repeats``: world ``n`` reuses
+    ``previous``'s world ``n // repeats`` (``previous`` has ``E`` worlds) where a cell's links
+    (``changed (N, U)`` False) and users are the same, and ``allocate`` runs on the others."""
+    n, u, k = served.shape
+
+    def prev_rows(x: torch.Tensor) -> torch.Tensor:  # (E, U, ...) -> (N * U, ...), a copy
+        return x.repeat_interleave(repeats, 0).reshape(n * u, *x.shape[2:])
+
     prev = previous.allocation
     planned = prev.rate_bps if previous.planned_rate_bps is None else previous.planned_rate_bps
-    fields = [
-        x.reshape(e * u, k).clone() for x in (prev.bandwidth_hz, prev.power_w, prev.slack_bps)
-    ]
-    rate = planned.reshape(e * u, k).clone()
-    feasible = prev.feasible.reshape(e * u).clone()
+    was_served = previous.served.repeat_interleave(repeats, 0)
+    fresh = (changed | (served != was_served).any(-1)).reshape(-1)  # (N*U,)
+    fields = [prev_rows(x) for x in (prev.bandwidth_hz, prev.power_w, prev.slack_bps, planned)]
+    feasible = prev_rows(prev.feasible)
     rows = fresh.nonzero().squeeze(-1)
     if rows.numel():
-        new = allocate(gain.reshape(e * u, k)[rows], served.reshape(e * u, k)[rows], budget)
-        for dst, src in zip(
-            (*fields, rate), (new.bandwidth_hz, new.power_w, new.slack_bps, new.rate_bps)
-        ):
+        new = allocate(gain.reshape(n * u, k)[rows], served.reshape(n * u, k)[rows], budget)
+        for dst, src in zip(fields, (new.bandwidth_hz, new.power_w, new.slack_bps, new.rate_bps)):
             dst.index_copy_(0, rows, src.to(dst.dtype))
         feasible.index_copy_(0, rows, new.feasible)
-    return Allocation(*fields, rate_bps=rate, feasible=feasible)
+    return Allocation(*fields, feasible=feasible)
 
 
 @dataclass
@@ -422,14 +424,15 @@ class Simulator:
         user_xy_m: torch.Tensor,
         csi: CsiMode | None = None,
         allocator: Any | None = None,
-        reuse: tuple[Radio, torch.Tensor] | None = None,
+        reuse: tuple[Radio, torch.Tensor, int] | None = None,
     ) -> Radio:
         """Association and allocation on given links (``(E,U,K)``); see :meth:`radio`.
 
-        ``reuse = (radio, changed)``: a radio of the same shapes whose cell ``(e, u)`` has the
-        same links wherever ``changed (E, U)`` is False (a look-ahead's candidate worlds, where
-        one UAV moves). Such a cell keeps that radio's allocation when its users are the same
-        too; only the other cells are allocated. Allocators work cell by cell, so the result is
+        ``reuse = (radio, changed, repeats)``: a radio of ``E / repeats`` worlds; world ``e``
+        here has the links of its world ``e // repeats`` in every cell ``(e, u)`` where
+        ``changed (E, U)`` is False (a look-ahead's candidate worlds, where one UAV moves).
+        Such a cell keeps that radio's allocation when its users are the same too; only the
+        other cells are allocated. Allocators work cell by cell, so the result is
         the full allocation's exactly (tested).
         """
         e, u, k = uav_xy_m.shape[0], uav_xy_m.shape[1], user_xy_m.shape[1]

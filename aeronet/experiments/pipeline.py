@@ -240,17 +240,20 @@ class Run:
     ) -> Path:
         """A study's ``policy_for``: the main policy for the run's own training key, else the
         cache's."""
-        if init_from is None and training_key(sc, it) == training_key(self.scenario):
+        if self._is_main(sc, it, init_from):
             return self.main_policy()
         return self.cache.policy_for(sc, it, init_from=init_from)
+
+    def _is_main(self, sc: Scenario, it: int | None, init_from: Path | None) -> bool:
+        """Whether a study's request is the run's own main training problem."""
+        return init_from is None and training_key(sc, it) == training_key(self.scenario)
 
     def prefetch(
         self, requests: list[tuple[Scenario, int | None, Path | None]], workers: int
     ) -> None:
         """Train a study's independent policies side by side (``workers`` processes); the
         run's main policy is never among them (it is trained in stage 1)."""
-        main = training_key(self.scenario)
-        rest = [r for r in requests if r[2] is not None or training_key(r[0], r[1]) != main]
+        rest = [r for r in requests if not self._is_main(*r)]
         t = time.time()
         if self.cache.train_side_by_side(rest, workers):
             self.log(f"side-by-side training done in {time.time() - t:.1f} s")

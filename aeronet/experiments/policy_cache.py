@@ -79,7 +79,7 @@ class PolicyCache:
         ``init_from``: a ``policy.pt`` or ``checkpoint.pt`` in a cache folder to fine-tune
         from (its folder's ``checkpoint.pt`` is loaded).
         """
-        init_ckpt = Path(init_from).parent / CHECKPOINT if init_from is not None else None
+        init_ckpt = _checkpoint_of(init_from)
         folder = self.folder(scenario, iterations, init_ckpt)
         done = folder / "complete.json"
         if done.is_file() and (folder / POLICY).is_file():
@@ -116,8 +116,7 @@ class PolicyCache:
         """
         todo: dict[Path, Request] = {}
         for sc, it, init in requests:
-            ckpt = Path(init).parent / CHECKPOINT if init is not None else None
-            folder = self.folder(sc, it, ckpt)
+            folder = self.folder(sc, it, _checkpoint_of(init))
             if not (folder / "complete.json").is_file():
                 todo.setdefault(folder, (sc, it, init))
         if workers <= 1 or len(todo) <= 1:
@@ -133,6 +132,11 @@ class PolicyCache:
             for fut in as_completed(futures):
                 self.log(f"trained side by side: {fut.result()}")
         return len(jobs)
+
+
+def _checkpoint_of(init_from: str | Path | None) -> Path | None:
+    """The ``checkpoint.pt`` a fine-tune starts from: the one beside ``init_from``."""
+    return Path(init_from).parent / CHECKPOINT if init_from is not None else None
 
 
 def _training_cost(request: Request) -> float:

@@ -155,7 +155,7 @@ class StudyContext:
         self, requests: Sequence[tuple[Scenario, int | None, Path | None]]
     ) -> None:
         """Train the policies that ``policy(variant, iterations, init_from)`` will be asked
-        for, side by side where the context can (the same policies, bit for bit)."""
+        for, side by side where the context can (the same weights, bit for bit)."""
         if self.prefetch is not None and self.policy_for is not None:
             self.prefetch([(v, self.iterations(it), init) for v, it, init in requests])
 

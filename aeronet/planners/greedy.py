@@ -38,10 +38,9 @@ class Greedy:
 
     def act(self) -> torch.Tensor:
         score, blocked = self.lookahead.scores()
-        # A candidate that flies into a tall building is not reachable: rule it out.
-        score = torch.where(blocked, torch.full_like(score, -float("inf")), score)
-        best = score.argmax(-1)  # (E,U)
-        return self.offsets[best]
+        # A candidate that flies into a tall building is not reachable: rule it out. A
+        # candidate beyond one step is flown toward (the simulator clips the move to the disc).
+        return self.offsets[self.lookahead.best_index(score, blocked)]
 
 
 class GreedyFar(Greedy):
