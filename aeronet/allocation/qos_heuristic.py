@@ -76,11 +76,25 @@ def _slack_loop(
     """
     stuck = torch.zeros(s.shape[0], dtype=torch.bool, device=s.device)
     smax, t, cap = prob.slack_max, prob.rate_min, prob.cap
-    rows = torch.arange(s.shape[0], device=s.device)
-    sr, br, ar = s.clone(), b, prob.a
+    sr, br, ar, act = s, b, prob.a, prob.act
     r_hat = (t - sr) * prob.actf
-    p_min, chi = _need(br, r_hat, ar)
-    chi = torch.where(prob.act, chi, _INF)
+    rh_sum = r_hat.sum(1, keepdim=True)
+    if kind == "fronthaul":  # the usual case: no row is short, and p_min is not needed
+        busy = rh_sum > cap * (1.0 + 1e-12)
+        need = None
+    else:
+        need = _need(br, r_hat, ar)
+        busy = need[0].sum(1, keepdim=True) > 1.0 + 1e-12
+    # Rows that need no slack leave before the first pass (most rows: it would only copy them).
+    rows = busy.squeeze(1).nonzero().squeeze(1)
+    if rows.numel() == 0:
+        return stuck
+    sr, br, ar, act, r_hat = (x.index_select(0, rows) for x in (sr, br, ar, act, r_hat))
+    if need is None:
+        p_min, chi = _need(br, r_hat, ar)
+    else:
+        p_min, chi = (x.index_select(0, rows) for x in need)
+    chi = torch.where(act, chi, _INF)
     # Only the chosen user's slack changes in a pass: keep the sums and chi up to date by it.
     p_sum, rh_sum = p_min.sum(1, keepdim=True), r_hat.sum(1, keepdim=True)
     inf_col = torch.full_like(p_sum, _INF)

@@ -56,6 +56,12 @@ CASES: dict[str, tuple[str, tuple[str, ...], int, int]] = {
         1,
         6,
     ),
+    # the shipped scenarios as they are (look-ahead scored with the scenario's own allocator,
+    # the far rings pursued): recorded before issue 13's look-ahead speed-ups of session 6
+    "paper_shipped": ("scenarios/paper.yaml", (), 4, 16),
+    "paper_fading_shipped": ("scenarios/paper_fading.yaml", (), 3, 12),
+    "paper_shipped_exact": ("scenarios/paper.yaml", ("allocation.allocator.name=exact",), 2, 8),
+    "multi_uav_shipped": ("scenarios/multi_uav.yaml", (), 2, 8),
 }
 #: Fields recorded only for the cases that have them (added after the first recordings).
 CASE_FIELDS: dict[str, tuple[str, ...]] = {"paper_statistical": ("planned_rate_bps", "outage")}
