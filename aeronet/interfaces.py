@@ -247,6 +247,25 @@ class ChannelModel(Protocol):
         """Gains of every link ``(E,U,K)`` given positions and the LoS mask ``(E,U,K)``."""
         ...
 
+    # Optional: ``large_scale_gain(uav_xyz_m, user_xyz_m, los, rng) -> (E,U,K)``, the
+    # ``pathloss_gain`` of :meth:`sample` without the fading draw (a look-ahead at mean CSI
+    # needs no fading). :func:`large_scale_gain` falls back to ``sample`` when it is absent.
+
+
+def large_scale_gain(
+    channel: ChannelModel,
+    uav_xyz_m: torch.Tensor,
+    user_xyz_m: torch.Tensor,
+    los: torch.Tensor,
+    rng: BatchedRNG,
+) -> torch.Tensor:
+    """``(E,U,K)`` the channel's ``pathloss_gain`` (linear) without drawing the fading, where
+    the plugin offers ``large_scale_gain``; else that of a full :meth:`ChannelModel.sample`."""
+    fn = getattr(channel, "large_scale_gain", None)
+    if fn is not None:
+        return fn(uav_xyz_m, user_xyz_m, los, rng)
+    return channel.sample(uav_xyz_m, user_xyz_m, los, rng).pathloss_gain
+
 
 @runtime_checkable
 class AssociationModel(Protocol):

@@ -10,7 +10,7 @@ import torch
 from aeronet.channel.fading import RicianRayleighChannel
 from aeronet.channel.rate import gain_hz_per_w, rate_bps
 from aeronet.core.rng import BatchedRNG
-from aeronet.interfaces import BuildContext, UserLayout, WorldSpec
+from aeronet.interfaces import BuildContext, ChannelSample, UserLayout, WorldSpec
 from aeronet.testing import check_channel
 
 WORLD = WorldSpec((300.0, 300.0), 1.0, 10, 100.0, 1, UserLayout(0, 1, 4))
@@ -119,6 +119,50 @@ def test_fading_batch_independence_and_slots() -> None:
 
 def test_channel_contract() -> None:
     check_channel("rician_rayleigh")
+
+
+class _OffLargeScale(RicianRayleighChannel):
+    """A broken fading-free path: 1 % off ``sample()``'s gain."""
+
+    def large_scale_gain(self, uav_xyz_m, user_xyz_m, los, rng=None):
+        return super().large_scale_gain(uav_xyz_m, user_xyz_m, los) * 1.01
+
+    def sample(self, uav_xyz_m, user_xyz_m, los, rng):
+        gain = RicianRayleighChannel.large_scale_gain(self, uav_xyz_m, user_xyz_m, los)
+        return ChannelSample(gain, self.fading_power(los, rng, uav_xyz_m.dtype))
+
+
+def test_contract_catches_a_large_scale_gain_that_is_not_samples() -> None:
+    with pytest.raises(AssertionError, match="large_scale_gain"):
+        check_channel(_OffLargeScale)
+
+
+class _SampleOnly:
+    """A channel plugin with ``sample`` alone (the optional fast path absent)."""
+
+    def __init__(self, inner: RicianRayleighChannel) -> None:
+        self.inner = inner
+
+    def sample(self, uav_xyz_m, user_xyz_m, los, rng):
+        return self.inner.sample(uav_xyz_m, user_xyz_m, los, rng)
+
+
+def test_fading_free_links_are_samples_path_loss_with_unit_fading() -> None:
+    """``Simulator.links(fading=False)``: the same LoS and path loss, |g|^2 = 1, with the
+    plugin's fast path and through the ``sample()`` fallback alike."""
+    from aeronet.core.simulator import Simulator
+
+    sim = Simulator.from_scenario("scenarios/paper.yaml", num_envs=3)
+    sim.reset()
+    uav = sim.uav_xy_m + torch.tensor([[[30.0, -40.0]]])
+    los, full = sim.links(uav, sim.mob.user_xy_m, sim.rng)
+    for channel in (sim.channel, _SampleOnly(sim.channel)):
+        sim.channel = channel
+        los_f, free = sim.links(uav, sim.mob.user_xy_m, sim.rng, fading=False)
+        assert torch.equal(los_f, los)
+        assert torch.equal(free.pathloss_gain, full.pathloss_gain)
+        assert torch.equal(free.fading_power, torch.ones_like(full.fading_power))
+        assert not torch.equal(full.fading_power, free.fading_power)
 
 
 def test_rate_bps() -> None:

@@ -114,8 +114,19 @@ class RicianRayleighChannel:
         Returns ``pathloss_gain`` ``beta (E,U,K)`` and ``fading_power`` ``|g|^2 (E,U,K)``
         (dimensionless linear power ratios).
         """
-        diff = uav_xyz_m[:, :, None, :] - user_xyz_m[:, None, :, :]
         return ChannelSample(
-            pathloss_gain=self._gain_from_squared((diff * diff).sum(-1), los),
+            pathloss_gain=self.large_scale_gain(uav_xyz_m, user_xyz_m, los),
             fading_power=self.fading_power(los, rng, uav_xyz_m.dtype),
         )
+
+    def large_scale_gain(
+        self,
+        uav_xyz_m: torch.Tensor,
+        user_xyz_m: torch.Tensor,
+        los: torch.Tensor,
+        rng: BatchedRNG | None = None,
+    ) -> torch.Tensor:
+        """``beta (E,U,K)``, the ``pathloss_gain`` of :meth:`sample`, without the fading draw
+        (deterministic: ``rng`` is not used)."""
+        diff = uav_xyz_m[:, :, None, :] - user_xyz_m[:, None, :, :]
+        return self._gain_from_squared((diff * diff).sum(-1), los)

@@ -87,7 +87,8 @@ class Lookahead:
         moved = base[:, :, None, :] + self.offsets[None, None]  # (E,U,C,2)
         moved = torch.minimum(torch.maximum(moved, torch.zeros_like(area)), area)
         rng = sim.rng.fork(LOOKAHEAD_SALT)
-        los_m, ch_m = sim.links(moved.reshape(e, u * c, 2), users, rng)  # (E,U*C,K)
+        # mean CSI: no fading is drawn in a candidate world
+        los_m, ch_m = sim.links(moved.reshape(e, u * c, 2), users, rng, fading=False)
         gain_m = ch_m.pathloss_gain.reshape(e, u, c, k)
         los_m = los_m.reshape(e, u, c, k)
         # Candidate worlds (E, U_moving, C, U, ...): UAV j moved by offset c, the others still.
@@ -99,7 +100,7 @@ class Lookahead:
         if u == 1:
             gain, los = gain_m[:, :, :, None], los_m[:, :, :, None]  # (E,1,C,1,K)
         else:
-            los_0, ch_0 = sim.links(base, users, rng)  # (E,U,K)
+            los_0, ch_0 = sim.links(base, users, rng, fading=False)  # (E,U,K)
             gain = torch.where(
                 eye[..., None], gain_m[:, :, :, None], ch_0.pathloss_gain[:, None, None]
             )
@@ -108,7 +109,7 @@ class Lookahead:
             # their users stay theirs: most of the U * C * U cells need no allocation at all.
             hover = sim.serve(
                 los_0,
-                ChannelSample(ch_0.pathloss_gain, torch.ones_like(ch_0.pathloss_gain)),
+                ch_0,  # fading_power = 1: mean CSI
                 base,
                 users,
                 csi="mean",

@@ -44,6 +44,7 @@ from aeronet.interfaces import (
     SlotOutcome,
     UserLayout,
     WorldSpec,
+    large_scale_gain,
 )
 from aeronet.registry import registry
 
@@ -403,10 +404,18 @@ class Simulator:
         return self.serve(los, sample, uav_xy_m, user_xy_m, csi, allocator)
 
     def links(
-        self, uav_xy_m: torch.Tensor, user_xy_m: torch.Tensor, rng: BatchedRNG
+        self,
+        uav_xy_m: torch.Tensor,
+        user_xy_m: torch.Tensor,
+        rng: BatchedRNG,
+        fading: bool = True,
     ) -> tuple[torch.Tensor, ChannelSample]:
         """``(los (E,M,K) bool, ChannelSample (E,M,K))`` of M UAV positions ``(E,M,2)`` at the
-        flight altitude to the users ``(E,K,2)``: the LoS and channel plugins, nothing else."""
+        flight altitude to the users ``(E,K,2)``: the LoS and channel plugins, nothing else.
+
+        ``fading=False`` (a look-ahead at mean CSI): no fading is drawn and ``fading_power``
+        is 1 (``E|g|^2``); the path loss is the same. Draws are keyed by stream, not by order,
+        so leaving one out changes no other draw."""
         uav_xyz = torch.cat(
             [uav_xy_m, torch.full_like(uav_xy_m[..., :1], self.world.altitude_m)], -1
         )
@@ -414,7 +423,10 @@ class Simulator:
             [user_xy_m, torch.full_like(user_xy_m[..., :1], self.world.user_height_m)], -1
         )
         los = self.los_model.los(uav_xyz, user_xyz, rng)
-        return los, self.channel.sample(uav_xyz, user_xyz, los, rng)
+        if fading:
+            return los, self.channel.sample(uav_xyz, user_xyz, los, rng)
+        gain = large_scale_gain(self.channel, uav_xyz, user_xyz, los, rng)
+        return los, ChannelSample(gain, torch.ones_like(gain))
 
     def serve(
         self,

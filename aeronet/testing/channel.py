@@ -221,7 +221,15 @@ def check_channel(
         sample(uav, user, los, rng, f"{dtype} inputs")
         for got, want, name in zip((uav, user, los), copies, ("uav_xyz_m", "user_xyz_m", "los")):
             chk.close(got, want, "no-mutation", f"sample() mutated {name}")
-    for name in ("output", "finite", "gain-range", "fading-range", "no-mutation"):
+        # The optional fading-free path (a look-ahead at mean CSI) must be sample()'s gain.
+        if callable(getattr(model, "large_scale_gain", None)):
+            want_g = model.sample(uav, user, los, rng).pathloss_gain
+            got_g = model.large_scale_gain(uav, user, los, rng)
+            chk.tensor(
+                got_g, "large-scale", f"{dtype}: large_scale_gain", tuple(los.shape), dtype=dtype
+            )
+            chk.close(got_g, want_g, "large-scale", "large_scale_gain() != sample().pathloss_gain")
+    for name in ("output", "finite", "gain-range", "fading-range", "no-mutation", "large-scale"):
         chk.ok(name)
 
     def call(

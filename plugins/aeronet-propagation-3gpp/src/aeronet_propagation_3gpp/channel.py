@@ -121,15 +121,22 @@ class _Tr36777Channel:
             sigma = torch.where(los, sigma, torch.full_like(sigma, p.shadow_std_nlos_db))
         return sigma
 
+    def large_scale_gain(
+        self, uav_xyz_m: torch.Tensor, user_xyz_m: torch.Tensor, los: torch.Tensor, rng: BatchedRNG
+    ) -> torch.Tensor:
+        """``(E,U,K)`` path loss with its shadowing draw, as a linear gain: :meth:`sample`'s
+        ``pathloss_gain`` without the small-scale fading."""
+        pl = self.pathloss_db(uav_xyz_m, user_xyz_m, los)
+        shadow = rng.normal(self.stream + ".shadow", tuple(los.shape[1:]), uav_xyz_m.dtype)
+        pl = pl + self.shadow_std_db(uav_xyz_m, los) * shadow
+        return torch.pow(10.0, -pl / 10.0)
+
     def sample(
         self, uav_xyz_m: torch.Tensor, user_xyz_m: torch.Tensor, los: torch.Tensor, rng: BatchedRNG
     ) -> ChannelSample:
         """Gains of every link ``(E,U,K)`` for UAVs ``(E,U,3)``, users ``(E,K,3)`` [m], LoS mask."""
         dtype = uav_xyz_m.dtype
-        pl = self.pathloss_db(uav_xyz_m, user_xyz_m, los)
-        shadow = rng.normal(self.stream + ".shadow", tuple(los.shape[1:]), dtype)
-        pl = pl + self.shadow_std_db(uav_xyz_m, los) * shadow
-        gain = torch.pow(10.0, -pl / 10.0)
+        gain = self.large_scale_gain(uav_xyz_m, user_xyz_m, los, rng)
         if self.params.fading:
             fading = rician_power(los, self.k_factor, rng, self.stream + ".fading", dtype)
         else:
