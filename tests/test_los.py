@@ -324,6 +324,48 @@ def test_candidate_index_equals_full_query(
         assert not np.any((hi == lo) & (got != lo))
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("city_name", ["mixed", "grid"])
+@pytest.mark.parametrize("min_links", [1, 10**9])  # the indexed query, the full query
+def test_pairwise_query_equals_the_expanded_links(
+    dtype: torch.dtype, city_name: str, min_links: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``links_blocked`` (every UAV-user pair, component-major rows written from the
+    broadcast coordinates) answers exactly as ``link_blocked`` on the expanded links: with
+    general pieces (the Cyrus-Beck hits), links the index cannot answer (low UAVs), UAVs right
+    above users, and UAVs below users (the swapped ends take the link-major path)."""
+    import aeronet.city.geometry as geometry
+
+    monkeypatch.setattr(geometry, "_INDEX_MIN_LINKS", min_links)
+    if city_name == "mixed":
+        bs = mixed_city()
+    else:
+        gen = np.random.default_rng(3)
+        bs = [
+            Building(box(10 + 45 * i, 10 + 45 * j, 35 + 45 * i, 35 + 45 * j), gen.uniform(3, 60))
+            for i in range(6)
+            for j in range(6)
+        ]
+    geo = CityGeometry.from_buildings(bs, dtype=dtype)
+    gen = torch.Generator().manual_seed(11)
+    e, u, k = 6, 5, 40
+    for uav_m in (150.0, 100.0, 15.0, 1.0):
+        users = torch.rand(e, k, 3, generator=gen, dtype=torch.float64) * 380 - 40
+        users[..., 2] = torch.where(torch.rand(e, k, generator=gen) < 0.5, 0.0, 1.5)
+        uavs = torch.rand(e, u, 3, generator=gen, dtype=torch.float64) * 380 - 40
+        uavs[..., 2] = uav_m
+        uavs[0, 0, :2] = users[0, 3, :2]  # straight above a user
+        users, uavs = users.to(dtype), uavs.to(dtype)
+        want = geo.link_blocked(
+            users[:, None].expand(e, u, k, 3).reshape(e, u * k, 3),
+            uavs[:, :, None].expand(e, u, k, 3).reshape(e, u * k, 3),
+        ).reshape(e, u, k)
+        got = geo.links_blocked(users, uavs)
+        assert got.shape == (e, u, k)
+        assert torch.equal(got, want)
+        assert 0 < int(want.sum()) < want.numel()
+
+
 def test_statistical_models_use_both_heights_per_uav() -> None:
     """Two UAVs at different heights, users with a 1.5 m antenna: each link's P_LoS is the
     formula at its own UAV height minus the user's (elevation; ITU ray heights)."""

@@ -128,5 +128,10 @@ class RicianRayleighChannel:
     ) -> torch.Tensor:
         """``beta (E,U,K)``, the ``pathloss_gain`` of :meth:`sample`, without the fading draw
         (deterministic: ``rng`` is not used)."""
-        diff = uav_xyz_m[:, :, None, :] - user_xyz_m[:, None, :, :]
-        return self._gain_from_squared((diff * diff).sum(-1), los)
+        # Squared distance component by component on (E,U,K): the same sums, in the same
+        # order, as a reduction over a trailing axis of 3, which is slow in torch.
+        d2 = None
+        for c in range(3):
+            dc = uav_xyz_m[:, :, None, c] - user_xyz_m[:, None, :, c]
+            d2 = dc.mul_(dc) if d2 is None else d2.add_(dc.mul_(dc))
+        return self._gain_from_squared(d2, los)

@@ -30,9 +30,4 @@ class GeometricLoS:
         self, uav_xyz_m: torch.Tensor, user_xyz_m: torch.Tensor, rng: BatchedRNG | None = None
     ) -> torch.Tensor:
         """``uav_xyz_m (E,U,3)``, ``user_xyz_m (E,K,3)`` [m] -> ``(E,U,K)`` bool, True = LoS."""
-        e, u, _ = uav_xyz_m.shape
-        k = user_xyz_m.shape[1]
-        # Flatten to E x (U*K) links; expand+reshape copies only 3 floats per link.
-        q = uav_xyz_m[:, :, None, :].expand(e, u, k, 3).reshape(e, u * k, 3)
-        w = user_xyz_m[:, None, :, :].expand(e, u, k, 3).reshape(e, u * k, 3)
-        return ~self.city.link_blocked(w, q).reshape(e, u, k)
+        return ~self.city.links_blocked(user_xyz_m, uav_xyz_m)

@@ -451,7 +451,7 @@ class CityGeometry:
                 if ps.num_rect < ps.size:
                     piece, link = (m[ps.num_rect :] >= 0).nonzero(as_tuple=True)
                     pairs.append((piece, link + s))
-        _mark_general_hits(ps, a, d, inv, pairs, with_top, out)
+        _mark_general_hits(ps, a.T, d.T, inv, pairs, with_top, out)
         return out
 
     def segment_blocked(
@@ -493,6 +493,44 @@ class CityGeometry:
             out = self._blocked_indexed(ps, self._link_index(ps), w, q, True)
         return out.reshape(user_xyz_m.shape[:-1])
 
+    def links_blocked(self, user_xyz_m: torch.Tensor, uav_xyz_m: torch.Tensor) -> torch.Tensor:
+        """:meth:`link_blocked` of every UAV-user pair, ``(E, U, K)`` bool (True = blocked).
+
+        Args:
+            user_xyz_m: ``(E, K, 3)`` users; uav_xyz_m: ``(E, U, 3)`` UAVs [m].
+
+        The same answers as :meth:`link_blocked` on the expanded pairs, without building the
+        ``(E, U, K, 3)`` link-major ends: the indexed query's component-major rows are written
+        straight from the broadcast coordinates (the copies were a fifth of a look-ahead's LoS).
+        """
+        e, u, k = uav_xyz_m.shape[0], uav_xyz_m.shape[1], user_xyz_m.shape[1]
+        w = user_xyz_m.to(self.dtype)
+        q = uav_xyz_m.to(self.dtype)
+        ps = self._pieces(-math.inf)
+        n_links = e * u * k
+        if (
+            ps is None
+            or n_links < _INDEX_MIN_LINKS
+            or bool((q[..., 2:3] < w[..., 2][:, None]).any())
+        ):
+            return self.link_blocked(
+                w[:, None].expand(e, u, k, 3).reshape(e, u * k, 3),
+                q[:, :, None].expand(e, u, k, 3).reshape(e, u * k, 3),
+            ).reshape(e, u, k)
+        at = torch.empty(3, e, u, k, dtype=self.dtype, device=w.device)
+        dt = torch.empty_like(at)
+        for c in range(3):  # three components, not a loop over links
+            at[c].copy_(w[:, None, :, c].expand(e, u, k))
+            torch.sub(q[:, :, None, c], w[:, None, :, c], out=dt[c])
+        at, dt = at.view(3, n_links), dt.view(3, n_links)
+        q_rows = q.reshape(e * u, 3)
+
+        def ends(idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            return at[:, idx].T, q_rows[idx // k]
+
+        out = self._blocked_indexed_cm(ps, self._link_index(ps), at, dt, True, ends)
+        return out.view(e, u, k)
+
     def _link_index(self, ps: _PieceSet) -> LinkIndex:
         """The LoS candidate index of ``ps`` (built on first use, cached with the city)."""
         key = ("link_index", id(ps))
@@ -531,11 +569,26 @@ class CityGeometry:
         d = b - a
         # Component-major (k, N): strided columns would make every 1-D op below slow.
         at, dt = a.T[:k].contiguous(), d.T[:k].contiguous()
+        return self._blocked_indexed_cm(ps, index, at, dt, with_top, lambda i: (a[i], b[i]))
+
+    def _blocked_indexed_cm(
+        self,
+        ps: _PieceSet,
+        index: LinkIndex | SegmentIndex,
+        at: torch.Tensor,
+        dt: torch.Tensor,
+        with_top: bool,
+        ends: Any,
+    ) -> torch.Tensor:
+        """:meth:`_blocked_indexed` on component-major lower ends ``at`` and steps ``dt``
+        ``(k, N)``; ``ends(idx)`` gives the link-major ``(a, b)`` of links ``idx`` for the few
+        the index cannot answer."""
+        k = 3 if with_top else 2
         inv = _safe_inverse(dt)
         rows = torch.cat([torch.mul(at, inv).neg_(), inv])  # cx, cy, [cz,] ix, iy, [iz]
         entry, ok, c = index.lookup(at, dt)
-        n_links = a.shape[0]
-        out = torch.zeros(n_links, dtype=torch.bool, device=a.device)
+        n_links = at.shape[1]
+        out = torch.zeros(n_links, dtype=torch.bool, device=at.device)
         table = index.table(c)
         chunk = max(64, _SLAB_ELEMENTS // c)
         pairs = []
@@ -568,11 +621,11 @@ class CityGeometry:
                 pairs.append((pid - ps.num_rect, link + s))
                 m.masked_fill_(gen, -1.0)
             torch.ge(m.amax(0), 0, out=out[s : s + n])
-        _mark_general_hits(ps, a, d, inv, pairs, with_top, out)
+        _mark_general_hits(ps, at, dt, inv, pairs, with_top, out)
         out &= ok
         rest = (~ok).nonzero().squeeze(1)
         if rest.numel():
-            out[rest] = self._blocked(ps, a[rest], b[rest], with_top)
+            out[rest] = self._blocked(ps, *ends(rest), with_top)
         return out
 
     def clip(self, a_m: torch.Tensor, b_m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -629,7 +682,7 @@ def _mark_general_hits(
 ) -> None:
     """Set ``out[link] = True`` where a general (non-rectangular) convex piece blocks a link.
 
-    ``pairs``: ``(piece index among the general pieces, link index)`` candidates found by the
+    ``a, d``: component-major ``(k, N)`` lower ends and steps of the links. ``pairs``: ``(piece index among the general pieces, link index)`` candidates found by the
     slab stage; Cyrus-Beck clipping of each candidate link against its piece decides (with the
     roof as a top plane when ``with_top``). Links ``a + t d``, ``inv`` their reciprocal steps.
     """
@@ -637,8 +690,8 @@ def _mark_general_hits(
         return
     piece, link = (torch.cat(t) for t in zip(*pairs))
     if with_top:
-        top = (ps.h[ps.num_rect :, 0][piece] - a[link, 2]) * inv[2][link]
+        top = (ps.h[ps.num_rect :, 0][piece] - a[2, link]) * inv[2][link]
     else:
         top = torch.full(link.shape, math.inf, dtype=a.dtype, device=a.device)
-    hit = _cyrus_beck(a[link, :2], d[link, :2], top, ps.normal[piece], ps.offset[piece])
+    hit = _cyrus_beck(a[:2, link].T, d[:2, link].T, top, ps.normal[piece], ps.offset[piece])
     out[link[hit]] = True
