@@ -32,6 +32,7 @@ import math
 from dataclasses import replace
 from typing import Literal
 
+import numpy as np
 import torch
 from pydantic import Field
 
@@ -138,6 +139,54 @@ def _slack_loop(
     return stuck
 
 
+#: The bandwidth loop hands its working set to :func:`_transfer_tail` at or below this many
+#: rows (on CPU): there each torch operation costs its ~5 us of overhead, not its arithmetic.
+_NUMPY_TAIL_ROWS = 512
+
+
+def _transfer_tail(
+    br: torch.Tensor,
+    rl: torch.Tensor,
+    inv_a: torch.Tensor,
+    inact: torch.Tensor,
+    pen: torch.Tensor,
+    db: float,
+    iters: int,
+) -> torch.Tensor:
+    """``iters`` more transfer iterations of :meth:`QoSHeuristic._bandwidth_loop` on CPU rows
+    ``(M, K)``, bit for bit the same: the elementwise steps are numpy's (IEEE, in the loop's
+    order), ``exp2`` and the row sums stay torch's kernels, argmax / argmin return the first
+    index as torch's do, and a row that fits stops changing, so dropping it is exact."""
+    out = br.numpy().copy()
+    b, rl_n, inv_n, inact_n, pen_n = out, *(t.numpy() for t in (rl, inv_a, inact, pen))
+    live = np.arange(b.shape[0])
+    at = np.arange(b.shape[0])
+    for _ in range(iters):
+        w = torch.exp2(torch.from_numpy(rl_n / (b + inact_n))).numpy()
+        w -= 1.0
+        w *= inv_n
+        short = (torch.from_numpy(b * w).sum(1) > 1.0).numpy()
+        if not short.all():  # rows that fit are final: write them back, go on with the rest
+            out[live] = b
+            live = live[short]
+            if live.size == 0:
+                return torch.from_numpy(out)
+            b, w, rl_n, inv_n, inact_n, pen_n = (
+                x[short] for x in (b, w, rl_n, inv_n, inact_n, pen_n)
+            )
+            at = np.arange(live.size)
+        k1 = w.argmax(1)
+        w += pen_n
+        k2 = w.argmin(1)
+        b[at, k1] += db
+        g2 = b[at, k2]
+        new2 = np.maximum(g2 - db, 1e-12)
+        b[at, k2] = new2
+        b /= ((1.0 + db) - (g2 - new2))[:, None]
+    out[live] = b
+    return torch.from_numpy(out)
+
+
 class QoSHeuristic:
     """Algorithm 1 of the paper, batched over rows; see the module docstring."""
 
@@ -227,6 +276,12 @@ class QoSHeuristic:
                         t.index_select(0, keep) for t in (rows, br, inv_a, rl, inact, pen, w, short)
                     )
                 if rows.numel() == 0:
+                    break
+                small = rows.numel() <= _NUMPY_TAIL_ROWS and br.device.type == "cpu"
+                if transfer and small and not br.requires_grad:
+                    # The long tail (rows that never fit run all I_max transfers): the same
+                    # arithmetic in numpy, whose per-operation cost is a third of torch's.
+                    br = _transfer_tail(br, rl, inv_a, inact, pen, db, self.params.max_iters - it)
                     break
             if transfer:
                 step = db * short.to(br.dtype)  # (M, 1): zero once a row's p_min fits
