@@ -1,4 +1,5 @@
-"""Algorithm 1's bandwidth loop hands its long tail to numpy (CPU): bit for bit the same."""
+"""Algorithm 1's bandwidth and slack loops hand their long tails to numpy (CPU): bit for bit
+the same as the torch loops."""
 
 from __future__ import annotations
 
@@ -21,15 +22,24 @@ def problems(n: int, k: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     act[: n // 8] = False
     act[: n // 16, 0] = True  # one active user
     act[n // 16 : n // 8, :2] = True  # two
+    # Two users, one just short of R_min even with the whole band (3.12e5 - 3.53e5 Hz/W at
+    # B = 20 MHz, P = 2 W) and one 1e6 times stronger: it gives up bandwidth until the
+    # 1e-12 floor binds, and the transfer renormalises.
+    hard = slice(n // 8, n // 8 + n // 16)
+    a[hard, 0] = 3.15e5 + 0.35e5 * torch.rand(n // 16, generator=g, dtype=torch.float64)
+    a[hard, 1] = 1e6 * a[hard, 0]
+    act[hard] = False
+    act[hard, :2] = True
     return a, act
 
 
 @pytest.mark.parametrize("k", [22, 5])
-@pytest.mark.parametrize("fronthaul_bps", [500e6, 12e6])
+@pytest.mark.parametrize("tight", [False, True])  # the fronthaul: loose, or 0.6 K R_min
 def test_numpy_tail_is_the_torch_loop_bit_for_bit(
-    k: int, fronthaul_bps: float, monkeypatch: pytest.MonkeyPatch
+    k: int, tight: bool, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     a, act = problems(600, k, seed=k)
+    fronthaul_bps = 0.6 * k * 1e6 if tight else 500e6
     budget = Budget(20e6, 2.0, 1e6, fronthaul_bps)
     calls: list[int] = []
     tail = qh._transfer_tail
@@ -39,6 +49,14 @@ def test_numpy_tail_is_the_torch_loop_bit_for_bit(
         return tail(br, *rest)
 
     monkeypatch.setattr(qh, "_transfer_tail", spy)
+    kinds: list[str] = []
+    passes = qh._slack_passes_numpy
+
+    def slack_spy(*args: object) -> tuple:
+        kinds.append(str(args[-2]))
+        return passes(*args)
+
+    monkeypatch.setattr(qh, "_slack_passes_numpy", slack_spy)
     outs = []
     for rows in (0, 64, 10**9):  # torch only; the tail from 64 rows; the tail at once
         monkeypatch.setattr(qh, "_NUMPY_TAIL_ROWS", rows)
@@ -48,6 +66,11 @@ def test_numpy_tail_is_the_torch_loop_bit_for_bit(
             assert not calls
         elif rows == 10**9 and k == 22:  # 22 users: some rows run long (k = 5: all fit soon)
             assert max(calls) >= 150  # the tail runs (nearly) all of I_max, it skips nothing
+    # the slack loops ran in numpy on busy rows: the power loop, and the fronthaul loop when
+    # the cap is below K R_min
+    assert ("fronthaul" in kinds) == tight
+    assert "power" in kinds
+    assert float(outs[0].slack_bps.max()) > 0
     if k == 22:  # both kinds of rows are there
         assert not bool(outs[0].feasible.all()) and bool(outs[0].feasible.any())
     for out in outs[1:]:

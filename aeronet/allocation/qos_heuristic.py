@@ -98,6 +98,13 @@ def _slack_loop(
     chi = torch.where(act, chi, _INF)
     # Only the chosen user's slack changes in a pass: keep the sums and chi up to date by it.
     p_sum, rh_sum = p_min.sum(1, keepdim=True), r_hat.sum(1, keepdim=True)
+    if rows.numel() <= _NUMPY_TAIL_ROWS and s.device.type == "cpu" and not s.requires_grad:
+        # A few rows, many passes: the same passes in numpy (see _slack_passes_numpy).
+        args = (sr, br, ar, chi, p_min, p_sum, rh_sum)
+        s_rows, hit = _slack_passes_numpy(*(x.numpy() for x in args), prob, ds, kind, max_passes)
+        s.index_copy_(0, rows, torch.from_numpy(s_rows))
+        stuck.index_fill_(0, rows[torch.from_numpy(hit)], True)
+        return stuck
     inf_col = torch.full_like(p_sum, _INF)
     for _ in range(max_passes):
         busy = (rh_sum > cap * (1.0 + 1e-12)) if kind == "fronthaul" else (p_sum > 1.0 + 1e-12)
@@ -139,9 +146,84 @@ def _slack_loop(
     return stuck
 
 
-#: The bandwidth loop hands its working set to :func:`_transfer_tail` at or below this many
-#: rows (on CPU): there each torch operation costs its ~5 us of overhead, not its arithmetic.
+#: The bandwidth loop hands its working set to :func:`_transfer_tail`, and the slack loops
+#: theirs to :func:`_slack_passes_numpy`, at or below this many rows (on CPU): there each
+#: torch operation costs its ~5 us of overhead, not its arithmetic.
 _NUMPY_TAIL_ROWS = 512
+
+
+def _torch_fn(fn: object, x: np.ndarray) -> np.ndarray:
+    """A torch kernel on a numpy array (zero-copy): transcendental functions stay torch's, so
+    the numpy passes round exactly as the torch loop does."""
+    return fn(torch.from_numpy(x)).numpy()  # type: ignore[operator]
+
+
+def _need_numpy(b: np.ndarray, r_hat: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, ...]:
+    """:func:`_need` on numpy arrays, operation for operation."""
+    e = _torch_fn(torch.expm1, np.minimum(r_hat / np.maximum(b, 1e-12), 700.0) * LN2)
+    return np.minimum(b * e / np.maximum(a, TINY), 1e250), a / np.maximum(e, TINY)
+
+
+def _slack_passes_numpy(
+    sr: np.ndarray,
+    br: np.ndarray,
+    ar: np.ndarray,
+    chi: np.ndarray,
+    p_min: np.ndarray,
+    p_sum: np.ndarray,
+    rh_sum: np.ndarray,
+    prob: Problem,
+    ds: float,
+    kind: str,
+    max_passes: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_slack_loop`'s passes on its (few) busy rows ``(M, K)`` / ``(M, 1)``, in numpy,
+    bit for bit: the same operations in the same order (``log2`` and ``expm1`` torch's), the
+    smallest ``chi`` by first index and the second smallest by value (as ``topk``), rows
+    dropped once they stop growing. Returns the rows' slack ``(M, K)`` and ``stuck (M,)``."""
+    smax, t, cap = prob.slack_max, prob.rate_min, prob.cap
+    out, stuck = sr.copy(), np.zeros(sr.shape[0], dtype=bool)
+    sr, live = out, np.arange(sr.shape[0])
+    chi, p_min = chi.copy(), p_min.copy()
+    for _ in range(max_passes):
+        at = np.arange(live.size)
+        busy = (rh_sum > cap * (1.0 + 1e-12)) if kind == "fronthaul" else (p_sum > 1.0 + 1e-12)
+        if chi.shape[1] > 1:
+            k = chi.argmin(1)
+            chi2 = np.partition(chi, 1, axis=1)[:, 1:2]
+        else:
+            k, chi2 = np.zeros(live.size, dtype=np.int64), np.full((live.size, 1), _INF)
+        cur, bk, ak, pk = (x[at, k][:, None] for x in (sr, br, ar, p_min))
+        blocked = busy & (cur >= smax * (1.0 - 1e-12))
+        if kind == "fronthaul":
+            s_met = cur + (rh_sum - cap)
+        else:
+            room = 1.0 - (p_sum - pk)
+            s_met = t - bk * _torch_fn(
+                torch.log2, 1.0 + ak * np.maximum(room, 0.0) / np.maximum(bk, TINY)
+            )
+            s_met = np.where(room > 0, s_met, _INF)
+        s_pass = t - bk * _torch_fn(torch.log2, 1.0 + ak / np.maximum(chi2, TINY))
+        n_met = np.ceil((s_met - cur) / ds - 1e-9)
+        n_pass = np.floor((s_pass - cur) / ds + 1e-9) + 1.0
+        grow = busy & ~blocked
+        n = np.clip(np.minimum(n_met, n_pass), 1.0, 1e12) * grow
+        new = np.minimum(cur + n * ds, smax)
+        p_new, chi_new = _need_numpy(bk, t - new, ak)
+        sr[at, k], chi[at, k], p_min[at, k] = new[:, 0], chi_new[:, 0], p_new[:, 0]
+        p_sum, rh_sum = p_sum + (p_new - pk), rh_sum - (new - cur)
+        if not grow.all():
+            out[live] = sr
+            stuck[live[blocked[:, 0]]] = True
+            keep = grow[:, 0]
+            live = live[keep]
+            sr, br, ar, chi, p_min, p_sum, rh_sum = (
+                x[keep] for x in (sr, br, ar, chi, p_min, p_sum, rh_sum)
+            )
+        if live.size == 0:
+            break
+    out[live] = sr
+    return out, stuck
 
 
 def _transfer_tail(
