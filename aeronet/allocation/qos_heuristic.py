@@ -149,7 +149,7 @@ def _slack_loop(
 #: The bandwidth loop hands its working set to :func:`_transfer_tail`, and the slack loops
 #: theirs to :func:`_slack_passes_numpy`, at or below this many rows (on CPU): there each
 #: torch operation costs its ~5 us of overhead, not its arithmetic.
-_NUMPY_TAIL_ROWS = 512
+_NUMPY_TAIL_ROWS = 2048
 
 
 def _torch_fn(fn: object, x: np.ndarray) -> np.ndarray:
