@@ -236,37 +236,69 @@ def _transfer_tail(
     iters: int,
 ) -> torch.Tensor:
     """``iters`` more transfer iterations of :meth:`QoSHeuristic._bandwidth_loop` on CPU rows
-    ``(M, K)``, bit for bit the same: the elementwise steps are numpy's (IEEE, in the loop's
-    order), ``exp2`` and the row sums stay torch's kernels, argmax / argmin return the first
-    index as torch's do, and a row that fits stops changing, so dropping it is exact."""
+    ``(M, K)``, with the loop's arithmetic: the elementwise steps are numpy's (IEEE, in the
+    loop's order), ``exp2`` and the row sums stay torch's kernels, argmax / argmin return the
+    first index as torch's do, and a row that fits stops changing, so dropping it is exact.
+
+    A transfer changes two entries of a row (and rescales the row only where the ``1e-12``
+    floor binds), so ``w = 1/chi`` and ``p = b w`` are updated at those entries, not
+    recomputed: an iteration is three passes over the rows (row sum, argmax, argmin).
+    """
     out = br.numpy().copy()
     b, rl_n, inv_n, inact_n, pen_n = out, *(t.numpy() for t in (rl, inv_a, inact, pen))
+    w = _weights(b, rl_n, inact_n, inv_n)
+    wp, p = w + pen_n, b * w
     live = np.arange(b.shape[0])
-    at = np.arange(b.shape[0])
+    done = np.zeros(live.size, dtype=bool)  # rows that fit: final, written to ``out``
+    width = b.shape[1]
+    base = live * width
     for _ in range(iters):
-        w = torch.exp2(torch.from_numpy(rl_n / (b + inact_n))).numpy()
-        w -= 1.0
-        w *= inv_n
-        short = (torch.from_numpy(b * w).sum(1) > 1.0).numpy()
-        if not short.all():  # rows that fit are final: write them back, go on with the rest
-            out[live] = b
-            live = live[short]
-            if live.size == 0:
+        short = (torch.from_numpy(p).sum(1) > 1.0).numpy() & ~done
+        fit = ~short & ~done
+        if fit.any():
+            out[live[fit]] = b[fit]
+            done |= fit
+            left = int(live.size - done.sum())
+            if left == 0:
                 return torch.from_numpy(out)
-            b, w, rl_n, inv_n, inact_n, pen_n = (
-                x[short] for x in (b, w, rl_n, inv_n, inact_n, pen_n)
-            )
-            at = np.arange(live.size)
-        k1 = w.argmax(1)
-        w += pen_n
-        k2 = w.argmin(1)
-        b[at, k1] += db
-        g2 = b[at, k2]
-        new2 = np.maximum(g2 - db, 1e-12)
-        b[at, k2] = new2
-        b /= ((1.0 + db) - (g2 - new2))[:, None]
+            if left <= 0.75 * live.size:  # copy the rest only when a quarter has left
+                keep = ~done
+                live, short, b, w, wp, p, rl_n, inv_n, inact_n, pen_n = (
+                    x[keep] for x in (live, short, b, w, wp, p, rl_n, inv_n, inact_n, pen_n)
+                )
+                done = np.zeros(live.size, dtype=bool)
+                base = np.arange(live.size) * width
+        # A finished row takes a zero step, which leaves it as it is (the torch loop's rule).
+        step = np.where(short, db, 0.0)
+        # flat indices of the two entries a transfer changes (take / put on flat views are
+        # several times cheaper than 2-D fancy indexing)
+        f1 = w.argmax(1) + base
+        f2 = wp.argmin(1) + base
+        bf = b.reshape(-1)
+        bf[f1] += step
+        g2 = bf.take(f2)
+        new2 = np.maximum(g2 - step, 1e-12)
+        bf.put(f2, new2)
+        denom = (1.0 + step) - (g2 - new2)
+        scaled = denom != 1.0  # x / 1.0 is x: only these rows change beyond two entries
+        if scaled.any():
+            b[scaled] /= denom[scaled, None]
+            ws = _weights(b[scaled], rl_n[scaled], inact_n[scaled], inv_n[scaled])
+            w[scaled], wp[scaled], p[scaled] = ws, ws + pen_n[scaled], b[scaled] * ws
+        f = np.concatenate((f1, f2))
+        bk = bf.take(f)
+        flat = (rl_n.reshape(-1), inact_n.reshape(-1), inv_n.reshape(-1))
+        wk = _weights(bk, *(x.take(f) for x in flat))
+        w.reshape(-1).put(f, wk)
+        wp.reshape(-1).put(f, wk + pen_n.reshape(-1).take(f))
+        p.reshape(-1).put(f, bk * wk)
     out[live] = b
     return torch.from_numpy(out)
+
+
+def _weights(b: np.ndarray, rl: np.ndarray, inact: np.ndarray, inv_a: np.ndarray) -> np.ndarray:
+    """``w = (2^{r/b} - 1) / a`` as the bandwidth loop computes it (torch's ``exp2``)."""
+    return (_torch_fn(torch.exp2, rl / (b + inact)) - 1.0) * inv_a
 
 
 class QoSHeuristic:
