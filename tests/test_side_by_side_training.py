@@ -65,3 +65,36 @@ def test_the_longest_training_is_scheduled_first(paper_yaml):
     assert _training_cost((big, 60, None)) > _training_cost((small, 60, None))
     assert _training_cost((small, 60, None)) > _training_cost((small, 8, None))
     assert _training_cost((small, None, None)) == _training_cost((small, 150, None))
+
+
+def test_stage_one_trains_ppo_and_ppo_eq13_side_by_side(paper_yaml, tmp_path, monkeypatch):
+    """A full (not --quick) run on a process-pool executor trains its two learned rows'
+    policies side by side; each row then finds its own policy in the cache, the one a serial
+    run trains."""
+    from aeronet.config import PluginSpec
+    from aeronet.experiments import pipeline
+    from aeronet.experiments.pipeline import RunOptions, open_run
+
+    sc = load_scenario(paper_yaml, [*TINY, "train.iterations=2"])
+    opts = RunOptions(out_dir=tmp_path / "run", executor="local", echo=False,
+                      cache_dir=tmp_path / "cache")  # fmt: skip
+    run = open_run(sc, opts)
+    learned = [PluginSpec(name="ppo"), PluginSpec(name="ppo_eq13")]  # paper.yaml's two rows
+    trained: list[int] = []
+    real = run.cache.train_side_by_side
+    monkeypatch.setattr(
+        run.cache,
+        "train_side_by_side",
+        lambda reqs, w: trained.append(real(reqs, w)) or trained[-1],
+    )
+    pipeline.train_policy(run)
+    assert trained == [2] and "train_side_by_side" in run.summary.timings_s
+    serial = PolicyCache(tmp_path / "serial")
+    for spec in learned:
+        got = run.learned_policy(spec)
+        want = serial.policy_for(run.learned_scenario(spec))
+        a = torch.load(got.parent / "checkpoint.pt", weights_only=False)["actor_state_dict"]
+        b = torch.load(want.parent / "checkpoint.pt", weights_only=False)["actor_state_dict"]
+        assert all(torch.equal(a[k], b[k]) for k in a), spec.name
+    assert (run.out / "policy" / "policy.pt").is_file()
+    assert (run.out / "policy_eq13" / "policy.pt").is_file()

@@ -17,6 +17,7 @@ A run folder is self-contained::
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import sys
 import time
@@ -218,10 +219,8 @@ class Run:
         """The ``ppo_eq13`` row's policy: PPO on the same world observing eq. (13) alone
         (copied to ``policy_eq13/``)."""
         if self.eq13_policy_path is None:
-            from aeronet.planners.ppo import EQ13_OVERRIDES
-
             t = time.time()
-            sc = with_overrides(self.scenario, list(EQ13_OVERRIDES))
+            sc = self.learned_scenario(PluginSpec(name="ppo_eq13"))
             self.eq13_policy_path = self.cache.policy_for(sc)
             dst = self.out / "policy_eq13"
             dst.mkdir(exist_ok=True)
@@ -234,6 +233,26 @@ class Run:
     def learned_policy(self, spec: PluginSpec) -> Path:
         """The policy a learned planner row flies (see :data:`LEARNED`)."""
         return self.eq13_policy() if spec.name == "ppo_eq13" else self.main_policy()
+
+    def learned_scenario(self, spec: PluginSpec) -> Scenario:
+        """The training problem of a learned planner row (see :data:`LEARNED`)."""
+        if spec.name == "ppo_eq13":
+            from aeronet.planners.ppo import EQ13_OVERRIDES
+
+            return with_overrides(self.scenario, list(EQ13_OVERRIDES))
+        return self.scenario
+
+    def train_learned_side_by_side(self, specs: list[PluginSpec], workers: int) -> None:
+        """Stage 1's policies (``ppo`` and ``ppo_eq13``: independent) trained side by side in
+        ``workers`` processes, the same weights bit for bit; :meth:`learned_policy` then finds
+        them in the cache. The stage's wall time is ``timings_s["train_side_by_side"]``."""
+        t = time.time()
+        requests = [(self.learned_scenario(s), None, None) for s in specs]  # deduped there
+        if self.cache.train_side_by_side(requests, workers):
+            self.summary.timings_s["train_side_by_side"] = time.time() - t
+            self.log(
+                f"stage 1: {len(requests)} policies trained side by side in {time.time() - t:.1f} s"
+            )
 
     def policy_for(
         self, sc: Scenario, it: int | None = None, init_from: Path | None = None
@@ -309,10 +328,14 @@ def train_policy(run: Run) -> None:
     """Stage 1: the learned planners' policies, if a planner to evaluate needs one."""
     if not run.opts.evaluate:
         return
-    for spec in run.scenario.evaluation.planners:
-        if _planner_needs_policy(spec):
-            run.log(f"stage 1: {spec.name} policy")
-            run.learned_policy(spec)
+    specs = [s for s in run.scenario.evaluation.planners if _planner_needs_policy(s)]
+    if run.opts.executor != "serial" and not run.opts.quick:
+        # ppo and ppo_eq13 are independent: one core each (a tiny --quick budget would not
+        # repay the workers' start-up)
+        run.train_learned_side_by_side(specs, max(1, os.cpu_count() or 1))
+    for spec in specs:
+        run.log(f"stage 1: {spec.name} policy")
+        run.learned_policy(spec)
 
 
 def evaluate_planners(run: Run) -> None:
