@@ -272,6 +272,18 @@ def test_compiled_slab_stage_matches_eager() -> None:
     assert int((fused != eager).sum()) <= 1
 
 
+def index_test_city(name: str) -> list[Building]:
+    """``mixed``: :func:`mixed_city` (general pieces); ``grid``: 36 seeded rectangles."""
+    if name == "mixed":
+        return mixed_city()
+    gen = np.random.default_rng(3)
+    return [
+        Building(box(10 + 45 * i, 10 + 45 * j, 35 + 45 * i, 35 + 45 * j), gen.uniform(3, 60))
+        for i in range(6)
+        for j in range(6)
+    ]
+
+
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("city_name", ["mixed", "grid"])
 @pytest.mark.parametrize("grow", [True, False])
@@ -289,15 +301,7 @@ def test_candidate_index_equals_full_query(
     if not grow:
         monkeypatch.setattr(los_index, "_GROW_ABOVE", 2.0)
         monkeypatch.setattr(los_index, "_SHRINK_BELOW", 2.0)
-    if city_name == "mixed":
-        bs = mixed_city()
-    else:
-        gen = np.random.default_rng(3)
-        bs = [
-            Building(box(10 + 45 * i, 10 + 45 * j, 35 + 45 * i, 35 + 45 * j), gen.uniform(3, 60))
-            for i in range(6)
-            for j in range(6)
-        ]
+    bs = index_test_city(city_name)
     geo = CityGeometry.from_buildings(bs, dtype=dtype)
     ps = geo._pieces(-math.inf)
     if not grow:
@@ -337,15 +341,7 @@ def test_pairwise_query_equals_the_expanded_links(
     import aeronet.city.geometry as geometry
 
     monkeypatch.setattr(geometry, "_INDEX_MIN_LINKS", min_links)
-    if city_name == "mixed":
-        bs = mixed_city()
-    else:
-        gen = np.random.default_rng(3)
-        bs = [
-            Building(box(10 + 45 * i, 10 + 45 * j, 35 + 45 * i, 35 + 45 * j), gen.uniform(3, 60))
-            for i in range(6)
-            for j in range(6)
-        ]
+    bs = index_test_city(city_name)
     geo = CityGeometry.from_buildings(bs, dtype=dtype)
     gen = torch.Generator().manual_seed(11)
     e, u, k = 6, 5, 40
