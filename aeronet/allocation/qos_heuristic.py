@@ -85,20 +85,23 @@ def _slack_loop(
         need = None
     else:
         need = _need(br, r_hat, ar)
-        busy = need[0].sum(1, keepdim=True) > 1.0 + 1e-12
+        p_sum = need[0].sum(1, keepdim=True)
+        busy = p_sum > 1.0 + 1e-12
     # Rows that need no slack leave before the first pass (most rows: it would only copy them).
     rows = busy.squeeze(1).nonzero().squeeze(1)
     if rows.numel() == 0:
         return stuck
-    sr, br, ar, act, r_hat = (x.index_select(0, rows) for x in (sr, br, ar, act, r_hat))
+    sr, br, ar, act, r_hat, rh_sum = (
+        x.index_select(0, rows) for x in (sr, br, ar, act, r_hat, rh_sum)
+    )
     if need is None:
         p_min, chi = _need(br, r_hat, ar)
+        p_sum = p_min.sum(1, keepdim=True)
     else:
-        p_min, chi = (x.index_select(0, rows) for x in need)
+        p_min, chi, p_sum = (x.index_select(0, rows) for x in (*need, p_sum))
     chi = torch.where(act, chi, _INF)
-    # Only the chosen user's slack changes in a pass: keep the sums and chi up to date by it.
-    p_sum, rh_sum = p_min.sum(1, keepdim=True), r_hat.sum(1, keepdim=True)
-    if rows.numel() <= _NUMPY_TAIL_ROWS and s.device.type == "cpu" and not s.requires_grad:
+    # Only the chosen user's slack changes in a pass: the sums and chi are kept up to date by it.
+    if _numpy_tail(s, rows):
         # A few rows, many passes: the same passes in numpy (see _slack_passes_numpy).
         args = (sr, br, ar, chi, p_min, p_sum, rh_sum)
         s_rows, hit = _slack_passes_numpy(*(x.numpy() for x in args), prob, ds, kind, max_passes)
@@ -150,6 +153,12 @@ def _slack_loop(
 #: theirs to :func:`_slack_passes_numpy`, at or below this many rows (on CPU): there each
 #: torch operation costs its ~5 us of overhead, not its arithmetic.
 _NUMPY_TAIL_ROWS = 2048
+
+
+def _numpy_tail(x: torch.Tensor, rows: torch.Tensor) -> bool:
+    """Whether a loop on the working set ``rows`` of ``x`` continues in numpy: few rows, on
+    CPU, outside autograd."""
+    return rows.numel() <= _NUMPY_TAIL_ROWS and x.device.type == "cpu" and not x.requires_grad
 
 
 def _torch_fn(fn: object, x: np.ndarray) -> np.ndarray:
@@ -391,8 +400,7 @@ class QoSHeuristic:
                     )
                 if rows.numel() == 0:
                     break
-                small = rows.numel() <= _NUMPY_TAIL_ROWS and br.device.type == "cpu"
-                if transfer and small and not br.requires_grad:
+                if transfer and _numpy_tail(br, rows):
                     # The long tail (rows that never fit run all I_max transfers): the same
                     # arithmetic in numpy, whose per-operation cost is a third of torch's.
                     br = _transfer_tail(br, rl, inv_a, inact, pen, db, self.params.max_iters - it)

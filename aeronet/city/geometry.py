@@ -682,7 +682,8 @@ def _mark_general_hits(
 ) -> None:
     """Set ``out[link] = True`` where a general (non-rectangular) convex piece blocks a link.
 
-    ``a, d``: component-major ``(k, N)`` lower ends and steps of the links. ``pairs``: ``(piece index among the general pieces, link index)`` candidates found by the
+    ``a, d``: component-major ``(k, N)`` lower ends and steps of the links. ``pairs``:
+    ``(piece index among the general pieces, link index)`` candidates found by the
     slab stage; Cyrus-Beck clipping of each candidate link against its piece decides (with the
     roof as a top plane when ``with_top``). Links ``a + t d``, ``inv`` their reciprocal steps.
     """
