@@ -3,6 +3,8 @@ the same weights bit for bit, the same actions."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 
 from aeronet.config import load_scenario
@@ -77,7 +79,7 @@ def test_stage_one_trains_ppo_and_ppo_eq13_side_by_side(paper_yaml, tmp_path, mo
 
     sc = load_scenario(paper_yaml, [*TINY, "train.iterations=2"])
     opts = RunOptions(out_dir=tmp_path / "run", executor="local", echo=False,
-                      cache_dir=tmp_path / "cache")  # fmt: skip
+                      cache_dir=tmp_path / "cache", studies=[])  # fmt: skip
     run = open_run(sc, opts)
     learned = [PluginSpec(name="ppo"), PluginSpec(name="ppo_eq13")]  # paper.yaml's two rows
     trained: list[int] = []
@@ -88,7 +90,7 @@ def test_stage_one_trains_ppo_and_ppo_eq13_side_by_side(paper_yaml, tmp_path, mo
         lambda reqs, w: trained.append(real(reqs, w)) or trained[-1],
     )
     pipeline.train_policy(run)
-    assert trained == [2] and "train_side_by_side" in run.summary.timings_s
+    assert trained == [2] and "train_side_by_side" in run.summary.timings_s  # no studies here
     serial = PolicyCache(tmp_path / "serial")
     for spec in learned:
         got = run.learned_policy(spec)
@@ -98,3 +100,91 @@ def test_stage_one_trains_ppo_and_ppo_eq13_side_by_side(paper_yaml, tmp_path, mo
         assert all(torch.equal(a[k], b[k]) for k in a), spec.name
     assert (run.out / "policy" / "policy.pt").is_file()
     assert (run.out / "policy_eq13" / "policy.pt").is_file()
+
+
+def _actor(folder):
+    return torch.load(folder / "checkpoint.pt", weights_only=False)["actor_state_dict"]
+
+
+def test_a_fine_tune_waits_for_its_parent_in_the_same_schedule(paper_yaml, tmp_path):
+    """Parent and fine-tune in one call: the parent is trained first, and the fine-tune is the
+    one trained from the serial parent, bit for bit."""
+    base = load_scenario(paper_yaml, TINY)
+    child_sc = load_scenario(base.to_dict(), ["uav.altitude_m=150"])
+    parallel, serial = PolicyCache(tmp_path / "p"), PolicyCache(tmp_path / "s")
+    parent = parallel.folder(base, 2) / "policy.pt"  # where it will be
+    other = (load_scenario(base.to_dict(), ["train.seed=9"]), 1, None)
+    assert parallel.train_side_by_side([(child_sc, 1, parent), (base, 2, None), other], 2) == 3
+    want_parent = serial.policy_for(base, 2)
+    want = serial.policy_for(child_sc, 1, init_from=want_parent)
+    got = parallel.folder(child_sc, 1, parent.parent / "checkpoint.pt")
+    assert (got / "complete.json").is_file()
+    a, b = _actor(got), _actor(want.parent)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    p0 = _actor(parent.parent)
+    assert any(not torch.equal(a[k], p0[k]) for k in a)  # the fine-tune did train
+
+
+def test_a_fine_tune_of_a_policy_nobody_trains_is_an_error(paper_yaml, tmp_path):
+    import pytest
+
+    base = load_scenario(paper_yaml, TINY)
+    cache = PolicyCache(tmp_path)
+    ghost = tmp_path / "policies" / "nobody" / "policy.pt"
+    with pytest.raises(ValueError, match="neither trained nor among the requests"):
+        cache.train_side_by_side([(base, 1, ghost), (base, 2, None)], workers=2)
+
+
+def test_the_plan_lists_every_policy_the_studies_ask_for(paper_yaml, tmp_path, monkeypatch):
+    """Stage 1 trains the learned rows' policies and every study's (scratch, fine-tunes of
+    the main policy and of a study's own base): afterwards the studies' sweeps find each one in
+    the cache and train nothing."""
+    from aeronet.experiments import pipeline, policy_cache
+    from aeronet.experiments.pipeline import RunOptions, open_run
+    from aeronet.experiments.studies import StudyContext
+    from aeronet.experiments.training_plan import study_requests
+    from aeronet.registry import registry
+
+    sc = load_scenario(
+        paper_yaml,
+        [
+            *TINY,
+            "train.iterations=1",
+            "studies.fig4.params.altitudes_m=[50.0, 100.0]",
+            "studies.fig4.params.speeds_mps=[10.0]",
+            "studies.fig4.params.train_iterations=1",
+            "studies.fig4.params.train_num_envs=4",
+            "studies.fig6.params.altitudes_m=[60.0, 100.0]",
+            "studies.fig6.params.train_iterations=1",
+            "studies.fig6.params.finetune_iterations=1",
+            "studies.fig6.params.train_num_envs=4",
+            "studies.fig7.params.num_users=[20, 24]",
+            "studies.fig7.params.train_iterations=1",
+            "studies.fig7.params.train_num_envs=4",
+        ],
+    )
+    names = ["fig4", "fig6", "fig7"]
+    opts = RunOptions(out_dir=tmp_path / "run", executor="local", echo=False,
+                      cache_dir=tmp_path / "cache", studies=names)  # fmt: skip
+    run = open_run(sc, opts)
+    requests = study_requests(sc, names, run.cache, run.out, quick=False)
+    folders = {run.cache.folder(s, it, None if i is None else i.parent / "checkpoint.pt")
+               for s, it, i in requests}  # fmt: skip
+    # fig4: 2 fine-tunes of the main policy (the main one too); fig6: a base and 2 fine-tunes
+    # of it; fig7: K = 20 (fig6's base, asked for twice) and K = 24.
+    main = run.cache.folder(sc)
+    assert main in folders and len(folders) == 1 + 2 + 3 + 1
+    pipeline.train_policy(run)
+    assert all((f / "complete.json").is_file() for f in folders)
+
+    def no_training(*_a, **_k):
+        raise AssertionError("a study trained a policy after stage 1")
+
+    monkeypatch.setattr(policy_cache, "train_policy", no_training)
+    for name in names:
+        study = registry("study").build(sc.studies[name], scenario=sc)
+        ctx = StudyContext(scenario=sc, out_dir=run.out, policy_for=run.policy_for,
+                           log=lambda _m: None, prefetch=lambda r: run.prefetch(r, 2))  # fmt: skip
+        plan = study.sweep(ctx, study.params, name)
+        paths = {p.planner_params["policy_path"] for p in plan.points if p.planner == "ppo"}
+        assert paths and all(Path(p).parent in folders for p in paths), name

@@ -242,17 +242,29 @@ class Run:
             return with_overrides(self.scenario, list(EQ13_OVERRIDES))
         return self.scenario
 
-    def train_learned_side_by_side(self, specs: list[PluginSpec], workers: int) -> None:
-        """Stage 1's policies (``ppo`` and ``ppo_eq13``: independent) trained side by side in
-        ``workers`` processes, the same weights bit for bit; :meth:`learned_policy` then finds
-        them in the cache. The stage's wall time is ``timings_s["train_side_by_side"]``."""
+    def train_side_by_side(self, specs: list[PluginSpec], workers: int) -> None:
+        """Stage 1: every policy of the run trained in ``workers`` processes, as one schedule:
+        the learned rows' (``ppo``, ``ppo_eq13``) and every study's, fine-tunes after their
+        parent (:mod:`aeronet.experiments.training_plan`). The same weights bit for bit as one
+        by one; the rows and the studies then find them in the cache. The stage's wall time
+        is ``timings_s["train_side_by_side"]``."""
+        from aeronet.experiments.training_plan import study_requests
+
         t = time.time()
         requests = [(self.learned_scenario(s), None, None) for s in specs]  # deduped there
-        if self.cache.train_side_by_side(requests, workers):
+        requests += study_requests(
+            self.scenario, self.study_names(), self.cache, self.out, self.opts.quick
+        )
+        trained = self.cache.train_side_by_side(requests, workers)
+        if trained:
             self.summary.timings_s["train_side_by_side"] = time.time() - t
-            self.log(
-                f"stage 1: {len(requests)} policies trained side by side in {time.time() - t:.1f} s"
-            )
+            self.log(f"stage 1: {trained} policies trained side by side in {time.time() - t:.1f} s")
+
+    def study_names(self) -> list[str]:
+        """The studies this run runs (the scenario's, or those of ``--study``)."""
+        if self.opts.studies is None:
+            return list(self.scenario.studies)
+        return list(self.opts.studies)
 
     def policy_for(
         self, sc: Scenario, it: int | None = None, init_from: Path | None = None
@@ -326,13 +338,13 @@ def write_world(run: Run) -> None:
 
 def train_policy(run: Run) -> None:
     """Stage 1: the learned planners' policies, if a planner to evaluate needs one."""
-    if not run.opts.evaluate:
-        return
     specs = [s for s in run.scenario.evaluation.planners if _planner_needs_policy(s)]
+    if not run.opts.evaluate:
+        specs = []
     if run.opts.executor != "serial" and not run.opts.quick:
-        # ppo and ppo_eq13 are independent: one core each (a tiny --quick budget would not
+        # every policy of the run at once, one core each (a tiny --quick budget would not
         # repay the workers' start-up)
-        run.train_learned_side_by_side(specs, max(1, os.cpu_count() or 1))
+        run.train_side_by_side(specs, max(1, os.cpu_count() or 1))
     for spec in specs:
         run.log(f"stage 1: {spec.name} policy")
         run.learned_policy(spec)
@@ -378,7 +390,7 @@ def evaluate_planners(run: Run) -> None:
 def run_studies(run: Run) -> None:
     """Stage 3: the declared studies (or those of ``--study``), cells on the executor."""
     scenario, opts = run.scenario, run.opts
-    names = list(scenario.studies) if opts.studies is None else list(opts.studies)
+    names = run.study_names()
     if not names:
         return
     from aeronet.experiments.executor import make_executor

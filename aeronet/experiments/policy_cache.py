@@ -12,7 +12,7 @@ import hashlib
 import json
 import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -111,8 +111,16 @@ class PolicyCache:
         Training is seeded and runs with the scenario's ``train.torch_threads`` in whichever
         process it runs, so a policy trained here is the one :meth:`policy_for` would train:
         the same weights bit for bit (tested). This only uses the cores that one training
-        leaves idle. Requests must not depend on each other (a fine-tune's parent must
-        already be trained).
+        leaves idle.
+
+        A fine-tune may start from another request's policy: it waits for that one (the
+        requests form a forest, scheduled as one). Of the trainings ready to start, the one
+        with the longest chain of work ahead of it starts first (a rough cost: iterations x
+        rows x users, its own plus its longest line of fine-tunes), so that the longest work
+        does not start last and end alone.
+
+        Raises:
+            ValueError: a fine-tune's parent is neither trained nor requested.
         """
         todo: dict[Path, Request] = {}
         for sc, it, init in requests:
@@ -121,17 +129,52 @@ class PolicyCache:
                 todo.setdefault(folder, (sc, it, init))
         if workers <= 1 or len(todo) <= 1:
             return 0  # policy_for trains it (or them) in this process
-        # Longest first (a rough cost: iterations x rows x users), so that the longest
-        # training does not start last and end alone.
-        jobs = sorted(todo.values(), key=_training_cost, reverse=True)
-        self.log(f"training {len(jobs)} PPO policies side by side ({workers} processes)")
+        waits_for = _parents(todo)
+        children: dict[Path, list[Path]] = {f: [] for f in todo}
+        for f, parent in waits_for.items():
+            children[parent].append(f)
+        chain: dict[Path, float] = {}
+
+        def chain_cost(f: Path) -> float:  # its own cost plus its longest line of fine-tunes
+            if f not in chain:
+                chain[f] = _training_cost(todo[f]) + max(map(chain_cost, children[f]), default=0.0)
+            return chain[f]
+
+        ready = [f for f in todo if f not in waits_for]
+        self.log(f"training {len(todo)} PPO policies side by side ({workers} processes)")
         # spawn: torch's thread pools do not survive fork reliably.
         ctx = get_context("spawn")
         with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx) as pool:
-            futures = [pool.submit(_train_in_worker, self.root, *req) for req in jobs]
-            for fut in as_completed(futures):
-                self.log(f"trained side by side: {fut.result()}")
-        return len(jobs)
+            running: dict[Future, Path] = {}
+            while ready or running:
+                while ready and len(running) < workers:
+                    f = max(ready, key=chain_cost)  # the first of equals: deterministic
+                    ready.remove(f)
+                    running[pool.submit(_train_in_worker, self.root, *todo[f])] = f
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    f = running.pop(fut)
+                    self.log(f"trained side by side: {fut.result()}")
+                    ready += children[f]
+        return len(todo)
+
+
+def _parents(todo: dict[Path, Request]) -> dict[Path, Path]:
+    """``{fine-tune folder: parent folder}`` for the fine-tunes of ``todo`` whose parent is
+    itself in ``todo`` (to be trained first). ValueError for a parent nobody trains."""
+    out = {}
+    for folder, (_sc, _it, init) in todo.items():
+        if init is None:
+            continue
+        parent = Path(_checkpoint_of(init)).parent
+        if parent in todo:
+            out[folder] = parent
+        elif not (parent / "complete.json").is_file():
+            raise ValueError(
+                f"the fine-tune {folder.name} starts from {init}, which is neither trained nor "
+                "among the requests"
+            )
+    return out
 
 
 def _checkpoint_of(init_from: str | Path | None) -> Path | None:
