@@ -4,7 +4,9 @@ Every figure study runs the same five stages (:meth:`StagedStudy.run`); a figure
 only its own:
 
 1. :meth:`~StagedStudy.sweep` -- the points: scenario variants and their planners, with every
-   ``ppo`` policy trained here, before anything is evaluated (a :class:`SweepPlan`);
+   ``ppo`` policy trained here, before anything is evaluated (a :class:`SweepPlan`). It must
+   only plan: the pipeline also calls it with a context that trains nothing, to learn every
+   policy the run needs before stage 1 (:mod:`aeronet.experiments.training_plan`);
 2. :meth:`~StagedStudy.measure` -- the evaluation. In a :class:`SweepStudy` these are executor
    cells (:meth:`~SweepStudy.cells`: one per point holding every seed, or one per point and
    seed with :attr:`~SweepStudy.cell_per_seed`), run on ``ctx.executor`` and cached in
