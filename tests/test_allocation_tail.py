@@ -42,11 +42,13 @@ def test_numpy_tail_is_the_torch_loop_bit_for_bit(
     fronthaul_bps = 0.6 * k * 1e6 if tight else 500e6
     budget = Budget(20e6, 2.0, 1e6, fronthaul_bps)
     calls: list[int] = []
+    stats: list[dict[str, int]] = []
     tail = qh._transfer_tail
 
     def spy(br: torch.Tensor, *rest: object) -> torch.Tensor:
         calls.append(int(rest[-1]))  # the iterations left to it
-        return tail(br, *rest)
+        stats.append({})
+        return tail(br, *rest, stats=stats[-1])
 
     monkeypatch.setattr(qh, "_transfer_tail", spy)
     kinds: list[str] = []
@@ -58,14 +60,23 @@ def test_numpy_tail_is_the_torch_loop_bit_for_bit(
 
     monkeypatch.setattr(qh, "_slack_passes_numpy", slack_spy)
     outs = []
-    for rows in (0, 64, 10**9):  # torch only; the tail from 64 rows; the tail at once
+    # torch only; the tail from 64 rows; the tail at once; the tail after 4 iterations
+    for rows, after in ((0, 10**9), (64, 10**9), (10**9, 10**9), (0, 4)):
         monkeypatch.setattr(qh, "_NUMPY_TAIL_ROWS", rows)
+        monkeypatch.setattr(qh, "_NUMPY_TAIL_AFTER", after)
         calls.clear()
+        stats.clear()
         outs.append(QoSHeuristic().allocate(a, act, budget))
-        if rows == 0:
+        if rows == 0 and after > qh.QoSHeuristic.Params().max_iters:
             assert not calls
-        elif rows == 10**9 and k == 22:  # 22 users: some rows run long (k = 5: all fit soon)
-            assert max(calls) >= 150  # the tail runs (nearly) all of I_max, it skips nothing
+        elif rows == 0:
+            assert calls == [196]  # handed over at iteration 4
+        elif rows == 10**9:
+            assert max(calls) >= 150  # the tail takes over (nearly) all of I_max ...
+            # ... and the rows that never fit leave it in a 2-cycle, long before I_max: the
+            # jump to the end is exercised here, and must give the torch loop's bits.
+            assert sum(st["frozen"] for st in stats) >= 30
+            assert max(st["iterations"] for st in stats) < 100
     # the slack loops ran in numpy on busy rows: the power loop, and the fronthaul loop when
     # the cap is below K R_min
     assert ("fronthaul" in kinds) == tight
@@ -76,3 +87,25 @@ def test_numpy_tail_is_the_torch_loop_bit_for_bit(
     for out in outs[1:]:
         for field in ("bandwidth_hz", "power_w", "slack_bps", "rate_bps", "feasible"):
             assert torch.equal(getattr(out, field), getattr(outs[0], field)), field
+
+
+def test_tail_weights_do_not_depend_on_where_an_entry_sits() -> None:
+    """The tail's ``w`` is a function of its inputs alone: the same entry gives the same bits
+    in arrays of any length and at any offset (torch's scalar remainder loop of ``exp2`` would
+    differ by an ulp here and there; the cycle jump needs ``w`` to be a function of ``b``)."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    n = 4099
+    b = rng.uniform(1e-3, 0.2, n)
+    rl = rng.uniform(0.0, 0.5, n)
+    inact = np.zeros(n)
+    inv_a = rng.uniform(0.5, 2.0, n)
+    whole = qh._weights(b, rl, inact, inv_a)
+    for length in range(1, 70):
+        for start in (0, 1, 5, 1000):
+            sl = slice(start, start + length)
+            part = qh._weights(b[sl].copy(), rl[sl].copy(), inact[sl].copy(), inv_a[sl].copy())
+            assert np.array_equal(part, whole[sl]), (start, length)
+    two_d = qh._weights(*(x[:4092].reshape(-1, 22) for x in (b, rl, inact, inv_a)))
+    assert np.array_equal(two_d.reshape(-1), whole[:4092])

@@ -155,10 +155,16 @@ def _slack_loop(
 _NUMPY_TAIL_ROWS = 2048
 
 
-def _numpy_tail(x: torch.Tensor, rows: torch.Tensor) -> bool:
-    """Whether a loop on the working set ``rows`` of ``x`` continues in numpy: few rows, on
-    CPU, outside autograd."""
-    return rows.numel() <= _NUMPY_TAIL_ROWS and x.device.type == "cpu" and not x.requires_grad
+#: ... and the bandwidth loop after this many iterations whatever its rows: the rows still
+#: short then are the long tail, where the numpy loop's cycle jump saves most iterations.
+_NUMPY_TAIL_AFTER = 4
+
+
+def _numpy_tail(x: torch.Tensor, rows: torch.Tensor, it: int = 0) -> bool:
+    """Whether a loop on the working set ``rows`` of ``x`` continues in numpy (on CPU, outside
+    autograd): few rows, or the bandwidth loop's iteration ``it`` is past the first ones."""
+    few = rows.numel() <= _NUMPY_TAIL_ROWS or it >= _NUMPY_TAIL_AFTER
+    return few and x.device.type == "cpu" and not x.requires_grad
 
 
 def _torch_fn(fn: object, x: np.ndarray) -> np.ndarray:
@@ -243,6 +249,7 @@ def _transfer_tail(
     pen: torch.Tensor,
     db: float,
     iters: int,
+    stats: dict[str, int] | None = None,
 ) -> torch.Tensor:
     """``iters`` more transfer iterations of :meth:`QoSHeuristic._bandwidth_loop` on CPU rows
     ``(M, K)``, with the loop's arithmetic: the elementwise steps are numpy's (IEEE, in the
@@ -252,31 +259,55 @@ def _transfer_tail(
     A transfer changes two entries of a row (and rescales the row only where the ``1e-12``
     floor binds), so ``w = 1/chi`` and ``p = b w`` are updated at those entries, not
     recomputed: an iteration is three passes over the rows (row sum, argmax, argmin).
+
+    **Rows in a cycle jump to the end.** An iteration is a function of the row's ``b`` alone
+    (``w`` is a function of ``b`` elementwise, see :func:`_weights`, and a row sum does not
+    depend on the other rows), so a row whose ``b`` equals, bit for bit, its ``b`` of two
+    iterations before repeats those two states until ``I_max``: it takes the one of the two
+    that the last iteration would leave, and leaves the loop. Most rows that never fit settle
+    into such a ping-pong within ~10-50 iterations (measured: ~80 % of the tail's rows at
+    K = 50), and before this they ran all ``I_max`` transfers. ``stats`` (tests, benchmarks)
+    receives ``iterations`` run and rows ``frozen`` in a cycle.
     """
     out = br.numpy().copy()
     b, rl_n, inv_n, inact_n, pen_n = out, *(t.numpy() for t in (rl, inv_a, inact, pen))
     w = _weights(b, rl_n, inact_n, inv_n)
     wp, p = w + pen_n, b * w
     live = np.arange(b.shape[0])
-    done = np.zeros(live.size, dtype=bool)  # rows that fit: final, written to ``out``
+    done = np.zeros(live.size, dtype=bool)  # rows that fit or cycle: final, written to ``out``
     width = b.shape[1]
     base = live * width
-    for _ in range(iters):
+    prev1 = prev2 = None  # b one and two iterations ago
+    frozen = ran = 0
+    for it in range(iters):
+        ran = it + 1
         short = (torch.from_numpy(p).sum(1) > 1.0).numpy() & ~done
-        fit = ~short & ~done
-        if fit.any():
-            out[live[fit]] = b[fit]
-            done |= fit
+        final = ~short & ~done  # fits now
+        if prev2 is not None:
+            cyc = short & (b == prev2).all(1)
+            if cyc.any():
+                # The states repeat with period 2: the transfers it .. iters-1 to come end on
+                # this state for an even count, on the other one (prev1) for an odd one.
+                if (iters - it) % 2:
+                    b[cyc] = prev1[cyc]
+                short &= ~cyc  # a finished row takes zero steps: b stays as set here
+                final |= cyc
+                frozen += int(cyc.sum())
+        if final.any():
+            out[live[final]] = b[final]
+            done |= final
             left = int(live.size - done.sum())
             if left == 0:
-                return torch.from_numpy(out)
+                break
             if left <= 0.75 * live.size:  # copy the rest only when a quarter has left
                 keep = ~done
                 live, short, b, w, wp, p, rl_n, inv_n, inact_n, pen_n = (
                     x[keep] for x in (live, short, b, w, wp, p, rl_n, inv_n, inact_n, pen_n)
                 )
+                prev1 = None if prev1 is None else prev1[keep]
                 done = np.zeros(live.size, dtype=bool)
                 base = np.arange(live.size) * width
+        prev2, prev1 = prev1, b.copy()
         # A finished row takes a zero step, which leaves it as it is (the torch loop's rule).
         step = np.where(short, db, 0.0)
         # flat indices of the two entries a transfer changes (take / put on flat views are
@@ -301,13 +332,37 @@ def _transfer_tail(
         w.reshape(-1).put(f, wk)
         wp.reshape(-1).put(f, wk + pen_n.reshape(-1).take(f))
         p.reshape(-1).put(f, bk * wk)
-    out[live] = b
+    else:
+        out[live] = b
+    if stats is not None:
+        stats["iterations"] = ran
+        stats["frozen"] = frozen
     return torch.from_numpy(out)
 
 
+#: ``exp2`` inputs of the numpy tail are padded to a multiple of this many elements.
+_EXP2_BLOCK = 16
+
+
 def _weights(b: np.ndarray, rl: np.ndarray, inact: np.ndarray, inv_a: np.ndarray) -> np.ndarray:
-    """``w = (2^{r/b} - 1) / a`` as the bandwidth loop computes it (torch's ``exp2``)."""
-    return (_torch_fn(torch.exp2, rl / (b + inact)) - 1.0) * inv_a
+    """``w = (2^{r/b} - 1) / a`` as the bandwidth loop computes it (torch's ``exp2``).
+
+    torch evaluates ``exp2`` in vector blocks and the last partial block with its scalar
+    loop, and the two can differ by 1 ulp: an element's value would depend on where it sits in
+    the array. Padded to a whole number of blocks, every element takes the vector path, so
+    ``w`` is a function of its inputs alone (the cycle test of :func:`_transfer_tail` needs
+    that). The torch loop is not padded: its ``w`` differs at most by that ulp, which feeds
+    only comparisons (tests/test_allocation_tail.py compares the two loops' bandwidths).
+    """
+    x = rl / (b + inact)
+    n = x.size
+    if n % _EXP2_BLOCK:
+        pad = np.zeros(n + _EXP2_BLOCK - n % _EXP2_BLOCK)
+        pad[:n] = x.reshape(-1)
+        e = torch.exp2(torch.from_numpy(pad)).numpy()[:n].reshape(x.shape)
+    else:
+        e = _torch_fn(torch.exp2, x)
+    return (e - 1.0) * inv_a
 
 
 class QoSHeuristic:
@@ -400,7 +455,7 @@ class QoSHeuristic:
                     )
                 if rows.numel() == 0:
                     break
-                if transfer and _numpy_tail(br, rows):
+                if transfer and _numpy_tail(br, rows, it):
                     # The long tail (rows that never fit run all I_max transfers): the same
                     # arithmetic in numpy, whose per-operation cost is a third of torch's.
                     br = _transfer_tail(br, rl, inv_a, inact, pen, db, self.params.max_iters - it)
