@@ -265,7 +265,7 @@ def _transfer_tail(
     depend on the other rows), so a row whose ``b`` equals, bit for bit, its ``b`` of two
     iterations before repeats those two states until ``I_max``: it takes the one of the two
     that the last iteration would leave, and leaves the loop. Most rows that never fit settle
-    into such a ping-pong within ~10-50 iterations (measured: ~80 % of the tail's rows at
+    into such a ping-pong within ~10-60 iterations (measured: ~80 % of the tail's rows at
     K = 50), and before this they ran all ``I_max`` transfers. ``stats`` (tests, benchmarks)
     receives ``iterations`` run and rows ``frozen`` in a cycle.
     """
