@@ -146,6 +146,7 @@ class PolicyCache:
         ctx = get_context("spawn")
         with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx) as pool:
             running: dict[Future, Path] = {}
+            finished = 0
             while ready or running:
                 while ready and len(running) < workers:
                     f = max(ready, key=chain_cost)  # the first of equals: deterministic
@@ -154,7 +155,9 @@ class PolicyCache:
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
                 for fut in done:
                     f = running.pop(fut)
-                    self.log(f"trained side by side: {fut.result()}")
+                    path = fut.result()
+                    finished += 1
+                    self.log(f"trained side by side ({finished}/{len(todo)}): {path}")
                     ready += children[f]
         return len(todo)
 
