@@ -117,7 +117,7 @@ def test_a_fine_tune_waits_for_its_parent_in_the_same_schedule(paper_yaml, tmp_p
     assert parallel.train_side_by_side([(child_sc, 1, parent), (base, 2, None), other], 2) == 3
     want_parent = serial.policy_for(base, 2)
     want = serial.policy_for(child_sc, 1, init_from=want_parent)
-    got = parallel.folder(child_sc, 1, parent.parent / "checkpoint.pt")
+    got = parallel.folder(child_sc, 1, parent)
     assert (got / "complete.json").is_file()
     a, b = _actor(got), _actor(want.parent)
     assert all(torch.equal(a[k], b[k]) for k in a)
@@ -168,8 +168,7 @@ def test_the_plan_lists_every_policy_the_studies_ask_for(paper_yaml, tmp_path, m
                       cache_dir=tmp_path / "cache", studies=names)  # fmt: skip
     run = open_run(sc, opts)
     requests = study_requests(sc, names, run.cache, run.out, quick=False)
-    folders = {run.cache.folder(s, it, None if i is None else i.parent / "checkpoint.pt")
-               for s, it, i in requests}  # fmt: skip
+    folders = {run.cache.folder(s, it, i) for s, it, i in requests}
     # fig4: 2 fine-tunes of the main policy (the main one too); fig6: a base and 2 fine-tunes
     # of it; fig7: K = 20 (fig6's base, asked for twice) and K = 24.
     main = run.cache.folder(sc)

@@ -339,9 +339,8 @@ def write_world(run: Run) -> None:
 def train_policy(run: Run) -> None:
     """Stage 1: the learned planners' policies, if a planner to evaluate needs one, and on a
     process pool every policy the studies will ask for (one schedule: :meth:`Run.train_side_by_side`)."""
-    specs = [s for s in run.scenario.evaluation.planners if _planner_needs_policy(s)]
-    if not run.opts.evaluate:
-        specs = []
+    planners = run.scenario.evaluation.planners if run.opts.evaluate else []
+    specs = [s for s in planners if _planner_needs_policy(s)]
     if run.opts.executor != "serial" and not run.opts.quick:
         # every policy of the run at once, one core each (a tiny --quick budget would not
         # repay the workers' start-up)

@@ -63,6 +63,8 @@ class PolicyCache:
     def folder(
         self, scenario: Scenario, iterations: int | None = None, init_from: Path | None = None
     ) -> Path:
+        """The cache folder of a training request; ``init_from``, a fine-tune's parent
+        ``policy.pt`` or ``checkpoint.pt``, enters the key by its folder's name."""
         return self.root / "policies" / training_key(scenario, iterations, init_from)
 
     def is_trained(self, scenario: Scenario, iterations: int | None = None) -> bool:
@@ -124,7 +126,7 @@ class PolicyCache:
         """
         todo: dict[Path, Request] = {}
         for sc, it, init in requests:
-            folder = self.folder(sc, it, _checkpoint_of(init))
+            folder = self.folder(sc, it, init)
             if not (folder / "complete.json").is_file():
                 todo.setdefault(folder, (sc, it, init))
         if workers <= 1 or len(todo) <= 1:
@@ -169,7 +171,7 @@ def _parents(todo: dict[Path, Request]) -> dict[Path, Path]:
     for folder, (_sc, _it, init) in todo.items():
         if init is None:
             continue
-        parent = Path(_checkpoint_of(init)).parent
+        parent = Path(init).parent
         if parent in todo:
             out[folder] = parent
         elif not (parent / "complete.json").is_file():

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from aeronet.config import Scenario
-from aeronet.experiments.policy_cache import PolicyCache, Request, _checkpoint_of
+from aeronet.experiments.policy_cache import PolicyCache, Request
 from aeronet.experiments.studies import StudyContext
 from aeronet.experiments.sweep import StagedStudy
 from aeronet.registry import registry
@@ -39,7 +39,7 @@ class _Recorder:
         self, scenario: Scenario, iterations: int | None = None, init_from: Path | None = None
     ) -> Path:
         self.requests.append((scenario, iterations, init_from))
-        return self.cache.folder(scenario, iterations, _checkpoint_of(init_from)) / POLICY
+        return self.cache.folder(scenario, iterations, init_from) / POLICY
 
     def prefetch(self, requests: Sequence[Request]) -> None:
         self.requests += list(requests)
