@@ -121,8 +121,12 @@ class Obstacles:
 
     def clearance_at(self, xy_m: torch.Tensor) -> torch.Tensor:
         """``xy_m (N, 2)`` inside the area -> ``(N,)`` clearance lower bound [m]."""
-        cell = torch.minimum((xy_m * self.inv_cell).long().clamp_(min=0), self.index_max)
-        return self.clearance_m[cell[:, 1] * self.nx + cell[:, 0]]
+        cell = (xy_m * self.inv_cell).long()
+        if self.nx == self.ny:  # a scalar bound is ~3x faster than the (2,) tensor
+            cell.clamp_(0, self.nx - 1)
+        else:
+            cell = torch.minimum(cell.clamp_(min=0), self.index_max)
+        return self.clearance_m.index_select(0, cell[:, 1] * self.nx + cell[:, 0])
 
     def hits(self, a_m: torch.Tensor, b_m: torch.Tensor) -> torch.Tensor:
         """Exact: segment ``a -> b`` ``(N, 2)`` meets a blocking footprint -> ``(N,)`` bool."""
@@ -170,26 +174,70 @@ def points_blocked(
     return out.reshape(xy_m.shape[:-1])
 
 
-def _fold(u: torch.Tensor, area: torch.Tensor) -> torch.Tensor:
-    """Mirror ``u (N, 2)`` in ``[-L, 2L]`` into ``[0, L]`` (one reflection per axis).
+class _Box:
+    """The area ``[0, x_max] x [0, y_max]`` as the motion rule's elementwise steps use it.
 
-    Exact in IEEE arithmetic: ``|u|`` and ``2L - u`` for ``u`` in ``(L, 2L]`` (Sterbenz) stay
-    in ``[0, L]`` without a final clamp.
+    A square area (every bundled scenario) takes scalar bounds: on the CPU an ``(N, 2)`` op
+    against a broadcast ``(2,)`` bound tensor is ~10x slower than against a scalar, and the
+    bits are the same (a Python float operand is rounded to the tensor's dtype first, and
+    ``2 L`` rounds like ``2 * round(L)``). Other areas use the ``(2,)`` tensor.
     """
+
+    def __init__(self, area_m: tuple[float, float], dtype: torch.dtype, device: torch.device):
+        self.t = torch.tensor(area_m, dtype=dtype, device=device)
+        self.side = float(area_m[0]) if float(area_m[0]) == float(area_m[1]) else None
+
+    def unfold(self, x: torch.Tensor) -> torch.Tensor:
+        """``x (N, 2)`` clamped to ``[-L, 2L]`` per axis (at most one reflection), in place."""
+        if self.side is not None:
+            return x.clamp_(-self.side, 2.0 * self.side)
+        return torch.clamp(x, -self.t, 2 * self.t, out=x)
+
+    def fold(self, u: torch.Tensor) -> torch.Tensor:
+        """Mirror ``u (N, 2)`` in ``[-L, 2L]`` into ``[0, L]`` (one reflection per axis).
+
+        Exact in IEEE arithmetic: ``|u|`` and ``2L - u`` for ``u`` in ``(L, 2L]`` (Sterbenz)
+        stay in ``[0, L]`` without a final clamp.
+        """
+        u = u.abs()
+        if self.side is not None:
+            return torch.where(u > self.side, 2.0 * self.side - u, u)
+        return torch.where(u > self.t, 2 * self.t - u, u)
+
+    def outside(self, u: torch.Tensor) -> torch.Tensor:
+        """``u (N, 2)`` -> ``(N, 2)`` bool: the coordinate lies outside ``[0, L]``."""
+        return (u < 0) | (u > (self.t if self.side is None else self.side))
+
+
+_BOXES: dict[tuple, _Box] = {}
+
+
+def _box(area_m: tuple[float, float], dtype: torch.dtype, device: torch.device) -> _Box:
+    """The cached :class:`_Box` of an area (one small tensor per area, dtype and device)."""
+    key = (float(area_m[0]), float(area_m[1]), dtype, str(device))
+    if key not in _BOXES:
+        if len(_BOXES) > 64:
+            _BOXES.clear()
+        _BOXES[key] = _Box(area_m, dtype, device)
+    return _BOXES[key]
+
+
+def _fold(u: torch.Tensor, area: torch.Tensor) -> torch.Tensor:
+    """:meth:`_Box.fold` with a ``(2,)`` bound tensor (the reflected legs, a few rows)."""
     u = u.abs()
     return torch.where(u > area, 2 * area - u, u)
 
 
 def _blocked_paths(
-    obs: Obstacles, a: torch.Tensor, u: torch.Tensor, end: torch.Tensor, area: torch.Tensor
+    obs: Obstacles, a: torch.Tensor, u: torch.Tensor, end: torch.Tensor, box: _Box
 ) -> torch.Tensor:
     """Exact test of the paths ``a -> end`` (unfolded end ``u``), all ``(N, 2)`` -> ``(N,)``."""
-    refl = ((u < 0) | (u > area)).any(-1).nonzero().squeeze(1)
+    refl = box.outside(u).any(-1).nonzero().squeeze(1)
     if refl.numel() == 0:
         return obs.hits(a, end)
     # Reflected movers: the path is a -> b -> c -> end with b, c the wall hits (t1 <= t2, t = 1
     # for an axis without reflection); the fold is affine between them, so each leg is straight.
-    ar, ur = a[refl], u[refl]
+    ar, ur, area = a[refl], u[refl], box.t
     dr = ur - ar
     denom = torch.where(dr == 0, torch.ones_like(dr), dr)
     wall = torch.where(ur < 0, torch.zeros_like(ur), area.expand_as(ur))
@@ -209,8 +257,8 @@ def reflect(xy_m: torch.Tensor, step_m: torch.Tensor, area_m: tuple[float, float
     ``xy_m, step_m (..., 2)`` [m] -> ``(..., 2)`` inside the area; bitwise equal to the result
     of :func:`move` for a mover that no building stops.
     """
-    area = torch.tensor(area_m, dtype=xy_m.dtype, device=xy_m.device)
-    return _fold(torch.clamp(xy_m + step_m, -area, 2 * area), area)
+    box = _box(area_m, xy_m.dtype, xy_m.device)
+    return box.fold(box.unfold(xy_m + step_m))
 
 
 #: Below this many candidate paths, a move's first try and all its retries are tested in one
@@ -253,12 +301,12 @@ def move(
         failed and the mover stayed put (False for inactive movers).
     """
     num_envs, num_movers, _ = xy_m.shape
-    area = torch.tensor(area_m, dtype=xy_m.dtype, device=xy_m.device)
+    box = _box(area_m, xy_m.dtype, xy_m.device)
     a, s = xy_m.reshape(-1, 2), step_m.reshape(-1, 2)
     if active is not None:
         s = torch.where(active.reshape(-1, 1), s, torch.zeros_like(s))
-    u = torch.clamp(a + s, -area, 2 * area)  # the unfolded end: at most one reflection
-    new = _fold(u, area)
+    u = box.unfold(a + s)  # the unfolded end: at most one reflection
+    new = box.fold(u)
     blocked = torch.zeros(a.shape[0], dtype=torch.bool, device=a.device)
     obs = obstacles(city, min_height_m, area_m, xy_m.dtype)
     if obs is None:
@@ -291,18 +339,18 @@ def move(
         With ``cull``, tries that the clearance raster proves free skip the exact test."""
         n, tries = steps.shape[:2]
         start = a[idx][:, None, :].expand(-1, tries, -1).reshape(-1, 2)
-        uu = torch.clamp(start + steps.reshape(-1, 2), -area, 2 * area)
-        end = _fold(uu, area)
+        uu = box.unfold(start + steps.reshape(-1, 2))
+        end = box.fold(uu)
         if cull:  # shorter retries often stay clear of the building that stopped the mover
             dd = uu - start
             reach = torch.hypot(dd[:, 0], dd[:, 1]).view(n, tries) + obs.margin_m
             test = (obs.clearance_at(a[idx])[:, None] <= reach).view(-1).nonzero().squeeze(1)
             fail = torch.zeros(n * tries, dtype=torch.bool, device=a.device)
             fail = fail.index_copy(
-                0, test, _blocked_paths(obs, start[test], uu[test], end[test], area)
+                0, test, _blocked_paths(obs, start[test], uu[test], end[test], box)
             ).view(n, tries)
         else:
-            fail = _blocked_paths(obs, start, uu, end, area).view(n, tries)
+            fail = _blocked_paths(obs, start, uu, end, box).view(n, tries)
         ok = ~fail
         pick = end.view(n, tries, 2)[torch.arange(n, device=a.device), ok.to(torch.uint8).argmax(1)]
         found = ok.any(1)

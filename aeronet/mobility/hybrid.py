@@ -43,6 +43,7 @@ from pydantic import Field
 from aeronet.city.geometry import CityGeometry
 from aeronet.core.motion import move, points_blocked, reflect
 from aeronet.core.rng import BatchedRNG
+from aeronet.core.xy_ops import gather_xy, where_xy
 from aeronet.interfaces import BuildContext, MobilityState, PluginParams, UserLayout
 from aeronet.mobility.membership import MembershipSpec
 
@@ -58,8 +59,7 @@ def polar(length: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
 
 def at_group(rp_xy_m: torch.Tensor, group: torch.Tensor) -> torch.Tensor:
     """``rp_xy_m (E, G, 2)``, ``group (E, K)`` -> ``(E, K, 2)`` each user's RP (garbage if -1)."""
-    index = group.clamp(min=0).unsqueeze(-1).expand(-1, -1, 2)
-    return torch.gather(rp_xy_m, 1, index)
+    return gather_xy(rp_xy_m, group.clamp(min=0))
 
 
 def _first_free(
@@ -211,7 +211,7 @@ class HybridRpgm:
                 + target_step[..., 1] * target_step[..., 1]
             )
             scale = torch.where(len2 > cap * cap, cap / torch.sqrt(len2.clamp(min=1e-30)), 1.0)
-            walk = torch.where(stay[..., None], target_step * scale[..., None], walk)
+            walk = where_xy(stay, target_step * scale[..., None], walk)
 
         p = self.params
         new, _ = move(
@@ -233,8 +233,6 @@ class HybridRpgm:
             return MobilityState(new_xy, group.clone(), rp_new, extra)
 
         group, joined = self.membership.attach(new_xy, group, rp_new, ~member, rng)
-        deviation = torch.where(
-            (group >= 0)[..., None], new_xy - at_group(rp_new, group), torch.zeros_like(new_xy)
-        )
+        deviation = where_xy(group >= 0, new_xy - at_group(rp_new, group), torch.zeros_like(new_xy))
         extra = {"deviation_m": deviation, "joined": joined, "left": left}
         return MobilityState(user_xy_m=new_xy, user_group=group, rp_xy_m=rp_new, extra=extra)

@@ -1,0 +1,63 @@
+"""The fast paths of the world step give the plain paths' bits: complex-viewed point
+selections (``aeronet.core.xy_ops``) and the scalar bounds of a square area (``_Box``)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from aeronet.core.motion import _Box, _fold
+from aeronet.core.xy_ops import gather_xy, where_xy
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_where_xy_equals_broadcast_where(dtype: torch.dtype) -> None:
+    gen = torch.Generator().manual_seed(0)
+    base = torch.randn(8, 7, 2, generator=gen, dtype=dtype)
+    other = torch.randn(8, 9, 2, generator=gen, dtype=dtype)[:, 2:]  # a slice: still viewable
+    mask = torch.rand(8, 7, generator=gen) > 0.5
+    want = torch.where(mask[..., None], base, other)
+    got = where_xy(mask, base, other)
+    assert got.dtype == dtype and torch.equal(got, want)
+    # Layouts without a complex view take the plain path.
+    odd = torch.randn(8, 7, 3, generator=gen, dtype=dtype)[..., 1:]  # stride (21, 3, 1)
+    assert torch.equal(where_xy(mask, odd, base), torch.where(mask[..., None], odd, base))
+    ints = torch.arange(8 * 7 * 2).view(8, 7, 2)
+    assert torch.equal(where_xy(mask, ints, ints * 2), torch.where(mask[..., None], ints, ints * 2))
+
+
+def test_gather_xy_equals_gather() -> None:
+    gen = torch.Generator().manual_seed(1)
+    xy = torch.randn(5, 4, 2, generator=gen)
+    index = torch.randint(0, 4, (5, 11), generator=gen)
+    want = torch.gather(xy, 1, index.unsqueeze(-1).expand(-1, -1, 2))
+    assert torch.equal(gather_xy(xy, index), want)
+    sliced = torch.randn(5, 7, 2, generator=gen)[:, 3:]
+    want = torch.gather(sliced, 1, index.unsqueeze(-1).expand(-1, -1, 2))
+    assert torch.equal(gather_xy(sliced, index), want)
+
+
+@pytest.mark.parametrize("side", [300.0, 0.1, 123.456789])
+def test_square_box_takes_the_tensor_path_bits(side: float) -> None:
+    """Scalar bounds round like the (2,) tensor: unfold and fold agree bit for bit, walls
+    and their neighbours included."""
+    box = _Box((side, side), torch.float32, torch.device("cpu"))
+    assert box.side == side
+    t = torch.tensor((side, side))
+    gen = torch.Generator().manual_seed(2)
+    x = (torch.rand(4096, 2, generator=gen) * 5 - 2) * side
+    edges = torch.tensor([0.0, side, -side, 2 * side, 3 * side, -2 * side]).repeat(2, 1).T
+    x = torch.cat((x, edges, torch.nextafter(edges, edges + 1), torch.nextafter(edges, edges - 1)))
+    want_u = torch.clamp(x, -t, 2 * t)
+    got_u = box.unfold(x.clone())
+    assert torch.equal(got_u, want_u)
+    assert torch.equal(box.fold(got_u), _fold(want_u, t))
+    assert torch.equal(box.outside(got_u), (want_u < 0) | (want_u > t))
+
+
+def test_rectangular_box_uses_both_sides() -> None:
+    box = _Box((300.0, 200.0), torch.float32, torch.device("cpu"))
+    assert box.side is None
+    u = box.unfold(torch.tensor([[350.0, 350.0], [-10.0, 450.0]]))
+    assert torch.equal(u, torch.tensor([[350.0, 350.0], [-10.0, 400.0]]))
+    assert torch.equal(box.fold(u), torch.tensor([[250.0, 50.0], [10.0, 0.0]]))
