@@ -1,5 +1,6 @@
-"""The fast paths of the world step give the plain paths' bits: complex-viewed point
-selections (``aeronet.core.xy_ops``) and the scalar bounds of a square area (``_Box``)."""
+"""The fast paths of the world step and the allocators give the plain paths' bits: complex-viewed
+point selections (``aeronet.core.xy_ops``), the scalar bounds of a square area (``_Box``) and
+numpy's row sort (``sorted_rows``)."""
 
 from __future__ import annotations
 
@@ -61,3 +62,23 @@ def test_rectangular_box_uses_both_sides() -> None:
     u = box.unfold(torch.tensor([[350.0, 350.0], [-10.0, 450.0]]))
     assert torch.equal(u, torch.tensor([[350.0, 350.0], [-10.0, 400.0]]))
     assert torch.equal(box.fold(u), torch.tensor([[250.0, 50.0], [10.0, 0.0]]))
+
+
+@pytest.mark.parametrize("descending", [False, True])
+def test_sorted_rows_are_torch_sort_values(descending: bool) -> None:
+    """numpy's sort on the CPU gives ``torch.sort``'s values, ties and sentinels included,
+    also inside inference mode (the rollout's)."""
+    from aeronet.allocation.common import sorted_rows
+
+    gen = torch.Generator().manual_seed(3)
+    x = torch.rand(300, 22, generator=gen, dtype=torch.float64)
+    x[:, 5] = x[:, 3]  # ties
+    x[::7, 2:9] = 1e300  # the masked users' sentinel
+    x[::11, :4] = 0.0
+    want = x.sort(1, descending=descending).values
+    assert torch.equal(sorted_rows(x, descending), want)
+    with torch.inference_mode():
+        y = x.clone()
+        assert torch.equal(sorted_rows(y, descending), want)
+    xt = x.T.contiguous().T  # a strided view
+    assert torch.equal(sorted_rows(xt, descending), want)

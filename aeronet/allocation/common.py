@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from aeronet.channel.rate import rate_bps
@@ -241,6 +242,21 @@ def costs_log(
 # ----------------------------------------------------------------------------------------
 # Fronthaul cap and water-filling
 # ----------------------------------------------------------------------------------------
+def sorted_rows(x: torch.Tensor, descending: bool = False) -> torch.Tensor:
+    """The values of each row of ``x (N, K)`` sorted (``x.sort(1).values``).
+
+    On the CPU numpy's vectorised sort does it ~8x faster than ``torch.sort`` for rows of a few
+    dozen users (0.5 against 4 ms for 8448 x 22 float64, the look-ahead's allocation). The
+    values are the same bits: a sort only permutes a row, and equal values are equal bits here
+    (no NaN; a ``-0.0`` tied with a ``0.0`` would be the one difference, and the allocators'
+    rates and costs are never ``-0.0``).
+    """
+    if x.device.type != "cpu" or x.requires_grad or x.dim() != 2:
+        return x.sort(1, descending=descending).values
+    out = torch.from_numpy(np.sort(x.numpy(), axis=1))
+    return out.flip(1) if descending else out
+
+
 def cap_rates(r: torch.Tensor, cap: float) -> torch.Tensor:
     """Delivered rates under ``sum_k r_k <= cap``: ``min(r_k, L)`` with the level ``L`` set so the
     sum is exactly ``cap`` (only rows over the cap change).
@@ -254,7 +270,7 @@ def cap_rates(r: torch.Tensor, cap: float) -> torch.Tensor:
         return r
     idx = over.nonzero().squeeze(1)
     ro = r.index_select(0, idx)
-    v = ro.sort(1, descending=True).values
+    v = sorted_rows(ro, descending=True)
     tail = v.flip(1).cumsum(1).flip(1) - v
     count = torch.arange(1, r.shape[1] + 1, dtype=r.dtype, device=r.device)
     level = ((cap - tail) / count).amax(1, keepdim=True).clamp_min(0.0)
@@ -269,7 +285,7 @@ def water_level(c: torch.Tensor, budget: torch.Tensor, mask: torch.Tensor) -> to
     masked user get ``mu = budget``.
     """
     cm = torch.where(mask, c, torch.full_like(c, 1e300))
-    cs = cm.sort(1).values
+    cs = sorted_rows(cm)
     count = torch.arange(1, c.shape[1] + 1, dtype=c.dtype, device=c.device)
     mu = ((budget.unsqueeze(1) + cs.cumsum(1)) / count).amin(1)
     return torch.where(mask.any(1), mu, budget)
