@@ -35,8 +35,11 @@ def problems(n: int, k: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
 
 @pytest.mark.parametrize("k", [22, 5])
 @pytest.mark.parametrize("tight", [False, True])  # the fronthaul: loose, or 0.6 K R_min
+# An odd I_max leaves an odd count of transfers when a cycle is found (on an even iteration):
+# such rows make one more transfer and are frozen then.
+@pytest.mark.parametrize("max_iters", [200, 199])
 def test_numpy_tail_is_the_torch_loop_bit_for_bit(
-    k: int, tight: bool, monkeypatch: pytest.MonkeyPatch
+    k: int, tight: bool, max_iters: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     a, act = problems(600, k, seed=k)
     fronthaul_bps = 0.6 * k * 1e6 if tight else 500e6
@@ -66,11 +69,11 @@ def test_numpy_tail_is_the_torch_loop_bit_for_bit(
         monkeypatch.setattr(qh, "_NUMPY_TAIL_AFTER", after)
         calls.clear()
         stats.clear()
-        outs.append(QoSHeuristic().allocate(a, act, budget))
-        if rows == 0 and after > qh.QoSHeuristic.Params().max_iters:
+        outs.append(QoSHeuristic(QoSHeuristic.Params(max_iters=max_iters)).allocate(a, act, budget))
+        if rows == 0 and after > max_iters:
             assert not calls
         elif rows == 0:
-            assert calls == [196]  # handed over at iteration 4
+            assert calls == [max_iters - 4]  # handed over at iteration 4
         elif rows == 10**9:
             assert max(calls) >= 150  # the tail takes over (nearly) all of I_max ...
             # ... and the rows that never fit leave it in a 2-cycle, long before I_max: the

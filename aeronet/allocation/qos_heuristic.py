@@ -277,22 +277,33 @@ def _transfer_tail(
     done = np.zeros(live.size, dtype=bool)  # rows that fit or cycle: final, written to ``out``
     width = b.shape[1]
     base = live * width
-    prev1 = prev2 = None  # b one and two iterations ago
+    prev2 = None  # b at the last even iteration (the cycle test runs on even ones)
+    wait = None  # rows found cycling with an odd count of transfers to come: frozen next
     frozen = ran = 0
     for it in range(iters):
         ran = it + 1
         short = (torch.from_numpy(p).sum(1) > 1.0).numpy() & ~done
         final = ~short & ~done  # fits now
-        if prev2 is not None:
-            cyc = short & (b == prev2).all(1)
-            if cyc.any():
+        if wait is not None:  # one transfer later their count to come is even: freeze as is
+            cyc = short & wait
+            short &= ~cyc
+            final |= cyc
+            frozen += int(cyc.sum())
+            wait = None
+        if it % 2 == 0:
+            if prev2 is not None:
+                cyc = short & (b == prev2).all(1)
                 # The states repeat with period 2: the transfers it .. iters-1 to come end on
-                # this state for an even count, on the other one (prev1) for an odd one.
+                # this state for an even count; for an odd one the row makes one more transfer
+                # and is frozen then (a test on even iterations only halves its cost; a cycle
+                # is found at most one iteration later, which changes nothing).
                 if (iters - it) % 2:
-                    b[cyc] = prev1[cyc]
-                short &= ~cyc  # a finished row takes zero steps: b stays as set here
-                final |= cyc
-                frozen += int(cyc.sum())
+                    wait = cyc if cyc.any() else None
+                else:
+                    short &= ~cyc  # a finished row takes zero steps: b stays as it is
+                    final |= cyc
+                    frozen += int(cyc.sum())
+            prev2 = b.copy()
         if final.any():
             out[live[final]] = b[final]
             done |= final
@@ -301,13 +312,13 @@ def _transfer_tail(
                 break
             if left <= 0.75 * live.size:  # copy the rest only when a quarter has left
                 keep = ~done
-                live, short, b, w, wp, p, rl_n, inv_n, inact_n, pen_n = (
-                    x[keep] for x in (live, short, b, w, wp, p, rl_n, inv_n, inact_n, pen_n)
+                live, short, b, w, wp, p, rl_n, inv_n, inact_n, pen_n, prev2 = (
+                    x[keep]
+                    for x in (live, short, b, w, wp, p, rl_n, inv_n, inact_n, pen_n, prev2)
                 )
-                prev1 = None if prev1 is None else prev1[keep]
+                wait = None if wait is None else wait[keep]
                 done = np.zeros(live.size, dtype=bool)
                 base = np.arange(live.size) * width
-        prev2, prev1 = prev1, b.copy()
         # A finished row takes a zero step, which leaves it as it is (the torch loop's rule).
         step = np.where(short, db, 0.0)
         # flat indices of the two entries a transfer changes (take / put on flat views are
