@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from aeronet.core.rng import BatchedRNG, stream_id
@@ -79,3 +80,33 @@ def test_fork_is_salted_repeated_and_leaves_the_parent_alone() -> None:
     u = child.uniform("los", (5,)).reshape(3, 4, 5)
     assert torch.equal(u[:, 0], u[:, 3])
     assert not torch.equal(u[:, 0], rng.uniform("los", (5,)))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_numpy_path_on_cpu_is_the_torch_path_bit_for_bit(
+    dtype: torch.dtype, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """On the CPU the hashes run in numpy; other devices run the torch expressions. Both give
+    the same bits (raw hashes, uniforms, normals), counters and keys of all sizes included."""
+    import aeronet.core.rng as rng_mod
+
+    r = BatchedRNG(37)
+    r.reseed(torch.arange(37, dtype=torch.int64) * 7919 - 5)
+    r.counter.copy_(torch.arange(37) * 1_000_003)
+    draws = []
+    for numpy_path in (True, False):
+        monkeypatch.setattr(rng_mod, "NUMPY_ON_CPU", numpy_path)
+        draws.append(
+            [
+                r.bits("a", (5, 3)),
+                r.bits("a", (1,), index=3),
+                r.uniform("b", (11,), dtype),
+                r.uniform("b", (0,), dtype),
+                r.normal("c", (4, 2), dtype),
+            ]
+        )
+    for x, y in zip(*draws, strict=True):
+        assert x.dtype == y.dtype and x.shape == y.shape
+        assert torch.equal(x, y)
+    with torch.inference_mode():
+        assert torch.equal(r.uniform("b", (11,), dtype), draws[0][2])

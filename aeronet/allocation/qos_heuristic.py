@@ -313,8 +313,7 @@ def _transfer_tail(
             if left <= 0.75 * live.size:  # copy the rest only when a quarter has left
                 keep = ~done
                 live, short, b, w, wp, p, rl_n, inv_n, inact_n, pen_n, prev2 = (
-                    x[keep]
-                    for x in (live, short, b, w, wp, p, rl_n, inv_n, inact_n, pen_n, prev2)
+                    x[keep] for x in (live, short, b, w, wp, p, rl_n, inv_n, inact_n, pen_n, prev2)
                 )
                 wait = None if wait is None else wait[keep]
                 done = np.zeros(live.size, dtype=bool)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import zlib
 from functools import lru_cache
 
+import numpy as np
 import torch
 
 _MASK64 = (1 << 64) - 1
@@ -72,6 +73,31 @@ def mix_int(*values: int) -> int:
         acc = int(splitmix64(torch.tensor([signed64(acc ^ signed64(v))], dtype=torch.int64))[0])
     return acc
 
+
+_U64 = np.uint64
+_GOLDEN_U, _M1_U, _M2_U = (_U64(v & _MASK64) for v in (_GOLDEN, _M1, _M2))
+_STREAM_MULT_U = _U64(0x100000001B3)
+
+
+def _mix_np_(z: np.ndarray) -> np.ndarray:
+    """:func:`_mix_` on a uint64 numpy array, in place: numpy's ``>>`` on uint64 is logical
+    and its uint64 products wrap, so the bits are torch's int64 ones (CPU: ~1.5x faster, one
+    operation fewer per round, and ~1 us instead of ~4 us per call on the ``(E,)`` keys)."""
+    t = np.empty_like(z)
+    np.right_shift(z, _U64(30), out=t)
+    z ^= t
+    z *= _M1_U
+    np.right_shift(z, _U64(27), out=t)
+    z ^= t
+    z *= _M2_U
+    np.right_shift(z, _U64(31), out=t)
+    z ^= t
+    return z
+
+
+#: Draws on the CPU hash in numpy (False: torch everywhere, as on other devices; the tests
+#: compare the two paths).
+NUMPY_ON_CPU = True
 
 _OFFSETS: dict[tuple[int, str], torch.Tensor] = {}
 
@@ -140,13 +166,29 @@ class BatchedRNG:
     def bits(self, stream: str, shape: tuple[int, ...], index: int = 0) -> torch.Tensor:
         """Raw int64 hashes ``(E, *shape)`` for ``stream`` at the current slot."""
         sid = stream_id(stream) ^ (index * 0x1000193)
-        base = splitmix64(self.key ^ splitmix64(self.counter * 0x100000001B3 + sid))  # (E,)
         n = 1
         for s in shape:
             n *= s
+        if self.device.type == "cpu" and NUMPY_ON_CPU:
+            out = torch.from_numpy(self._bits_numpy(sid, n).view(np.int64))
+            return out.reshape((self.num_envs, *shape))
+        base = splitmix64(self.key ^ splitmix64(self.counter * 0x100000001B3 + sid))  # (E,)
         # (base + i golden) + golden, summed in the other order (wrapping: the same bits).
         out = _mix_(base[:, None] + _element_offsets(n, self.device)[None, :])
         return out.reshape((self.num_envs, *shape))
+
+    def _bits_numpy(self, sid: int, n: int) -> np.ndarray:
+        """:meth:`bits` on the CPU in numpy (the same operations on uint64), ``(E, n)``."""
+        key = self.key.numpy().view(np.uint64)
+        inner = self.counter.numpy().view(np.uint64) * _STREAM_MULT_U
+        inner += _U64(sid & _MASK64)
+        inner += _GOLDEN_U
+        base = _mix_np_(inner)
+        base ^= key
+        base += _GOLDEN_U
+        base = _mix_np_(base)
+        offsets = _element_offsets(n, self.device).numpy().view(np.uint64)
+        return _mix_np_(base[:, None] + offsets[None, :])
 
     def uniform(
         self,
@@ -156,8 +198,19 @@ class BatchedRNG:
         index: int = 0,
     ) -> torch.Tensor:
         """Uniform draws in the open interval (0, 1), shape ``(E, *shape)``."""
-        h = self.bits(stream, shape, index)
         bits = 53 if dtype == torch.float64 else 24
+        if self.device.type == "cpu" and NUMPY_ON_CPU:  # the same exact steps in numpy
+            sid = stream_id(stream) ^ (index * 0x1000193)
+            n = 1
+            for s in shape:
+                n *= s
+            h = self._bits_numpy(sid, n)
+            h >>= _U64(64 - bits)
+            mant = h.astype(np.float64 if dtype == torch.float64 else np.float32)
+            mant += 0.5
+            mant *= 2.0**-bits
+            return torch.from_numpy(mant).reshape((self.num_envs, *shape)).to(dtype)
+        h = self.bits(stream, shape, index)
         h.bitwise_right_shift_(64 - bits).bitwise_and_((1 << bits) - 1)  # logical shift
         mant = h.to(torch.float64 if dtype == torch.float64 else torch.float32)
         return mant.add_(0.5).mul_(2.0**-bits).to(dtype)
