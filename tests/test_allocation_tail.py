@@ -112,3 +112,49 @@ def test_tail_weights_do_not_depend_on_where_an_entry_sits() -> None:
             assert np.array_equal(part, whole[sl]), (start, length)
     two_d = qh._weights(*(x[:4092].reshape(-1, 22) for x in (b, rl, inact, inv_a)))
     assert np.array_equal(two_d.reshape(-1), whole[:4092])
+
+
+@pytest.mark.parametrize("tight", [False, True])
+def test_reused_p_min_and_rates_are_the_recomputed_ones(
+    tight: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``allocate`` keeps the power loop's ``p_min`` for the rows it left alone and the
+    water-filling's rates for the rows whose power stayed: the same bits as computing both
+    again on every row (here the rows of every kind are there: skipped, busy in the power
+    loop, over the fronthaul cap in the water-filling)."""
+    from aeronet.allocation.common import rate
+
+    a, act = problems(600, 22, seed=7)
+    budget = Budget(20e6, 2.0, 1e6, 0.6 * 22 * 1e6 if tight else 500e6)
+    seen: dict[str, int] = {}
+    final_p_min, waterfill = qh._final_p_min, qh.waterfill_paper
+
+    def spy_p_min(prob, b, s, skipped, live, need):  # type: ignore[no-untyped-def]
+        seen["skipped"] = int(skipped.sum())
+        seen["busy"] = int(need["busy"].numel())
+        return final_p_min(prob, b, s, skipped, live, need)
+
+    def spy_waterfill(*args, **kw):  # type: ignore[no-untyped-def]
+        dp, r0, over = waterfill(*args, **kw)
+        seen["over"] = 0 if over is None else int(over.numel())
+        return dp, r0, over
+
+    monkeypatch.setattr(qh, "_final_p_min", spy_p_min)
+    monkeypatch.setattr(qh, "waterfill_paper", spy_waterfill)
+    reused = QoSHeuristic().allocate(a, act, budget)
+    assert seen["skipped"] > 0 and seen["busy"] > 0
+    assert (seen["over"] > 0) == tight
+
+    def full_p_min(prob, b, s, skipped, live, need):  # type: ignore[no-untyped-def]
+        return qh._need(b, (prob.rate_min - s) * prob.actf, prob.a)[0]
+
+    def every_row(*args, **kw):  # type: ignore[no-untyped-def]
+        dp, _, _ = waterfill(*args, **kw)
+        b, a_, p0 = args[0], args[1], args[2]
+        return dp, rate(b, p0 + dp, a_) * float("nan"), torch.arange(b.shape[0])
+
+    monkeypatch.setattr(qh, "_final_p_min", full_p_min)
+    monkeypatch.setattr(qh, "waterfill_paper", every_row)  # every row's rate computed again
+    again = QoSHeuristic().allocate(a, act, budget)
+    for field in ("bandwidth_hz", "power_w", "slack_bps", "rate_bps", "feasible"):
+        assert torch.equal(getattr(reused, field), getattr(again, field)), field

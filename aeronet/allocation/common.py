@@ -299,14 +299,18 @@ def waterfill_paper(
     cap: float,
     mask: torch.Tensor,
     newton_iters: int = 12,
-) -> torch.Tensor:
+    with_rates: bool = False,
+) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """Algorithm 1's last step, eq. (12): ``dp_k = [mu - b_k/a_k]^+`` on top of ``p0``.
 
     ``mu`` is the largest level with ``sum dp <= p_rem`` *and* ``sum_k R_k(b, p0 + dp) <= cap``:
     first the power-only level by sorting, then, on rows where that breaks the fronthaul cap, a
     bracketed Newton search on ``ln mu`` that always keeps a feasible lower end (returned). So under
     a binding fronthaul the heuristic leaves power unspent instead of trimming rates.
-    Normalised units; returns ``dp (N, K)`` (zero off ``mask``).
+    Normalised units; returns ``dp (N, K)`` (zero off ``mask``). With ``with_rates``, also
+    the rates ``rate(b, p0 + dp, a) (N, K)`` at the power-only level and the rows ``(M,)``
+    whose ``dp`` the Newton search changed (None if none): elsewhere those are the rates of
+    the returned ``p0 + dp``, bit for bit.
     """
     c = b / a.clamp_min(TINY)
     mu = water_level(c, p_rem.clamp_min(0.0), mask)
@@ -316,9 +320,10 @@ def waterfill_paper(
         return (m.unsqueeze(1) - cc).clamp_min(0.0) * mf
 
     dp = dp_of(mu, c, maskf)
-    over = rate(b, p0 + dp, a).sum(1) > cap
+    r0 = rate(b, p0 + dp, a)
+    over = r0.sum(1) > cap
     if not bool(over.any()):
-        return dp
+        return (dp, r0, None) if with_rates else dp
     idx = over.nonzero().squeeze(1)
     bs, as_, ps, cs, mf = (t.index_select(0, idx) for t in (b, a, p0, c, maskf))
     base_ok = rate(bs, ps, as_).sum(1) <= cap  # if even p0 breaks the cap, add nothing
@@ -342,7 +347,8 @@ def waterfill_paper(
         inside = (newton >= lo) & (newton <= hi)
         x = torch.where(inside, newton, 0.5 * (lo + hi))
     lo = torch.where(base_ok, torch.exp(lo), torch.zeros_like(lo))
-    return dp.index_copy(0, idx, dp_of(lo, cs, mf))
+    dp = dp.index_copy(0, idx, dp_of(lo, cs, mf))
+    return (dp, r0, idx) if with_rates else dp
 
 
 # ----------------------------------------------------------------------------------------

@@ -63,7 +63,13 @@ def _need(
 
 
 def _slack_loop(
-    s: torch.Tensor, b: torch.Tensor, prob: Problem, ds: float, kind: str, max_passes: int
+    s: torch.Tensor,
+    b: torch.Tensor,
+    prob: Problem,
+    ds: float,
+    kind: str,
+    max_passes: int,
+    need_out: dict[str, torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """Alg. 1's slack loops: while the fronthaul (``kind="fronthaul"``: ``sum R_hat > C_f``) or
     the power (``"power"``: ``sum p_min > P_max``) is short, add ``ds`` to ``argmin chi``.
@@ -73,7 +79,8 @@ def _slack_loop(
     argmin changes) or at ``R_min/10``; the count comes in closed form from eqs. (9)-(10). So
     a pass is one change of ``argmin chi``, not one ``ds``. Updates ``s (N, K)`` in place and
     returns ``stuck (N,)``: rows whose ``argmin chi`` user already sat at ``R_min/10`` when more
-    slack was needed (the heuristic's infeasible rows).
+    slack was needed (the heuristic's infeasible rows). The power loop puts in ``need_out``
+    the ``p_min (N, K)`` it starts from and its ``busy`` rows, the only ones it may change.
     """
     stuck = torch.zeros(s.shape[0], dtype=torch.bool, device=s.device)
     smax, t, cap = prob.slack_max, prob.rate_min, prob.cap
@@ -89,6 +96,8 @@ def _slack_loop(
         busy = p_sum > 1.0 + 1e-12
     # Rows that need no slack leave before the first pass (most rows: it would only copy them).
     rows = busy.squeeze(1).nonzero().squeeze(1)
+    if need is not None and need_out is not None:
+        need_out["p_min"], need_out["busy"] = need[0], rows
     if rows.numel() == 0:
         return stuck
     sr, br, ar, act, r_hat, rh_sum = (
@@ -177,6 +186,35 @@ def _need_numpy(b: np.ndarray, r_hat: np.ndarray, a: np.ndarray) -> tuple[np.nda
     """:func:`_need` on numpy arrays, operation for operation."""
     e = _torch_fn(torch.expm1, np.minimum(r_hat / np.maximum(b, 1e-12), 700.0) * LN2)
     return np.minimum(b * e / np.maximum(a, TINY), 1e250), a / np.maximum(e, TINY)
+
+
+def _final_p_min(
+    prob: Problem,
+    b: torch.Tensor,
+    s: torch.Tensor,
+    skipped: torch.Tensor,
+    live: torch.Tensor,
+    power_need: dict[str, torch.Tensor],
+) -> torch.Tensor:
+    """``p_min`` (eq. 9) of every row at the final ``b, s (N, K)``, before the ``actf`` mask.
+
+    The power loop computed it on the ``live`` rows before its passes; the rows it did not
+    touch still have those inputs, and an element's ``expm1`` does not depend on where it
+    sits, so they keep it bit for bit. Only the loop's busy rows and the ``skipped (N,)`` rows
+    (no loop ran on them) are computed here.
+    """
+    t = prob.rate_min
+    p_live, busy = power_need["p_min"], power_need["busy"]
+    if busy.numel():
+        rows = live.index_select(0, busy)
+        fresh = _need(b[rows], (t - s[rows]) * prob.actf[rows], prob.a[rows])[0]
+        p_live = p_live.index_copy(0, busy, fresh)
+    if live.numel() == b.shape[0]:
+        return p_live
+    rest = skipped.nonzero().squeeze(1)
+    out = torch.empty_like(b).index_copy_(0, live, p_live)
+    fresh = _need(b[rest], (t - s[rest]) * prob.actf[rest], prob.a[rest])[0]
+    return out.index_copy_(0, rest, fresh)
 
 
 def _slack_passes_numpy(
@@ -417,12 +455,13 @@ class QoSHeuristic:
         bl, sl = b[live], s[live]
         stuck_l = _slack_loop(sl, bl, sub, ds, "fronthaul", max_passes)
         bl = self._bandwidth_loop(bl, sub, (prob.rate_min - sl) * sub.actf, db)
-        stuck_l |= _slack_loop(sl, bl, sub, ds, "power", max_passes)
+        power_need: dict[str, torch.Tensor] = {}
+        stuck_l |= _slack_loop(sl, bl, sub, ds, "power", max_passes, power_need)
+        skipped = stuck  # rows that skipped the loops
         b, s = b.index_copy(0, live, bl), s.index_copy(0, live, sl)
         stuck = stuck.index_copy(0, live, stuck_l)
-        r_hat = (prob.rate_min - s) * actf
-        p_min = _need(b, r_hat, a)[0] * actf
-        p = p_min + waterfill_paper(
+        p_min = _final_p_min(prob, b, s, skipped, live, power_need) * actf
+        dp, r_full, over = waterfill_paper(
             b,
             a,
             p_min,
@@ -430,10 +469,19 @@ class QoSHeuristic:
             prob.cap,
             act & ~stuck.unsqueeze(1),
             prm.waterfill_iters,
+            with_rates=True,
         )
+        p = p_min + dp
+        redo = stuck.clone()  # rows whose power differs from the one r_full was computed at
+        if over is not None:
+            redo[over] = True
         if bool(stuck.any()):
             p = p.index_copy(0, stuck.nonzero().squeeze(1), self._least_violating(p_min[stuck]))
-        r = cap_rates(rate(b, p, a) * actf, prob.cap)
+        if bool(redo.any()):
+            rows = redo.nonzero().squeeze(1)
+            r_rows = rate(b.index_select(0, rows), p.index_select(0, rows), a.index_select(0, rows))
+            r_full = r_full.index_copy(0, rows, r_rows)
+        r = cap_rates(r_full * actf, prob.cap)
         slack, feasible = slack_and_feasible(r, prob)
         return finish(prob, b, p, slack, r, feasible)
 
