@@ -55,7 +55,7 @@ def normalize(gain_hz_per_w: torch.Tensor, active: torch.Tensor, budget: Budget)
     pw = max(float(budget.power_w), 1e-30)
     g = torch.nan_to_num(gain_hz_per_w.detach().to(torch.float64), nan=0.0, posinf=A_BAR_MAX)
     act = active.to(device=g.device, dtype=torch.bool).expand_as(g)
-    a = (g * (pw / bw)).clamp(0.0, A_BAR_MAX) * act
+    a = g.mul_(pw / bw).clamp_(0.0, A_BAR_MAX).mul_(act)  # g is nan_to_num's own copy
     actf = act.to(torch.float64)
     return Problem(
         a=a,
@@ -89,18 +89,22 @@ def finish(
     bud = prob.budget
     shrink = 1.0 - 2.0 * torch.finfo(prob.dtype).eps
 
-    def out(x: torch.Tensor, scale: float, lo: float = 0.0) -> torch.Tensor:
-        x = torch.nan_to_num(x * prob.actf, nan=0.0, posinf=0.0, neginf=0.0).clamp_min(lo)
-        return (x * scale).to(device=prob.device, dtype=prob.dtype)
+    def out(x: torch.Tensor, scale: float, own: bool = False) -> torch.Tensor:
+        # In place on one fresh buffer (``own``: x itself): the same operations in the same
+        # order, without four (N, K) float64 temporaries per output.
+        y = x.mul_(prob.actf) if own else torch.mul(x, prob.actf)
+        torch.nan_to_num(y, nan=0.0, posinf=0.0, neginf=0.0, out=y)
+        y.clamp_min_(0.0).mul_(scale)
+        return y.to(device=prob.device, dtype=prob.dtype)
 
     t = prob.rate_min
-    r = torch.where((r < t) & (r >= t * (1.0 - 1e-12)), torch.full_like(r, t), r)
+    r = r.masked_fill((r < t) & (r >= t * (1.0 - 1e-12)), t)
     bw, pw = float(bud.bandwidth_hz), float(bud.power_w)
     return Allocation(
         bandwidth_hz=out(b, bw * shrink),
         power_w=out(p, pw * shrink),
-        slack_bps=out(s.clamp(0.0, prob.slack_max), bw),
-        rate_bps=out(r, bw),
+        slack_bps=out(s.clamp(0.0, prob.slack_max), bw, own=True),
+        rate_bps=out(r, bw, own=True),
         feasible=feasible.to(device=prob.device, dtype=torch.bool),
     )
 
@@ -284,10 +288,9 @@ def water_level(c: torch.Tensor, budget: torch.Tensor, mask: torch.Tensor) -> to
     prefix gives an upper bound and the right one is tight. ``budget >= 0``; rows without any
     masked user get ``mu = budget``.
     """
-    cm = torch.where(mask, c, torch.full_like(c, 1e300))
-    cs = sorted_rows(cm)
+    cs = sorted_rows(c.masked_fill(~mask, 1e300))
     count = torch.arange(1, c.shape[1] + 1, dtype=c.dtype, device=c.device)
-    mu = ((budget.unsqueeze(1) + cs.cumsum(1)) / count).amin(1)
+    mu = cs.cumsum_(1).add_(budget.unsqueeze(1)).div_(count).amin(1)  # (b + cumsum) / count
     return torch.where(mask.any(1), mu, budget)
 
 
@@ -359,10 +362,10 @@ def slack_and_feasible(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Honest slack ``s = min(R_min/10, [R_min - r]^+)`` and ``feasible (N,)``: every active user
     has ``r >= R_min - s`` (relative tolerance ``rel_tol``). Normalised units."""
-    r = torch.nan_to_num(r, nan=0.0, posinf=0.0, neginf=0.0)
-    short = (prob.rate_min - r).clamp_min(0.0) * prob.actf
+    short = torch.nan_to_num(r, nan=0.0, posinf=0.0, neginf=0.0)
+    torch.sub(prob.rate_min, short, out=short).clamp_min_(0.0).mul_(prob.actf)  # in place
     s = short.clamp(max=prob.slack_max)
-    bad = (short - s) > rel_tol * max(prob.rate_min, 1e-30)
+    bad = short.sub_(s).gt_(rel_tol * max(prob.rate_min, 1e-30)).bool()
     return s, ~(bad & prob.act).any(1)
 
 
