@@ -309,19 +309,33 @@ def _transfer_tail(
     """
     out = br.numpy().copy()
     b, rl_n, inv_n, inact_n, pen_n = out, *(t.numpy() for t in (rl, inv_a, inact, pen))
-    w = _weights(b, rl_n, inact_n, inv_n)
+    exp2 = _Exp2()
+    w = _weights(b, rl_n, inact_n, inv_n, exp2)
     wp, p = w + pen_n, b * w
     live = np.arange(b.shape[0])
     done = np.zeros(live.size, dtype=bool)  # rows that fit or cycle: final, written to ``out``
     width = b.shape[1]
-    base = live * width
     prev2 = None  # b at the last even iteration (the cycle test runs on even ones)
     wait = None  # rows found cycling with an odd count of transfers to come: frozen next
     frozen = ran = 0
+
+    def views() -> tuple:
+        """Per working set, not per iteration: flat views, the constants to gather at the
+        changed entries in one array, torch's view of ``p`` and a row-sum buffer."""
+        flat = tuple(x.reshape(-1) for x in (b, w, wp, p))
+        consts = np.stack([x.reshape(-1) for x in (rl_n, inact_n, inv_n, pen_n)])
+        row_sum = torch.empty(live.size, dtype=torch.float64)
+        return np.arange(live.size) * width, *flat, consts, torch.from_numpy(p), row_sum
+
+    base, bf, wf, wpf, pf, consts, p_t, row_sum = views()
     for it in range(iters):
         ran = it + 1
-        short = (torch.from_numpy(p).sum(1) > 1.0).numpy() & ~done
-        final = ~short & ~done  # fits now
+        torch.sum(p_t, 1, out=row_sum)  # torch's row sum, as the torch loop's
+        row_sum_n = row_sum.numpy()
+        open_ = ~done
+        short = row_sum_n > 1.0
+        short &= open_
+        final = open_ & ~short  # fits now
         if wait is not None:  # one transfer later their count to come is even: freeze as is
             cyc = short & wait
             short &= ~cyc
@@ -355,31 +369,33 @@ def _transfer_tail(
                 )
                 wait = None if wait is None else wait[keep]
                 done = np.zeros(live.size, dtype=bool)
-                base = np.arange(live.size) * width
+                base, bf, wf, wpf, pf, consts, p_t, row_sum = views()
         # A finished row takes a zero step, which leaves it as it is (the torch loop's rule).
         step = np.where(short, db, 0.0)
         # flat indices of the two entries a transfer changes (take / put on flat views are
         # several times cheaper than 2-D fancy indexing)
-        f1 = w.argmax(1) + base
-        f2 = wp.argmin(1) + base
-        bf = b.reshape(-1)
+        f1 = w.argmax(1)
+        f1 += base
+        f2 = wp.argmin(1)
+        f2 += base
         bf[f1] += step
         g2 = bf.take(f2)
-        new2 = np.maximum(g2 - step, 1e-12)
+        new2 = g2 - step
+        np.maximum(new2, 1e-12, out=new2)
         bf.put(f2, new2)
         denom = (1.0 + step) - (g2 - new2)
         scaled = denom != 1.0  # x / 1.0 is x: only these rows change beyond two entries
         if scaled.any():
             b[scaled] /= denom[scaled, None]
-            ws = _weights(b[scaled], rl_n[scaled], inact_n[scaled], inv_n[scaled])
+            ws = _weights(b[scaled], rl_n[scaled], inact_n[scaled], inv_n[scaled], exp2)
             w[scaled], wp[scaled], p[scaled] = ws, ws + pen_n[scaled], b[scaled] * ws
         f = np.concatenate((f1, f2))
         bk = bf.take(f)
-        flat = (rl_n.reshape(-1), inact_n.reshape(-1), inv_n.reshape(-1))
-        wk = _weights(bk, *(x.take(f) for x in flat))
-        w.reshape(-1).put(f, wk)
-        wp.reshape(-1).put(f, wk + pen_n.reshape(-1).take(f))
-        p.reshape(-1).put(f, bk * wk)
+        rl_k, inact_k, inv_k, pen_k = consts.take(f, axis=1)  # one gather of the four
+        wk = _weights(bk, rl_k, inact_k, inv_k, exp2)
+        wf.put(f, wk)
+        wpf.put(f, wk + pen_k)
+        pf.put(f, bk * wk)
     else:
         out[live] = b
     if stats is not None:
@@ -392,24 +408,44 @@ def _transfer_tail(
 _EXP2_BLOCK = 16
 
 
-def _weights(b: np.ndarray, rl: np.ndarray, inact: np.ndarray, inv_a: np.ndarray) -> np.ndarray:
+class _Exp2:
+    """torch's ``exp2`` on numpy arrays padded to whole ``_EXP2_BLOCK`` blocks, in buffers kept
+    from call to call (the tail calls it twice per iteration on a few hundred entries)."""
+
+    def __init__(self) -> None:
+        self.size = 0
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """``2 ** x`` (any shape), a view into the buffer: valid until the next call."""
+        n = x.size
+        m = -(-n // _EXP2_BLOCK) * _EXP2_BLOCK
+        if m > self.size:  # grow (padding entries are zero at first, then any finite value)
+            self.size = max(m, 2 * self.size)
+            self.inp, self.res = np.zeros(self.size), np.empty(self.size)
+            self.inp_t, self.res_t = torch.from_numpy(self.inp), torch.from_numpy(self.res)
+        self.inp[:n] = x.reshape(-1)
+        torch.exp2(self.inp_t[:m], out=self.res_t[:m])
+        return self.res[:n].reshape(x.shape)
+
+
+def _weights(
+    b: np.ndarray,
+    rl: np.ndarray,
+    inact: np.ndarray,
+    inv_a: np.ndarray,
+    exp2: _Exp2 | None = None,
+) -> np.ndarray:
     """``w = (2^{r/b} - 1) / a`` as the bandwidth loop computes it (torch's ``exp2``).
 
     torch evaluates ``exp2`` in vector blocks and the last partial block with its scalar
     loop, and the two can differ by 1 ulp: an element's value would depend on where it sits in
-    the array. Padded to a whole number of blocks, every element takes the vector path, so
-    ``w`` is a function of its inputs alone (the cycle test of :func:`_transfer_tail` needs
-    that). The torch loop is not padded: its ``w`` differs at most by that ulp, which feeds
-    only comparisons (tests/test_allocation_tail.py compares the two loops' bandwidths).
+    the array. Padded to a whole number of blocks (:class:`_Exp2`), every element takes the
+    vector path, so ``w`` is a function of its inputs alone (the cycle test of
+    :func:`_transfer_tail` needs that). The torch loop is not padded: its ``w`` differs at
+    most by that ulp, which feeds only comparisons (tests/test_allocation_tail.py compares
+    the two loops' bandwidths).
     """
-    x = rl / (b + inact)
-    n = x.size
-    if n % _EXP2_BLOCK:
-        pad = np.zeros(n + _EXP2_BLOCK - n % _EXP2_BLOCK)
-        pad[:n] = x.reshape(-1)
-        e = torch.exp2(torch.from_numpy(pad)).numpy()[:n].reshape(x.shape)
-    else:
-        e = _torch_fn(torch.exp2, x)
+    e = (exp2 or _Exp2())(rl / (b + inact))
     return (e - 1.0) * inv_a
 
 
