@@ -328,10 +328,10 @@ def _transfer_tail(
         return np.arange(live.size) * width, *flat, consts, torch.from_numpy(p), row_sum
 
     base, bf, wf, wpf, pf, consts, p_t, row_sum = views()
+    row_sum_n = row_sum.numpy()
     for it in range(iters):
         ran = it + 1
         torch.sum(p_t, 1, out=row_sum)  # torch's row sum, as the torch loop's
-        row_sum_n = row_sum.numpy()
         open_ = ~done
         short = row_sum_n > 1.0
         short &= open_
@@ -370,6 +370,7 @@ def _transfer_tail(
                 wait = None if wait is None else wait[keep]
                 done = np.zeros(live.size, dtype=bool)
                 base, bf, wf, wpf, pf, consts, p_t, row_sum = views()
+                row_sum_n = row_sum.numpy()
         # A finished row takes a zero step, which leaves it as it is (the torch loop's rule).
         step = np.where(short, db, 0.0)
         # flat indices of the two entries a transfer changes (take / put on flat views are
@@ -385,10 +386,12 @@ def _transfer_tail(
         bf.put(f2, new2)
         denom = (1.0 + step) - (g2 - new2)
         scaled = denom != 1.0  # x / 1.0 is x: only these rows change beyond two entries
-        if scaled.any():
-            b[scaled] /= denom[scaled, None]
-            ws = _weights(b[scaled], rl_n[scaled], inact_n[scaled], inv_n[scaled], exp2)
-            w[scaled], wp[scaled], p[scaled] = ws, ws + pen_n[scaled], b[scaled] * ws
+        if scaled.any():  # integer rows: cheaper than a boolean mask, the same entries
+            rows = np.flatnonzero(scaled)
+            bs = b.take(rows, 0) / denom.take(rows)[:, None]
+            b[rows] = bs
+            ws = _weights(bs, rl_n.take(rows, 0), inact_n.take(rows, 0), inv_n.take(rows, 0), exp2)
+            w[rows], wp[rows], p[rows] = ws, ws + pen_n.take(rows, 0), bs * ws
         f = np.concatenate((f1, f2))
         bk = bf.take(f)
         rl_k, inact_k, inv_k, pen_k = consts.take(f, axis=1)  # one gather of the four
@@ -414,6 +417,7 @@ class _Exp2:
 
     def __init__(self) -> None:
         self.size = 0
+        self.views: dict[int, tuple[np.ndarray, np.ndarray, torch.Tensor, torch.Tensor]] = {}
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """``2 ** x`` (any shape), a view into the buffer: valid until the next call."""
@@ -422,10 +426,14 @@ class _Exp2:
         if m > self.size:  # grow (padding entries are zero at first, then any finite value)
             self.size = max(m, 2 * self.size)
             self.inp, self.res = np.zeros(self.size), np.empty(self.size)
-            self.inp_t, self.res_t = torch.from_numpy(self.inp), torch.from_numpy(self.res)
-        self.inp[:n] = x.reshape(-1)
-        torch.exp2(self.inp_t[:m], out=self.res_t[:m])
-        return self.res[:n].reshape(x.shape)
+            self.views = {}
+        if m not in self.views:  # slicing a tensor costs as much as the exp2 of a few hundred
+            inp, res = self.inp[:m], self.res[:m]
+            self.views[m] = (inp, res, torch.from_numpy(inp), torch.from_numpy(res))
+        inp, res, inp_t, res_t = self.views[m]
+        inp[:n] = x.reshape(-1)
+        torch.exp2(inp_t, out=res_t)
+        return res[:n].reshape(x.shape)
 
 
 def _weights(
