@@ -238,32 +238,39 @@ def _slack_passes_numpy(
     out, stuck = sr.copy(), np.zeros(sr.shape[0], dtype=bool)
     sr, live = out, np.arange(sr.shape[0])
     chi, p_min = chi.copy(), p_min.copy()
+    width = sr.shape[1]
+    base = np.arange(live.size) * width
     for _ in range(max_passes):
-        at = np.arange(live.size)
         busy = (rh_sum > cap * (1.0 + 1e-12)) if kind == "fronthaul" else (p_sum > 1.0 + 1e-12)
         if chi.shape[1] > 1:
             k = chi.argmin(1)
             chi2 = np.partition(chi, 1, axis=1)[:, 1:2]
         else:
             k, chi2 = np.zeros(live.size, dtype=np.int64), np.full((live.size, 1), _INF)
-        cur, bk, ak, pk = (x[at, k][:, None] for x in (sr, br, ar, p_min))
+        fk = k + base  # flat indices of the chosen entries: take / put, not 2-D fancy indexing
+        cur, bk, ak, pk = (x.take(fk)[:, None] for x in (sr, br, ar, p_min))  # flat, any layout
         blocked = busy & (cur >= smax * (1.0 - 1e-12))
+        pass_arg = 1.0 + ak / np.maximum(chi2, TINY)
         if kind == "fronthaul":
             s_met = cur + (rh_sum - cap)
+            s_pass = t - bk * _torch_fn(torch.log2, pass_arg)
         else:
             room = 1.0 - (p_sum - pk)
-            s_met = t - bk * _torch_fn(
-                torch.log2, 1.0 + ak * np.maximum(room, 0.0) / np.maximum(bk, TINY)
-            )
+            met_arg = 1.0 + ak * np.maximum(room, 0.0) / np.maximum(bk, TINY)
+            # one log2 call for both (an element's log2 does not depend on where it sits)
+            logs = _torch_fn(torch.log2, np.concatenate((met_arg, pass_arg)))
+            s_met = t - bk * logs[: live.size]
+            s_pass = t - bk * logs[live.size :]
             s_met = np.where(room > 0, s_met, _INF)
-        s_pass = t - bk * _torch_fn(torch.log2, 1.0 + ak / np.maximum(chi2, TINY))
         n_met = np.ceil((s_met - cur) / ds - 1e-9)
         n_pass = np.floor((s_pass - cur) / ds + 1e-9) + 1.0
         grow = busy & ~blocked
-        n = np.clip(np.minimum(n_met, n_pass), 1.0, 1e12) * grow
+        # clip as max then min (the same values; np.clip costs several times more)
+        n = np.minimum(np.maximum(np.minimum(n_met, n_pass), 1.0), 1e12) * grow
         new = np.minimum(cur + n * ds, smax)
         p_new, chi_new = _need_numpy(bk, t - new, ak)
-        sr[at, k], chi[at, k], p_min[at, k] = new[:, 0], chi_new[:, 0], p_new[:, 0]
+        for x, v in ((sr, new), (chi, chi_new), (p_min, p_new)):
+            x.put(fk, v)  # in place, flat indices
         p_sum, rh_sum = p_sum + (p_new - pk), rh_sum - (new - cur)
         if not grow.all():
             out[live] = sr
@@ -273,6 +280,7 @@ def _slack_passes_numpy(
             sr, br, ar, chi, p_min, p_sum, rh_sum = (
                 x[keep] for x in (sr, br, ar, chi, p_min, p_sum, rh_sum)
             )
+            base = np.arange(live.size) * width
         if live.size == 0:
             break
     out[live] = sr
