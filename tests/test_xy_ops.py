@@ -1,6 +1,6 @@
 """The fast paths of the world step and the allocators give the plain paths' bits: complex-viewed
 point selections (``aeronet.core.xy_ops``), the scalar bounds of a square area (``_Box``) and
-numpy's row sort (``sorted_rows``)."""
+numpy's row sort (``sorted_rows``) and the served mask (``served_mask``)."""
 
 from __future__ import annotations
 
@@ -82,3 +82,17 @@ def test_sorted_rows_are_torch_sort_values(descending: bool) -> None:
         assert torch.equal(sorted_rows(y, descending), want)
     xt = x.T.contiguous().T  # a strided view
     assert torch.equal(sorted_rows(xt, descending), want)
+
+
+def test_served_mask_is_one_hot_and_rejects_bad_indices() -> None:
+    from aeronet.core.simulator import served_mask
+
+    gen = torch.Generator().manual_seed(4)
+    for u in (1, 3):
+        serving = torch.randint(0, u, (50, 7), generator=gen)
+        want = torch.nn.functional.one_hot(serving, u).permute(0, 2, 1).bool()
+        assert torch.equal(served_mask(serving, u), want)
+    for bad in ([[0, 3]], [[-1, 0]]):
+        with pytest.raises(ValueError, match="outside"):
+            served_mask(torch.tensor(bad), 2)
+    assert served_mask(torch.zeros(0, 4, dtype=torch.int64), 2).shape == (0, 2, 4)

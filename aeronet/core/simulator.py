@@ -69,6 +69,23 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def served_mask(serving: torch.Tensor, num_uavs: int) -> torch.Tensor:
+    """``serving (E, K)`` int64 UAV of each user -> ``served (E, U, K)`` bool.
+
+    ``one_hot(...).permute(0, 2, 1).bool()`` in one comparison (one_hot builds and copies
+    int64 tensors: ~20x slower on the look-ahead's 4224 x 22 cells). An index outside
+    ``[0, U)`` (an association plugin's bug) is an error, as one_hot makes it.
+    """
+    if serving.numel():
+        lo, hi = (int(x) for x in torch.aminmax(serving))
+        if lo < 0 or hi >= num_uavs:
+            raise ValueError(
+                f"association returned a UAV index outside [0, {num_uavs}): min {lo}, max {hi}"
+            )
+    uavs = torch.arange(num_uavs, device=serving.device).view(1, num_uavs, 1)
+    return serving.unsqueeze(1) == uavs
+
+
 def build_plugin(kind: str, spec: PluginSpec, ctx: BuildContext) -> Any:
     """Instantiate the plugin ``spec`` of ``kind`` with validated params (its registry's
     :meth:`~aeronet.registry.Registry.build`)."""
@@ -449,7 +466,7 @@ class Simulator:
         """
         e, u, k = uav_xy_m.shape[0], uav_xy_m.shape[1], user_xy_m.shape[1]
         serving = self.association.associate(sample.pathloss_gain, uav_xy_m, user_xy_m)
-        served = torch.nn.functional.one_hot(serving, u).permute(0, 2, 1).bool()  # (E,U,K)
+        served = served_mask(serving, u)  # (E,U,K)
         mode = self.radio_spec.csi if csi is None else csi
         gain = gain_hz_per_w(
             sample.pathloss_gain, sample.fading_power, self.noise_psd_w_per_hz, mode
