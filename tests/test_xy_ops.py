@@ -1,5 +1,5 @@
 """The fast paths of the world step and the allocators give the plain paths' bits: complex-viewed
-point selections (``aeronet.core.xy_ops``), the scalar bounds of a square area (``_Box``) and
+point selections (``aeronet.core.xy_ops``), the scalar bounds of a square area (``_Box``),
 numpy's row sort (``sorted_rows``) and the served mask (``served_mask``)."""
 
 from __future__ import annotations
