@@ -4,7 +4,7 @@ On the CPU, ``torch.where(mask[..., None], a, b)`` and ``torch.gather`` over ``(
 points run a broadcast inner loop of length 2 and are ~3x slower than the same selection on
 ``(E, K)`` complex numbers (a view: no copy). Selecting or gathering copies values, so the
 bits are the same. Tensors whose layout has no complex view (an odd stride, an integer
-dtype) take the plain path.
+dtype) or that live on another device than the CPU or CUDA take the plain path.
 """
 
 from __future__ import annotations
@@ -12,12 +12,15 @@ from __future__ import annotations
 import torch
 
 _COMPLEX = {torch.float32, torch.float64}
+#: Devices whose where / gather take complex tensors (others take the plain path).
+_DEVICES = {"cpu", "cuda"}
 
 
 def _as_complex(x: torch.Tensor) -> torch.Tensor | None:
     """The complex view of ``x (..., 2)``, or None when its layout has none."""
     if (
         x.dtype not in _COMPLEX
+        or x.device.type not in _DEVICES
         or x.dim() < 2
         or x.shape[-1] != 2
         or x.stride(-1) != 1
