@@ -363,7 +363,7 @@ def slack_and_feasible(
     """Honest slack ``s = min(R_min/10, [R_min - r]^+)`` and ``feasible (N,)``: every active user
     has ``r >= R_min - s`` (relative tolerance ``rel_tol``). Normalised units."""
     short = torch.nan_to_num(r, nan=0.0, posinf=0.0, neginf=0.0)
-    torch.sub(prob.rate_min, short, out=short).clamp_min_(0.0).mul_(prob.actf)  # in place
+    short.neg_().add_(prob.rate_min).clamp_min_(0.0).mul_(prob.actf)  # R_min - r, in place
     s = short.clamp(max=prob.slack_max)
     bad = short.sub_(s).gt_(rel_tol * max(prob.rate_min, 1e-30)).bool()
     return s, ~(bad & prob.act).any(1)
