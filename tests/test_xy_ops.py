@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from aeronet.core.motion import _Box, _fold
+from aeronet.core.motion import _Box
 from aeronet.core.xy_ops import gather_xy, where_xy
 
 
@@ -52,7 +52,8 @@ def test_square_box_takes_the_tensor_path_bits(side: float) -> None:
     want_u = torch.clamp(x, -t, 2 * t)
     got_u = box.unfold(x.clone())
     assert torch.equal(got_u, want_u)
-    assert torch.equal(box.fold(got_u), _fold(want_u, t))
+    folded = want_u.abs()
+    assert torch.equal(box.fold(got_u), torch.where(folded > t, 2 * t - folded, folded))
     assert torch.equal(box.outside(got_u), (want_u < 0) | (want_u > t))
 
 

@@ -329,14 +329,15 @@ def _transfer_tail(
 
     def views() -> tuple:
         """Per working set, not per iteration: flat views, the constants to gather at the
-        changed entries in one array, torch's view of ``p`` and a row-sum buffer."""
+        changed entries in one array, torch's view of ``p`` and a row-sum buffer (with its
+        numpy view)."""
         flat = tuple(x.reshape(-1) for x in (b, w, wp, p))
         consts = np.stack([x.reshape(-1) for x in (rl_n, inact_n, inv_n, pen_n)])
         row_sum = torch.empty(live.size, dtype=torch.float64)
-        return np.arange(live.size) * width, *flat, consts, torch.from_numpy(p), row_sum
+        sums = (torch.from_numpy(p), row_sum, row_sum.numpy())
+        return np.arange(live.size) * width, *flat, consts, *sums
 
-    base, bf, wf, wpf, pf, consts, p_t, row_sum = views()
-    row_sum_n = row_sum.numpy()
+    base, bf, wf, wpf, pf, consts, p_t, row_sum, row_sum_n = views()
     for it in range(iters):
         ran = it + 1
         torch.sum(p_t, 1, out=row_sum)  # torch's row sum, as the torch loop's
@@ -377,8 +378,7 @@ def _transfer_tail(
                 )
                 wait = None if wait is None else wait[keep]
                 done = np.zeros(live.size, dtype=bool)
-                base, bf, wf, wpf, pf, consts, p_t, row_sum = views()
-                row_sum_n = row_sum.numpy()
+                base, bf, wf, wpf, pf, consts, p_t, row_sum, row_sum_n = views()
         # A finished row takes a zero step, which leaves it as it is (the torch loop's rule).
         step = np.where(short, db, 0.0)
         # flat indices of the two entries a transfer changes (take / put on flat views are
@@ -424,16 +424,16 @@ class _Exp2:
     from call to call (the tail calls it twice per iteration on a few hundred entries)."""
 
     def __init__(self) -> None:
-        self.size = 0
+        self.inp, self.res = np.zeros(0), np.zeros(0)
         self.views: dict[int, tuple[np.ndarray, np.ndarray, torch.Tensor, torch.Tensor]] = {}
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """``2 ** x`` (any shape), a view into the buffer: valid until the next call."""
         n = x.size
         m = -(-n // _EXP2_BLOCK) * _EXP2_BLOCK
-        if m > self.size:  # grow (padding entries are zero at first, then any finite value)
-            self.size = max(m, 2 * self.size)
-            self.inp, self.res = np.zeros(self.size), np.empty(self.size)
+        if m > self.inp.size:  # grow (padding entries are zero at first, then any finite value)
+            size = max(m, 2 * self.inp.size)
+            self.inp, self.res = np.zeros(size), np.empty(size)
             self.views = {}
         if m not in self.views:  # slicing a tensor costs as much as the exp2 of a few hundred
             inp, res = self.inp[:m], self.res[:m]

@@ -222,12 +222,6 @@ def _box(area_m: tuple[float, float], dtype: torch.dtype, device: torch.device) 
     return _BOXES[key]
 
 
-def _fold(u: torch.Tensor, area: torch.Tensor) -> torch.Tensor:
-    """:meth:`_Box.fold` with a ``(2,)`` bound tensor (the reflected legs, a few rows)."""
-    u = u.abs()
-    return torch.where(u > area, 2 * area - u, u)
-
-
 def _blocked_paths(
     obs: Obstacles, a: torch.Tensor, u: torch.Tensor, end: torch.Tensor, box: _Box
 ) -> torch.Tensor:
@@ -241,9 +235,9 @@ def _blocked_paths(
     dr = ur - ar
     denom = torch.where(dr == 0, torch.ones_like(dr), dr)
     wall = torch.where(ur < 0, torch.zeros_like(ur), area.expand_as(ur))
-    t = torch.where((ur < 0) | (ur > area), (wall - ar) / denom, torch.ones_like(dr))
-    b = _fold(ar + t.amin(-1, keepdim=True) * dr, area)
-    c = _fold(ar + t.amax(-1, keepdim=True) * dr, area)
+    t = torch.where(box.outside(ur), (wall - ar) / denom, torch.ones_like(dr))
+    b = box.fold(ar + t.amin(-1, keepdim=True) * dr)
+    c = box.fold(ar + t.amax(-1, keepdim=True) * dr)
     first_end = end.index_copy(0, refl, b)
     hit = obs.hits(torch.cat((a, b, c)), torch.cat((first_end, c, end[refl])))
     n, r = a.shape[0], refl.numel()

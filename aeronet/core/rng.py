@@ -15,6 +15,7 @@ once to a 63-bit integer. A stream may be drawn several times in one slot only w
 
 from __future__ import annotations
 
+import math
 import zlib
 from functools import lru_cache
 
@@ -119,6 +120,11 @@ def stream_id(name: str) -> int:
     return ((zlib.crc32(raw) << 31) ^ zlib.crc32(raw[::-1] + b"#")) & ((1 << 62) - 1)
 
 
+def _draw_id(stream: str, index: int) -> int:
+    """The id of draw ``index`` of ``stream`` in a slot (hashed with the key and counter)."""
+    return stream_id(stream) ^ (index * 0x1000193)
+
+
 class BatchedRNG:
     """Per-environment keys and slot counters; draws are stateless hashes of them.
 
@@ -165,10 +171,7 @@ class BatchedRNG:
 
     def bits(self, stream: str, shape: tuple[int, ...], index: int = 0) -> torch.Tensor:
         """Raw int64 hashes ``(E, *shape)`` for ``stream`` at the current slot."""
-        sid = stream_id(stream) ^ (index * 0x1000193)
-        n = 1
-        for s in shape:
-            n *= s
+        sid, n = _draw_id(stream, index), math.prod(shape)
         if self.device.type == "cpu" and NUMPY_ON_CPU:
             out = torch.from_numpy(self._bits_numpy(sid, n).view(np.int64))
             return out.reshape((self.num_envs, *shape))
@@ -200,11 +203,7 @@ class BatchedRNG:
         """Uniform draws in the open interval (0, 1), shape ``(E, *shape)``."""
         bits = 53 if dtype == torch.float64 else 24
         if self.device.type == "cpu" and NUMPY_ON_CPU:  # the same exact steps in numpy
-            sid = stream_id(stream) ^ (index * 0x1000193)
-            n = 1
-            for s in shape:
-                n *= s
-            h = self._bits_numpy(sid, n)
+            h = self._bits_numpy(_draw_id(stream, index), math.prod(shape))
             h >>= _U64(64 - bits)
             mant = h.astype(np.float64 if dtype == torch.float64 else np.float32)
             mant += 0.5

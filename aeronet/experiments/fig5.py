@@ -160,7 +160,7 @@ def record_channels(
     import torch
 
     from aeronet.channel.rate import gain_hz_per_w
-    from aeronet.core.simulator import Simulator
+    from aeronet.core.simulator import Simulator, served_mask
     from aeronet.planners.base import make_planner
 
     sim = Simulator(scenario, num_envs=len(seeds), device=device)
@@ -180,8 +180,7 @@ def record_channels(
                     sim.radio_spec.csi,
                 )
             )
-            served = torch.nn.functional.one_hot(r.serving_uav, sim.num_uavs).permute(0, 2, 1)
-            actives.append(served.bool())
+            actives.append(served_mask(r.serving_uav, sim.num_uavs))
     return torch.stack(gains, 1), torch.stack(actives, 1), sim.ctx
 
 

@@ -10,6 +10,7 @@ import torch
 from pydantic import BaseModel
 
 from aeronet.city.geometry import CityGeometry
+from aeronet.core.simulator import served_mask
 from aeronet.interfaces import BuildContext, Building, SlotOutcome
 from aeronet.testing.common import Checker, CheckReport, check_params, resolve
 from aeronet.testing.fixtures import (
@@ -208,7 +209,7 @@ def standard_outcome(ctx: BuildContext, num_envs: int, num_users: int, seed: int
     u, dt, dev = ctx.world.num_uavs, ctx.world.dtype, ctx.world.device
     budget = standard_budget(ctx)
     serving = torch.randint(0, u, (num_envs, num_users), generator=gen)
-    served = torch.nn.functional.one_hot(serving, u).permute(0, 2, 1).bool()
+    served = served_mask(serving, u)
     rate = torch.rand((num_envs, u, num_users), generator=gen) * 3 * budget.rate_min_bps * served
     slack = torch.rand((num_envs, u, num_users), generator=gen) * budget.slack_max_bps * served
     feasible = torch.rand((num_envs, u), generator=gen) < 0.8
