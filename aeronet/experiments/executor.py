@@ -47,6 +47,9 @@ class Cell:
         planner: the planner spec as a dict (``{"name": ..., "params": {...}}``).
         seeds: the episode seeds it runs.
         planner_params: extra planner params (e.g. a ``policy_path``).
+        per_seed: also return each seed's own summary and series (``"per_seed"``); the seeds
+            still run batched, and each seed's numbers are the ones a cell of that seed alone
+            returns (the simulator and every planner are batch-invariant).
     """
 
     study: str
@@ -55,10 +58,14 @@ class Cell:
     planner: dict[str, Any]
     seeds: tuple[int, ...]
     planner_params: dict[str, Any] = field(default_factory=dict)
+    per_seed: bool = False
 
     @property
     def cell_id(self) -> str:
-        blob = json.dumps(asdict(self), sort_keys=True, default=str).encode()
+        fields = asdict(self)
+        if not self.per_seed:  # the ids of cells from before the field existed stay valid
+            del fields["per_seed"]
+        blob = json.dumps(fields, sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:20]
 
     def run(self) -> dict[str, Any]:
@@ -67,16 +74,16 @@ class Cell:
 
 
 def run_cell(cell: Cell) -> dict[str, Any]:
-    """Run one cell in this process: ``{"id", "key", "summary", "series"}``.
+    """Run one cell in this process: ``{"id", "key", "summary", "series"}`` (and
+    ``"per_seed"``: ``[{"seed", "summary", "series"}]`` in seed order, with ``cell.per_seed``).
 
     ``series`` holds per-slot means over the cell's seeds (sum rate in Mbps, Jain, QoS share,
     feasible share, outage share of users, alive share), for time-series figures.
     """
-    import numpy as np
     import torch
 
     from aeronet.config import PluginSpec, load_scenario
-    from aeronet.experiments.evaluate import rollout, summarize
+    from aeronet.experiments.evaluate import Rollout, rollout, summarize
 
     torch.set_num_threads(1)  # the same arithmetic whatever the executor
     scenario = load_scenario(cell.scenario)
@@ -88,22 +95,35 @@ def run_cell(cell: Cell) -> dict[str, Any]:
         planner_params=dict(cell.planner_params),
         device="cpu",
     )
+    row = {"id": cell.cell_id, "key": cell.key, "summary": summarize(ro), "series": _series(ro)}
+    if cell.per_seed:
+        # each seed's own slice through the same code: the numbers of a one-seed cell
+        row["per_seed"] = []
+        for i, seed in enumerate(ro.seeds):
+            one = Rollout(
+                ro.planner, [seed], {k: v[i : i + 1] for k, v in ro.arrays.items()}, ro.scalars
+            )
+            row["per_seed"].append(
+                {"seed": seed, "summary": summarize(one), "series": _series(one)}
+            )
+    return row
+
+
+def _series(ro: Any) -> dict[str, list[float]]:
+    """Per-slot means over a rollout's seeds (see :func:`run_cell`)."""
+    import numpy as np
+
     rate = ro.arrays["rate_bps"].astype(np.float64)
     total = rate.sum(-1)  # (S,N)
     jain = total**2 / np.maximum(rate.shape[-1] * (rate**2).sum(-1), 1e-30)
-    qos = (rate >= scenario.allocation.rate_min_bps * (1 - 1e-4)).mean(-1)
+    qos = (rate >= ro.scalars["rate_min_bps"] * (1 - 1e-4)).mean(-1)
     return {
-        "id": cell.cell_id,
-        "key": cell.key,
-        "summary": summarize(ro),
-        "series": {
-            "sum_rate_mbps": (total.mean(0) / 1e6).tolist(),
-            "jain": jain.mean(0).tolist(),
-            "qos_satisfaction": qos.mean(0).tolist(),
-            "feasible": ro.arrays["feasible"].astype(np.float64).mean(0).tolist(),
-            "outage": ro.arrays["outage"].astype(np.float64).mean((0, 2)).tolist(),
-            "alive": ro.arrays["alive"].astype(np.float64).mean(0).tolist(),
-        },
+        "sum_rate_mbps": (total.mean(0) / 1e6).tolist(),
+        "jain": jain.mean(0).tolist(),
+        "qos_satisfaction": qos.mean(0).tolist(),
+        "feasible": ro.arrays["feasible"].astype(np.float64).mean(0).tolist(),
+        "outage": ro.arrays["outage"].astype(np.float64).mean((0, 2)).tolist(),
+        "alive": ro.arrays["alive"].astype(np.float64).mean(0).tolist(),
     }
 
 

@@ -232,9 +232,8 @@ class RobustnessStudy(StagedStudy):
         sweep_seeds = plan.extra["sweep_seeds"]
         sweeps: list[SweepPoint] = plan.extra["sweeps"]
         cells += [
-            ctx.cell(name, {**p.key, "seed": s}, p.variant, ctx.planner_spec(p.planner), {}, [s])
+            ctx.cell(name, p.key, p.variant, ctx.planner_spec(p.planner), {}, sweep_seeds, True)
             for p in sweeps
-            for s in sweep_seeds
         ]
         rows = ctx.run_cells(name, cells)
         n = len(plan.points)
@@ -271,7 +270,7 @@ class RobustnessStudy(StagedStudy):
             planners[p.key["regime"]][p.planner] = s
             planner_rows.append({"regime": p.key["regime"], "planner": p.planner, **s})
         sweeps: list[SweepPoint] = plan.extra["sweeps"]
-        grouped = per_seed_results(SweepPlan(sweeps, plan.extra["sweep_seeds"]), results["sweeps"])
+        grouped = per_seed_results(results["sweeps"])
         h: dict[str, timeseries.Sweep] = {}
         k: dict[str, timeseries.Sweep] = {}
         sweep_rows = []

@@ -198,8 +198,10 @@ class StudyContext:
         spec: PluginSpec,
         planner_params: dict[str, Any],
         seeds: Sequence[int],
+        per_seed: bool = False,
     ) -> Cell:
-        """A cell evaluating ``spec`` on ``variant`` as evaluated (:meth:`eval_scenario`)."""
+        """A cell evaluating ``spec`` on ``variant`` as evaluated (:meth:`eval_scenario`);
+        ``per_seed``: it also returns each seed's own results (:class:`Cell`)."""
         return Cell(
             study=study,
             key=key,
@@ -207,6 +209,7 @@ class StudyContext:
             planner=spec.model_dump(mode="json"),
             seeds=tuple(int(s) for s in seeds),
             planner_params=dict(planner_params),
+            per_seed=per_seed,
         )
 
     def cell_store(self, name: str) -> ResultStore:

@@ -8,8 +8,9 @@ only its own:
    only plan: the pipeline also calls it with a context that trains nothing, to learn every
    policy the run needs before stage 1 (:mod:`aeronet.experiments.training_plan`);
 2. :meth:`~StagedStudy.measure` -- the evaluation. In a :class:`SweepStudy` these are executor
-   cells (:meth:`~SweepStudy.cells`: one per point holding every seed, or one per point and
-   seed with :attr:`~SweepStudy.cell_per_seed`), run on ``ctx.executor`` and cached in
+   cells (:meth:`~SweepStudy.cells`: one per point holding every seed, batched; with
+   :attr:`~SweepStudy.per_seed` it also returns each seed's own results), run on
+   ``ctx.executor`` and cached in
    ``studies/<name>.cells.jsonl``; a study that needs more than a cell's summary (Fig. 3's
    traced rollouts, Fig. 5's allocators on recorded channels) measures in process;
 3. :meth:`~StagedStudy.table` -- the results as numbers (:class:`Table`: the study's own data
@@ -111,9 +112,10 @@ class StagedStudy(Study):
 class SweepStudy(StagedStudy):
     """A staged study whose measurement is executor cells over the sweep points."""
 
-    #: One executor cell per point and seed (each episode's own series is kept) instead of one
-    #: per point holding every seed (the seeds then run batched in one cell).
-    cell_per_seed: ClassVar[bool] = False
+    #: Each point's cell also returns every seed's own summary and series (an episode's own
+    #: series is what a within-episode statistic needs); the seeds still run batched in one
+    #: cell, and a seed's numbers are those it gives alone (every planner is batch-invariant).
+    per_seed: ClassVar[bool] = False
 
     def measure(
         self, ctx: StudyContext, params: Any, name: str, plan: SweepPlan
@@ -122,24 +124,28 @@ class SweepStudy(StagedStudy):
         return ctx.run_cells(name, self.cells(ctx, params, name, plan))
 
     def cells(self, ctx: StudyContext, params: Any, name: str, plan: SweepPlan) -> list[Cell]:
-        """Executor cells of ``plan``, in point order (and seed order inside a point)."""
-        out = []
-        for p in plan.points:
-            spec = ctx.planner_spec(p.planner)
-            if self.cell_per_seed:
-                out += [
-                    ctx.cell(name, {**p.key, "seed": s}, p.variant, spec, p.planner_params, [s])
-                    for s in plan.seeds
-                ]
-            else:
-                out.append(ctx.cell(name, p.key, p.variant, spec, p.planner_params, plan.seeds))
-        return out
+        """Executor cells of ``plan``, one per point (holding every seed), in point order."""
+        return [
+            ctx.cell(
+                name,
+                p.key,
+                p.variant,
+                ctx.planner_spec(p.planner),
+                p.planner_params,
+                plan.seeds,
+                per_seed=self.per_seed,
+            )
+            for p in plan.points
+        ]
 
 
-def per_seed_results(plan: SweepPlan, results: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
-    """Results of a :attr:`SweepStudy.cell_per_seed` sweep grouped by point: ``[point][seed]``."""
-    n = len(plan.seeds)
-    return [results[i * n : (i + 1) * n] for i in range(len(plan.points))]
+def per_seed_results(results: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
+    """Each seed's own results of :attr:`SweepStudy.per_seed` cells: ``[point][seed]``, each
+    ``{"seed", "summary", "series"}``."""
+    missing = [r["key"] for r in results if "per_seed" not in r]
+    if missing:
+        raise ValueError(f"cells without per-seed results (per_seed=False): {missing}")
+    return [r["per_seed"] for r in results]
 
 
 __all__ = ["StudyParams", "SweepPlan", "SweepPoint", "SweepStudy", "Table", "per_seed_results"]

@@ -2,7 +2,8 @@
 
 Each swept value is a scenario variant with its own planner params (for ``ppo``: its policy,
 trained before any cell runs); every value is evaluated on the same held-out seeds, one executor
-cell per value and seed (each episode's own series is needed for its within-episode std). The
+cell per value with its seeds batched, returning each episode's own series (needed for its
+within-episode std). The
 curve is the sum rate per slot averaged over seeds [Mbps]. "After convergence" is the last
 ``1 - settle_fraction`` of the episode (default: the second half); there each episode's temporal
 std and coefficient of variation (CV = std / mean), averaged over seeds, and the mean
@@ -299,7 +300,7 @@ def sweep_summary(sweep: Sweep, short: str) -> dict[str, float]:
 
 
 # ----------------------------------------------------------------------------------------
-# The study: sweep -> cells (per value and seed) -> table -> figure -> trend claim
+# The study: sweep -> cells (per value, every seed's series) -> table -> figure -> trend claim
 # ----------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Trend:
@@ -316,7 +317,7 @@ class Trend:
 class TimeseriesStudy(SweepStudy):
     """A time-series sweep of one scenario key (subclasses: Figs. 6 and 7)."""
 
-    cell_per_seed = True
+    per_seed = True
     #: the swept scenario key, its CSV column, its plot label, unit and summary prefix
     key: ClassVar[str]
     column: ClassVar[str]
@@ -364,7 +365,7 @@ class TimeseriesStudy(SweepStudy):
     ) -> Table:
         values = [p.key["value"] for p in plan.points]
         sweep = sweep_of(
-            ctx, name, self.key, values, per_seed_results(plan, results), params.settle_fraction
+            ctx, name, self.key, values, per_seed_results(results), params.settle_fraction
         )
         slots, rows = sweep_rows(sweep, self.column)
         return Table(sweep, {"timeseries": slots, "summary": rows})
