@@ -203,3 +203,27 @@ def test_interrupted_training_resumes_from_its_checkpoint(tmp_path, monkeypatch,
     ckpt = torch.load(out / "policy" / "checkpoint.pt", weights_only=False)
     assert ckpt["infos"]["iteration"] == 4
     assert [row["iteration"] for row in ckpt["infos"]["curve"]] == [1, 2, 3, 4]
+
+
+def test_stage_two_on_a_process_pool_gives_the_serial_rollouts(paper_yaml):
+    """Stage 2 runs its planners on a process pool (local executor, CPU, not --quick): each
+    planner's rollout is the one the main process computes, bit for bit, in planner order."""
+    from types import SimpleNamespace
+
+    from aeronet.config import PluginSpec, load_scenario
+    from aeronet.experiments.pipeline import _planner_rollouts
+
+    s = load_scenario(paper_yaml, ["world.horizon_slots=4", "evaluation.num_envs=2"])
+    jobs = [(PluginSpec(name=n), {}) for n in ("greedy", "random", "centroid")]
+    seeds = [10000, 10001, 10002]
+
+    def rollouts(executor: str) -> list:
+        run = SimpleNamespace(scenario=s, opts=SimpleNamespace(executor=executor, quick=False))
+        return list(_planner_rollouts(run, jobs, seeds))
+
+    pooled, serial = rollouts("local"), rollouts("serial")
+    assert [r.planner for r in pooled] == ["greedy", "random", "centroid"]
+    for a, b in zip(pooled, serial):
+        assert a.seeds == b.seeds and a.arrays.keys() == b.arrays.keys()
+        for k in a.arrays:
+            assert np.array_equal(a.arrays[k], b.arrays[k]), (a.planner, k)

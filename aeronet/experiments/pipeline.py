@@ -359,21 +359,13 @@ def evaluate_planners(run: Run) -> None:
     ev = scenario.evaluation
     seeds = list(range(ev.seed_start, ev.seed_start + ev.num_seeds))
     log(f"stage 2: evaluating {len(ev.planners)} planners on {len(seeds)} held-out seeds")
+    jobs = []
     for spec in ev.planners:
         params = {}
         if _planner_needs_policy(spec):
             params = {"policy_path": str(run.learned_policy(spec))}
-        n_slots = scenario.world.horizon_slots * -(-len(seeds) // min(ev.num_envs, len(seeds)))
-        bar = progress_bar(total=n_slots, desc=f"eval {spec.name}")
-        ro = rollout(
-            scenario,
-            spec,
-            seeds,
-            num_envs=ev.num_envs,
-            planner_params=params,
-            on_slot=lambda _n, b=bar: b.update(1),
-        )
-        bar.close()
+        jobs.append((spec, params))
+    for spec, ro in zip(ev.planners, _planner_rollouts(run, jobs, seeds)):
         save_traces(ro, run.out / "traces")
         run.summary.planners[spec.name] = s = summarize(ro)
         run.summary.per_seed_reward[spec.name] = per_seed_reward(ro)
@@ -385,6 +377,58 @@ def evaluate_planners(run: Run) -> None:
     add_paired_comparison(run.summary.planners, run.summary.per_seed_reward)
     _write_planner_table(run.summary.planners, run.out / "planners.csv")
     run.summary.timings_s["evaluate"] = time.time() - t
+
+
+def _rollout_job(
+    scenario: dict[str, Any], spec: dict[str, Any], seeds: list[int], params: dict[str, Any]
+) -> Any:
+    """In a worker: one planner's stage-2 rollout, with the main process's thread count."""
+    from aeronet.config import load_scenario
+
+    sc = load_scenario(scenario)
+    torch.set_num_threads(sc.train.torch_threads)
+    return rollout(
+        sc, PluginSpec.model_validate(spec), seeds, sc.evaluation.num_envs, planner_params=params
+    )
+
+
+def _planner_rollouts(
+    run: Run, jobs: list[tuple[PluginSpec, dict[str, Any]]], seeds: list[int]
+) -> Iterable[Any]:
+    """Stage 2's rollouts, in planner order. With the local executor on the CPU they run on a
+    process pool, one planner per worker at a time (the same thread count as here, so the same
+    bits); otherwise, and for ``--quick`` (whose rollouts would not repay the workers'
+    start-up), here, one after another."""
+    scenario = run.scenario
+    workers = min(len(jobs), max(1, os.cpu_count() or 1))
+    on_cpu = resolve_device(scenario.device).type == "cpu"
+    if run.opts.executor != "local" or run.opts.quick or not on_cpu or workers < 2:
+        ev = scenario.evaluation
+        for spec, params in jobs:
+            n_slots = scenario.world.horizon_slots * -(-len(seeds) // min(ev.num_envs, len(seeds)))
+            bar = progress_bar(total=n_slots, desc=f"eval {spec.name}")
+            yield rollout(
+                scenario,
+                spec,
+                seeds,
+                num_envs=ev.num_envs,
+                planner_params=params,
+                on_slot=lambda _n, b=bar: b.update(1),
+            )
+            bar.close()
+        return
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    sc = scenario.to_dict()
+    # spawn: torch's thread pools do not survive fork reliably (as the cell executor)
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        futures = [
+            pool.submit(_rollout_job, sc, spec.model_dump(mode="json"), seeds, params)
+            for spec, params in jobs
+        ]
+        for fut in futures:
+            yield fut.result()
 
 
 def run_studies(run: Run) -> None:
