@@ -659,3 +659,22 @@ def test_a_segment_along_a_footprint_edge_that_ends_on_its_corner_is_blocked() -
     a, b = torch.tensor([[[1.0, 0.0]]]), torch.tensor([[[1.0, 39.0]]])
     assert bool(city.contains(b)[0, 0])
     assert bool(city.segment_blocked(a, b)[0, 0])
+
+
+def test_cities_of_the_same_buildings_share_one_raster_and_others_do_not() -> None:
+    """Each simulator builds its own city object; the clearance raster is computed once per
+    content (edges, grid, dtype) and is the raster a fresh build computes."""
+    from aeronet.core import motion
+
+    a, b = _city(), _city()
+    taller = CityGeometry.from_buildings([Building(box(40, 30, 60, 50), 20.0)])
+    oa, ob = (obstacles(c, -math.inf, AREA, torch.float32) for c in (a, b))
+    assert oa is not ob and oa.city is a and ob.city is b  # exact queries go to each own city
+    assert oa.clearance_m is ob.clearance_m
+    assert obstacles(a, 20.0, AREA, torch.float32).clearance_m is not oa.clearance_m
+    assert obstacles(taller, -math.inf, AREA, torch.float32).clearance_m is not oa.clearance_m
+    assert obstacles(a, -math.inf, AREA, torch.float64).clearance_m.dtype == torch.float64
+    motion._RASTERS.clear()
+    fresh = motion.Obstacles.build(_city(), -math.inf, AREA, torch.float32)
+    assert fresh.clearance_m is not oa.clearance_m
+    assert torch.equal(fresh.clearance_m, oa.clearance_m)

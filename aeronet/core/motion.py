@@ -36,6 +36,7 @@ try in order), and skipping is exact, so results are identical to testing everyt
 
 from __future__ import annotations
 
+import hashlib
 import math
 import weakref
 from dataclasses import dataclass
@@ -96,27 +97,9 @@ class Obstacles:
         n64, c64 = city.normal[keep].double(), city.offset_m[keep].double()
         cell = max(area_m) / _RASTER_CELLS
         nx, ny = max(1, math.ceil(area_m[0] / cell)), max(1, math.ceil(area_m[1] / cell))
-        # max_j (n_j . p - c_j) over a convex piece's edges is <= the Euclidean distance from an
-        # outside point p to the piece (each edge line is a supporting line), and <= 0 inside:
-        # a lower bound. Over a cell of centre q, n_j . p >= n_j . q - |n_j|_1 cell / 2, so
-        # subtracting that per edge makes it hold for every point of the cell (for the
-        # axis-aligned edges of rectangles that is half a cell, not half a diagonal).
-        # (Padded edges have n = 0, c = 0: f = 0, which only lowers the bound inside.)
-        slack = n64.abs().sum(-1) * (0.5 * cell)  # (P, V)
-        iy, ix = torch.meshgrid(
-            torch.arange(ny, dtype=torch.float64, device=city.device),
-            torch.arange(nx, dtype=torch.float64, device=city.device),
-            indexing="ij",
-        )
-        centres = torch.stack(((ix + 0.5) * cell, (iy + 0.5) * cell), -1).reshape(-1, 2)
-        parts = []
-        for s in range(0, centres.shape[0], _RASTER_CHUNK):
-            p = centres[s : s + _RASTER_CHUNK]
-            f = p[:, None, None, 0] * n64[..., 0] + p[:, None, None, 1] * n64[..., 1]
-            parts.append((f - c64 - slack).amax(-1).amin(-1))
-        clearance = torch.cat(parts).to(dtype)
         margin = 1e-3 + 1e-6 * max(area_m)
         index_max = torch.tensor([nx - 1, ny - 1], dtype=torch.int64, device=city.device)
+        clearance = _clearance_raster(n64, c64, cell, nx, ny, dtype)
         return cls(city, float(min_height_m), clearance, cell, nx, ny, margin, index_max)
 
     def clearance_at(self, xy_m: torch.Tensor) -> torch.Tensor:
@@ -133,6 +116,49 @@ class Obstacles:
         if a_m.shape[0] == 0:
             return torch.zeros(0, dtype=torch.bool, device=a_m.device)
         return self.city.segment_blocked(a_m[None], b_m[None], self.min_height_m)[0]
+
+
+#: Clearance rasters by content (the blocking pieces' edges, the grid, dtype, device): each
+#: simulator builds its own city object, but a sweep's cells share one city, and the raster
+#: was ~40 ms of a cell's start. Nothing writes to a raster, so sharing one is safe.
+_RASTERS: dict[tuple, torch.Tensor] = {}
+
+
+def _clearance_raster(
+    n64: torch.Tensor, c64: torch.Tensor, cell: float, nx: int, ny: int, dtype: torch.dtype
+) -> torch.Tensor:
+    """``(ny * nx,)`` clearance lower bounds [m] of the convex pieces with float64 edge normals
+    ``n64 (P, V, 2)`` and offsets ``c64 (P, V)``, on ``nx x ny`` cells of ``cell`` [m]
+    (:meth:`Obstacles.build`); computed once per content."""
+    edges = torch.cat((n64.reshape(-1), c64.reshape(-1))).cpu().numpy()
+    digest = hashlib.sha256(edges.tobytes()).hexdigest()
+    key = (digest, tuple(n64.shape), cell, nx, ny, dtype, str(n64.device))
+    hit = _RASTERS.get(key)
+    if hit is not None:
+        return hit
+    # max_j (n_j . p - c_j) over a convex piece's edges is <= the Euclidean distance from an
+    # outside point p to the piece (each edge line is a supporting line), and <= 0 inside:
+    # a lower bound. Over a cell of centre q, n_j . p >= n_j . q - |n_j|_1 cell / 2, so
+    # subtracting that per edge makes it hold for every point of the cell (for the
+    # axis-aligned edges of rectangles that is half a cell, not half a diagonal).
+    # (Padded edges have n = 0, c = 0: f = 0, which only lowers the bound inside.)
+    slack = n64.abs().sum(-1) * (0.5 * cell)  # (P, V)
+    iy, ix = torch.meshgrid(
+        torch.arange(ny, dtype=torch.float64, device=n64.device),
+        torch.arange(nx, dtype=torch.float64, device=n64.device),
+        indexing="ij",
+    )
+    centres = torch.stack(((ix + 0.5) * cell, (iy + 0.5) * cell), -1).reshape(-1, 2)
+    parts = []
+    for s in range(0, centres.shape[0], _RASTER_CHUNK):
+        p = centres[s : s + _RASTER_CHUNK]
+        f = p[:, None, None, 0] * n64[..., 0] + p[:, None, None, 1] * n64[..., 1]
+        parts.append((f - c64 - slack).amax(-1).amin(-1))
+    clearance = torch.cat(parts).to(dtype)
+    if len(_RASTERS) >= 32:
+        _RASTERS.clear()
+    _RASTERS[key] = clearance
+    return clearance
 
 
 _CACHE: dict[tuple, tuple[weakref.ref, Obstacles | None]] = {}
