@@ -44,8 +44,16 @@ def table(rows: list[dict]) -> str:
 def test_serial_and_process_pool_give_identical_tables(paper_yaml):
     cs = cells(paper_yaml)
     serial = Executor().map(cs)
-    pooled = LocalExecutor(workers=2).map(cs)
-    assert table(serial) == table(pooled)
+    ex = LocalExecutor(workers=2)
+    try:
+        pooled = ex.map(cs)
+        pool = ex._pool
+        again = ex.map(list(reversed(cs)))  # the same workers, now warm (their caches filled)
+        assert ex._pool is pool is not None
+    finally:
+        ex.close()
+    assert ex._pool is None
+    assert table(serial) == table(pooled) == table(list(reversed(again)))
     assert [r["key"] for r in serial] == [c.key for c in cs]  # results in the cells' order
 
 

@@ -436,38 +436,43 @@ def test_serial_and_local_executors_write_identical_tables(
     for label, executor in (("serial", Executor()), ("local", LocalExecutor(workers=2))):
         out = tmp_path / label
         ctx = _ctx(out, paper, quick=True, policy_for=stub_policy_for, executor=executor)
-        run_study(name, spec, ctx)
+        try:
+            run_study(name, spec, ctx)
+        finally:
+            executor.close()
         tables[label] = _tables(out)
         cells = (out / "studies" / f"{name}.cells.jsonl").read_text().splitlines()
-        assert len(cells) == {"fig4": 8, "fig6": 4}[name]  # 2x2 cells x 2 planners; 2 H x 2 seeds
+        # 2x2 grid cells x 2 planners; 2 H, each one cell holding both seeds
+        assert len(cells) == {"fig4": 8, "fig6": 2}[name]
     assert tables["serial"] and tables["serial"] == tables["local"]
 
 
 def test_interrupted_study_computes_only_the_missing_cells(
     paper, stub_policy_for, tmp_path
 ) -> None:
-    spec = StudySpec(type="altitude_timeseries", params={"num_seeds": 2})
-    first = RecordingExecutor()
-    run_study(
-        "fig6", spec, _ctx(tmp_path, paper, quick=True, policy_for=stub_policy_for, executor=first)
+    spec = StudySpec(
+        type="altitude_speed_grid", params={"planners": ["ppo", "centroid"], "num_seeds": 2}
     )
-    assert len(first.ran) == 4
+
+    def ctx(executor: Executor) -> StudyContext:
+        return _ctx(tmp_path, paper, quick=True, policy_for=stub_policy_for, executor=executor)
+
+    first = RecordingExecutor()
+    run_study("fig4", spec, ctx(first))
+    assert len(first.ran) == 8
     before = _tables(tmp_path)
-    store = tmp_path / "studies" / "fig6.cells.jsonl"
+    store = tmp_path / "studies" / "fig4.cells.jsonl"
     lines = store.read_text().splitlines()
-    kept = [lines[0], lines[2]]  # "interrupted": two cells lost, the last line cut mid-write
+    # "interrupted": two cells lost, the last line cut mid-write
+    kept = [line for i, line in enumerate(lines) if i not in (1, 3)]
     store.write_text("\n".join(kept) + "\n" + lines[3][: len(lines[3]) // 2])
     rerun = RecordingExecutor()
-    run_study(
-        "fig6", spec, _ctx(tmp_path, paper, quick=True, policy_for=stub_policy_for, executor=rerun)
-    )
+    run_study("fig4", spec, ctx(rerun))
     lost = [json.loads(lines[i])["key"] for i in (1, 3)]
-    assert rerun.ran == lost
+    assert sorted(map(json.dumps, rerun.ran)) == sorted(map(json.dumps, lost))
     assert _tables(tmp_path) == before  # the same tables from cached and recomputed cells
     again = RecordingExecutor()
-    run_study(
-        "fig6", spec, _ctx(tmp_path, paper, quick=True, policy_for=stub_policy_for, executor=again)
-    )
+    run_study("fig4", spec, ctx(again))
     assert again.ran == []
 
 

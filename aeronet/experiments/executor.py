@@ -21,6 +21,7 @@ import os
 import shutil
 import tempfile
 import traceback
+import weakref
 from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -267,6 +268,10 @@ class LocalExecutor(Executor):
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = workers or max(1, os.cpu_count() or 1)
+        # One pool for every study of a run (a spawned worker takes ~1.5 s to import torch and
+        # aeronet), replaced when a worker dies; the caches a worker keeps (city rasters) are
+        # keyed by content, so a cell's bits do not depend on what the worker ran before.
+        self._pool: ProcessPoolExecutor | None = None
 
     def submit_all(self, cells: list[Cell], on_result: Callable[[dict], None]) -> None:
         if self.workers == 1 or len(cells) == 1:
@@ -284,22 +289,25 @@ class LocalExecutor(Executor):
     ) -> list[Cell]:
         """Run ``cells`` in one pool; if a worker dies, settle the cells that had started one
         by one and return those that had not (for a fresh pool)."""
-        # spawn: torch's thread pools do not survive fork reliably.
-        with ProcessPoolExecutor(
-            min(self.workers, len(cells)), mp_context=get_context("spawn")
-        ) as pool:
-            cell_of: dict[Future, Cell] = {pool.submit(_marked_run, c, marks): c for c in cells}
-            pending = set(cell_of)
-            broken = False
-            while pending and not broken:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    try:
-                        on_result(fut.result())
-                    except BrokenProcessPool:
-                        broken = True
+        if self._pool is None:  # spawn: torch's thread pools do not survive fork reliably
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=get_context("spawn"))
+            # an executor dropped without close() does not leave its workers idling
+            weakref.finalize(self, self._pool.shutdown, False)
+        pool = self._pool
+        cell_of: dict[Future, Cell] = {pool.submit(_marked_run, c, marks): c for c in cells}
+        pending = set(cell_of)
+        broken = False
+        while pending and not broken:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                try:
+                    on_result(fut.result())
+                except BrokenProcessPool:
+                    broken = True
         if not broken:
             return []
+        self._pool = None
+        pool.shutdown(wait=True)
         unfinished = []
         for fut in pending:  # a row may still have arrived before the pool broke
             if fut.done() and fut.exception() is None:
@@ -314,6 +322,11 @@ class LocalExecutor(Executor):
         for row in run_isolated(suspects):
             on_result(row)
         return waiting if started else []
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
 
 class RayExecutor(Executor):
