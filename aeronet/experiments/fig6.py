@@ -10,10 +10,11 @@ scenario's altitude: the same config, hence the same cached policy, as Fig. 7's 
 and fine-tunes it for ``finetune_iterations`` at each altitude (H does not change the
 observation); Fig. 7 trains each K from scratch (the observation has 2K user coordinates).
 Every value is then evaluated on the same held-out seeds, one executor cell per value with its
-seeds batched, returning each episode's own series (needed for its within-episode std). The curve is the sum rate per slot averaged over seeds
-[Mbps]. "After convergence" is the last ``1 - settle_fraction`` of the episode (default: the
-second half); there we measure each episode's temporal std and coefficient of variation
-(CV = std / mean), averaged over seeds, and the mean throughput.
+seeds batched, returning each episode's own series (needed for its within-episode std). The
+curve is the sum rate per slot averaged over seeds [Mbps]. "After convergence" is the last
+``1 - settle_fraction`` of the episode (default: the second half); there we measure each
+episode's temporal std and coefficient of variation (CV = std / mean), averaged over seeds,
+and the mean throughput.
 
 Claims: "higher H fluctuates less" (Spearman rank correlation of H with the within-episode std)
 and "too high H loses throughput" (the highest H below the best altitude's mean throughput).
