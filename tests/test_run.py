@@ -211,17 +211,25 @@ def test_stage_two_on_a_process_pool_gives_the_serial_rollouts(paper_yaml):
     from types import SimpleNamespace
 
     from aeronet.config import PluginSpec, load_scenario
+    from aeronet.experiments.executor import LocalExecutor
     from aeronet.experiments.pipeline import _planner_rollouts
 
     s = load_scenario(paper_yaml, ["world.horizon_slots=4", "evaluation.num_envs=2"])
     jobs = [(PluginSpec(name=n), {}) for n in ("greedy", "random", "centroid")]
     seeds = [10000, 10001, 10002]
 
+    pool = LocalExecutor(workers=2)
+
     def rollouts(executor: str) -> list:
-        run = SimpleNamespace(scenario=s, opts=SimpleNamespace(executor=executor, quick=False))
+        opts = SimpleNamespace(executor=executor, quick=False)
+        run = SimpleNamespace(scenario=s, opts=opts, cell_executor=lambda: pool)
         return list(_planner_rollouts(run, jobs, seeds))
 
-    pooled, serial = rollouts("local"), rollouts("serial")
+    try:
+        pooled, serial = rollouts("local"), rollouts("serial")
+        assert pool._pool is not None  # the run's cell executor's workers ran them
+    finally:
+        pool.close()
     assert [r.planner for r in pooled] == ["greedy", "random", "centroid"]
     for a, b in zip(pooled, serial):
         assert a.seeds == b.seeds and a.arrays.keys() == b.arrays.keys()

@@ -289,11 +289,7 @@ class LocalExecutor(Executor):
     ) -> list[Cell]:
         """Run ``cells`` in one pool; if a worker dies, settle the cells that had started one
         by one and return those that had not (for a fresh pool)."""
-        if self._pool is None:  # spawn: torch's thread pools do not survive fork reliably
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=get_context("spawn"))
-            # an executor dropped without close() does not leave its workers idling
-            weakref.finalize(self, self._pool.shutdown, False)
-        pool = self._pool
+        pool = self.process_pool()
         cell_of: dict[Future, Cell] = {pool.submit(_marked_run, c, marks): c for c in cells}
         pending = set(cell_of)
         broken = False
@@ -322,6 +318,15 @@ class LocalExecutor(Executor):
         for row in run_isolated(suspects):
             on_result(row)
         return waiting if started else []
+
+    def process_pool(self) -> ProcessPoolExecutor:
+        """The executor's worker pool (started on first use), for other work of the run that
+        wants the same warm workers (stage 2's rollouts): submit picklable functions to it."""
+        if self._pool is None:  # spawn: torch's thread pools do not survive fork reliably
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=get_context("spawn"))
+            # an executor dropped without close() does not leave its workers idling
+            weakref.finalize(self, self._pool.shutdown, False)
+        return self._pool
 
     def close(self) -> None:
         if self._pool is not None:

@@ -193,6 +193,16 @@ class Run:
     city: Any = None
     policy_path: Path | None = None
     eq13_policy_path: Path | None = None
+    executor: Any = None  # the studies' cell executor, started on first use (cell_executor)
+
+    def cell_executor(self) -> Any:
+        """The run's one cell executor (``--executor``): stage 2 and every study share it, so
+        a local pool's workers start once; :func:`run` closes it."""
+        if self.executor is None:
+            from aeronet.experiments.executor import make_executor
+
+            self.executor = make_executor(self.opts.executor, self.opts.ray_address)
+        return self.executor
 
     @property
     def out(self) -> Path:
@@ -395,7 +405,7 @@ def _rollout_job(
 def _planner_rollouts(
     run: Run, jobs: list[tuple[PluginSpec, dict[str, Any]]], seeds: list[int]
 ) -> Iterable[Any]:
-    """Stage 2's rollouts, in planner order. With the local executor on the CPU they run on a
+    """Stage 2's rollouts, in planner order. With the local executor on the CPU they run on its
     process pool, one planner per worker at a time (the same thread count as here, so the same
     bits); otherwise, and for ``--quick`` (whose rollouts would not repay the workers'
     start-up), here, one after another."""
@@ -417,18 +427,14 @@ def _planner_rollouts(
             )
             bar.close()
         return
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
-
+    pool = run.cell_executor().process_pool()  # the studies' workers, warm for them after
     sc = scenario.to_dict()
-    # spawn: torch's thread pools do not survive fork reliably (as the cell executor)
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-        futures = [
-            pool.submit(_rollout_job, sc, spec.model_dump(mode="json"), seeds, params)
-            for spec, params in jobs
-        ]
-        for fut in futures:
-            yield fut.result()
+    futures = [
+        pool.submit(_rollout_job, sc, spec.model_dump(mode="json"), seeds, params)
+        for spec, params in jobs
+    ]
+    for fut in futures:
+        yield fut.result()
 
 
 def run_studies(run: Run) -> None:
@@ -437,10 +443,9 @@ def run_studies(run: Run) -> None:
     names = run.study_names()
     if not names:
         return
-    from aeronet.experiments.executor import make_executor
     from aeronet.experiments.studies import StudyContext, run_study
 
-    executor = make_executor(opts.executor, opts.ray_address)
+    executor = run.cell_executor()
     ctx = StudyContext(
         scenario=scenario,
         out_dir=run.out,
@@ -453,14 +458,11 @@ def run_studies(run: Run) -> None:
         prefetch=lambda reqs: run.prefetch(reqs, getattr(executor, "workers", 1)),
     )
     run.log(f"studies: evaluation cells on executor {executor.name!r}")
-    try:
-        for name in names:
-            t = time.time()
-            run.log(f"stage 3: study {name} ({scenario.studies[name].type})")
-            run.summary.studies.append(run_study(name, scenario.studies[name], ctx))
-            run.summary.timings_s[f"study_{name}"] = time.time() - t
-    finally:
-        executor.close()
+    for name in names:
+        t = time.time()
+        run.log(f"stage 3: study {name} ({scenario.studies[name].type})")
+        run.summary.studies.append(run_study(name, scenario.studies[name], ctx))
+        run.summary.timings_s[f"study_{name}"] = time.time() - t
 
 
 def write_outputs(run: Run) -> None:
@@ -480,8 +482,12 @@ STAGES = (write_world, train_policy, evaluate_planners, run_studies, write_outpu
 def run(scenario: Scenario, opts: RunOptions) -> RunSummary:
     """Execute the whole pipeline into ``opts.out_dir``. Raises AeroNetError on bad input."""
     state = open_run(resolve_scenario(scenario, opts), opts)
-    for stage in STAGES:
-        stage(state)
+    try:
+        for stage in STAGES:
+            stage(state)
+    finally:
+        if state.executor is not None:
+            state.executor.close()
     return state.summary
 
 
