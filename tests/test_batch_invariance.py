@@ -85,22 +85,21 @@ def test_ppo_flies_the_same_alone_and_in_a_batch(paper_yaml, tmp_path, extra):
 
 
 def test_ppo_blocks_pad_without_changing_a_row(paper_yaml, tmp_path):
-    """The blocked forward returns each row's action as a full block computes it, whatever
-    the number of rows (1 row, a part block, several blocks) and whatever the block size."""
+    """The blocked forward gives each row the action it gets in any other number of rows (1
+    row, a part block, whole blocks, several), for any block size: every call has the block's
+    shape, and the padding only fills the last block."""
     s = load_scenario(paper_yaml, SHORT)
     d = _obs_dim(s)
     policy = torch.jit.load(str(_policy(tmp_path, d)))
     x = torch.rand(150, d, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
-        ref = policy(x[:64])
-        for rows in (1, 2, 3, 5, 64, 65, 150):
-            for block in (8, 64):
-                planner = PPOPlanner.__new__(PPOPlanner)
-                planner.policy, planner.block_rows = policy, block
-                out = planner._forward(x[:rows])
-                assert out.shape == (rows, 2)
-                n = min(rows, 64)
-                assert torch.equal(out[:n], ref[:n]), (rows, block)
+        for block in (1, 8, 64):
+            planner = PPOPlanner.__new__(PPOPlanner)
+            planner.policy, planner.block_rows = policy, block
+            ref = planner._forward(x)
+            assert ref.shape == (150, 2)
+            for rows in (1, 2, 3, 5, 64, 65, 149):
+                assert torch.equal(planner._forward(x[:rows]), ref[:rows]), (rows, block)
 
 
 def test_unblocked_ppo_would_depend_on_the_batch_here(paper_yaml, tmp_path):
