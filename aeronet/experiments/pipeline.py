@@ -410,9 +410,14 @@ def _planner_rollouts(
     bits); otherwise, and for ``--quick`` (whose rollouts would not repay the workers'
     start-up), here, one after another."""
     scenario = run.scenario
-    workers = min(len(jobs), max(1, os.cpu_count() or 1))
-    on_cpu = resolve_device(scenario.device).type == "cpu"
-    if run.opts.executor != "local" or run.opts.quick or not on_cpu or workers < 2:
+    pooled = (
+        run.opts.executor == "local"
+        and not run.opts.quick
+        and resolve_device(scenario.device).type == "cpu"
+        and len(jobs) > 1
+        and run.cell_executor().workers > 1  # the pool the studies use, sized by the executor
+    )
+    if not pooled:
         ev = scenario.evaluation
         for spec, params in jobs:
             n_slots = scenario.world.horizon_slots * -(-len(seeds) // min(ev.num_envs, len(seeds)))
