@@ -315,11 +315,19 @@ def _transfer_tail(
     K = 50), and before this they ran all ``I_max`` transfers. ``stats`` (tests, benchmarks)
     receives ``iterations`` run and rows ``frozen`` in a cycle.
     """
+    rl_n, inv_n, inact_n, pen_n = (t.numpy() for t in (rl, inv_a, inact, pen))
     out = br.numpy().copy()
-    b, rl_n, inv_n, inact_n, pen_n = out, *(t.numpy() for t in (rl, inv_a, inact, pen))
     exp2 = _Exp2()
-    w = _weights(b, rl_n, inact_n, inv_n, exp2)
-    wp, p = w + pen_n, b * w
+    # The row state b, w, wp = w + pen, p = b w in one (4, M, K) block and the four per-entry
+    # constants in one (M, K, 4) block: dropping rows copies two blocks, not eight arrays, and
+    # the constants of the changed entries are one gather of contiguous rows.
+    st = np.empty((4, *out.shape))
+    st[0] = out
+    b, w, wp, p = st
+    w[...] = _weights(b, rl_n, inact_n, inv_n, exp2)
+    np.add(w, pen_n, out=wp)
+    np.multiply(b, w, out=p)
+    cst = np.stack((rl_n, inact_n, inv_n, pen_n), -1)
     live = np.arange(b.shape[0])
     done = np.zeros(live.size, dtype=bool)  # rows that fit or cycle: final, written to ``out``
     width = b.shape[1]
@@ -328,16 +336,15 @@ def _transfer_tail(
     frozen = ran = 0
 
     def views() -> tuple:
-        """Per working set, not per iteration: flat views, the constants to gather at the
-        changed entries in one array, torch's view of ``p`` and a row-sum buffer (with its
+        """Per working set, not per iteration: the state's rows, their flat views, the
+        constants as flat entries, torch's view of ``p`` and a row-sum buffer (with its
         numpy view)."""
-        flat = tuple(x.reshape(-1) for x in (b, w, wp, p))
-        consts = np.stack([x.reshape(-1) for x in (rl_n, inact_n, inv_n, pen_n)])
+        flat = tuple(st.reshape(4, -1))
         row_sum = torch.empty(live.size, dtype=torch.float64)
-        sums = (torch.from_numpy(p), row_sum, row_sum.numpy())
-        return np.arange(live.size) * width, *flat, consts, *sums
+        sums = (torch.from_numpy(st[3]), row_sum, row_sum.numpy())
+        return *st, np.arange(live.size) * width, *flat, cst.reshape(-1, 4), *sums
 
-    base, bf, wf, wpf, pf, consts, p_t, row_sum, row_sum_n = views()
+    b, w, wp, p, base, bf, wf, wpf, pf, consts, p_t, row_sum, row_sum_n = views()
     for it in range(iters):
         ran = it + 1
         torch.sum(p_t, 1, out=row_sum)  # torch's row sum, as the torch loop's
@@ -373,12 +380,12 @@ def _transfer_tail(
                 break
             if left <= 0.75 * live.size:  # copy the rest only when a quarter has left
                 keep = ~done
-                live, short, b, w, wp, p, rl_n, inv_n, inact_n, pen_n, prev2 = (
-                    x[keep] for x in (live, short, b, w, wp, p, rl_n, inv_n, inact_n, pen_n, prev2)
-                )
+                live, short, prev2, cst = (x[keep] for x in (live, short, prev2, cst))
+                # np.compress is C-contiguous (st[:, keep] is not): the flat views are views
+                st = np.compress(keep, st, axis=1)
                 wait = None if wait is None else wait[keep]
                 done = np.zeros(live.size, dtype=bool)
-                base, bf, wf, wpf, pf, consts, p_t, row_sum, row_sum_n = views()
+                b, w, wp, p, base, bf, wf, wpf, pf, consts, p_t, row_sum, row_sum_n = views()
         # A finished row takes a zero step, which leaves it as it is (the torch loop's rule).
         step = np.where(short, db, 0.0)
         # flat indices of the two entries a transfer changes (take / put on flat views are
@@ -398,11 +405,12 @@ def _transfer_tail(
             rows = np.flatnonzero(scaled)
             bs = b.take(rows, 0) / denom.take(rows)[:, None]
             b[rows] = bs
-            ws = _weights(bs, rl_n.take(rows, 0), inact_n.take(rows, 0), inv_n.take(rows, 0), exp2)
-            w[rows], wp[rows], p[rows] = ws, ws + pen_n.take(rows, 0), bs * ws
+            rl_s, inact_s, inv_s, pen_s = np.moveaxis(cst.take(rows, 0), -1, 0)
+            ws = _weights(bs, rl_s, inact_s, inv_s, exp2)
+            w[rows], wp[rows], p[rows] = ws, ws + pen_s, bs * ws
         f = np.concatenate((f1, f2))
         bk = bf.take(f)
-        rl_k, inact_k, inv_k, pen_k = consts.take(f, axis=1)  # one gather of the four
+        rl_k, inact_k, inv_k, pen_k = consts.take(f, 0).T  # one contiguous gather of the four
         wk = _weights(bk, rl_k, inact_k, inv_k, exp2)
         wf.put(f, wk)
         wpf.put(f, wk + pen_k)
