@@ -49,6 +49,47 @@ def candidate_offsets(
     return torch.cat(offsets, 0).to(device)
 
 
+class LookaheadMemo:
+    """The maps scored for a simulator's current state, for several planners of one batch.
+
+    A joint rollout (:func:`aeronet.experiments.evaluate.rollout_joint`) flies several
+    planners side by side in one simulator, each on its own block of environments, and every
+    planner that looks ahead (``ppo``'s observation, ``greedy``, ``greedy_far``) scores the
+    whole batch. With the memo set on the simulator (``sim.lookahead_memo``) the first map of
+    a slot is computed once and the others are read from it: a candidate set that is a
+    subset of a stored one (the same offsets bit for bit, any order) takes those columns. A
+    candidate's score depends on its own world alone, so the columns are the scores it would
+    compute. Only the owner of the memo knows when the state changes: it calls :meth:`clear`
+    before every slot's planners act.
+    """
+
+    def __init__(self) -> None:
+        self._maps: list[tuple[torch.Tensor, Any, torch.Tensor, torch.Tensor]] = []
+
+    def clear(self) -> None:
+        """Forget every map (the simulator's state changed)."""
+        self._maps.clear()
+
+    def get(
+        self, offsets: torch.Tensor, allocator: Any
+    ) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """``(score, blocked)`` of ``offsets (C, 2)`` from a stored map of the same allocator
+        whose candidates include them all, else None."""
+        for stored, alloc, score, blocked in self._maps:
+            if alloc is not allocator:
+                continue
+            same = (offsets[:, None, :] == stored[None]).all(-1)  # (C, C_stored)
+            if bool(same.any(1).all()):
+                cols = same.to(torch.uint8).argmax(1)  # the first equal stored candidate
+                return score.index_select(-1, cols), blocked.index_select(-1, cols)
+        return None
+
+    def put(
+        self, offsets: torch.Tensor, allocator: Any, score: torch.Tensor, blocked: torch.Tensor
+    ) -> None:
+        self._maps.append((offsets, allocator, score, blocked))
+
+
 class Lookahead:
     """Scores the candidate moves of every UAV of a simulator.
 
@@ -77,7 +118,21 @@ class Lookahead:
         Only the moving UAV's links are new in a candidate world: LoS and path loss are
         computed for the ``U * C`` candidate positions once, and for the others' current
         positions once, then combined; association, allocation and reward run per world.
+        With ``sim.lookahead_memo`` set (:class:`LookaheadMemo`), a map of this slot that holds
+        these candidates is read instead of scored again.
         """
+        memo = getattr(self.sim, "lookahead_memo", None)
+        if memo is not None:
+            hit = memo.get(self.offsets, self.allocator)
+            if hit is not None:
+                return hit
+        score, blocked = self._score()
+        if memo is not None:
+            memo.put(self.offsets, self.allocator, score, blocked)
+        return score, blocked
+
+    def _score(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`scores`, computed."""
         sim = self.sim
         e, u, k = sim.num_envs, sim.num_uavs, sim.num_users
         c = self.num_candidates

@@ -235,6 +235,9 @@ class Simulator:
         self.budget = self.radio_spec.budget
         self.noise_psd_w_per_hz = self.radio_spec.noise_psd_w_per_hz
         self.rng = BatchedRNG(num_envs, self.device)
+        #: Set by a joint rollout to share one slot's look-ahead maps between its planners
+        #: (:class:`aeronet.core.lookahead.LookaheadMemo`); None: every map is scored.
+        self.lookahead_memo: Any = None
         self._observer: Observer | None = None
         self.env_ids = torch.arange(num_envs, dtype=torch.int64, device=self.device)
         self.episode_count = torch.zeros(num_envs, dtype=torch.int64, device=self.device)

@@ -144,6 +144,59 @@ def rollout(
     return Rollout(spec.name, seeds, arrays, scenario_scalars(scenario))
 
 
+def rollout_joint(
+    scenario: Scenario,
+    planners: Sequence[tuple[PluginSpec | str, dict[str, Any] | None]],
+    seeds: Sequence[int],
+    device: str | None = None,
+) -> list[Rollout]:
+    """Fly several planners on the same seeds side by side in one simulator: planner ``i``
+    ``(spec, params)`` on environments ``[i S, (i + 1) S)`` for ``S`` seeds. Returns one
+    :class:`Rollout` per planner, bit for bit the one :func:`rollout` gives it alone (the
+    simulator and every planner are batch-invariant: an environment's trajectory does not
+    depend on the environments beside it).
+
+    Every planner acts on the whole batch and keeps its own block's moves; the look-ahead
+    maps of a slot are scored once for all of them (:class:`~aeronet.core.lookahead.
+    LookaheadMemo`): ``ppo``'s observation and ``greedy_far`` score the same candidates, and
+    ``greedy``'s are a subset. For small batches, whose slots cost per-operation overhead
+    rather than arithmetic, two planners then cost about one.
+    """
+    from aeronet.core.lookahead import LookaheadMemo
+
+    specs = [PluginSpec(name=p) if isinstance(p, str) else p for p, _ in planners]
+    seeds = [int(s) for s in seeds]
+    n = len(seeds)
+    sim = Simulator(scenario, num_envs=len(specs) * n, device=device)
+    sim.reset(seeds=torch.tensor(seeds * len(specs), dtype=torch.int64, device=sim.device))
+    agents = [
+        make_planner(spec, sim, **(params or {})) for spec, (_, params) in zip(specs, planners)
+    ]
+    every = torch.ones(sim.num_envs, dtype=torch.bool, device=sim.device)
+    for agent in agents:
+        agent.reset(every)
+    alive = every.clone()
+    memo = sim.lookahead_memo = LookaheadMemo()
+    slots = []
+    try:
+        with torch.no_grad():
+            for _ in range(scenario.world.horizon_slots):
+                memo.clear()  # a new state: its maps are scored once, by the first planner
+                moves = [agent.act() for agent in agents]
+                res = sim.step(torch.cat([m[i * n : (i + 1) * n] for i, m in enumerate(moves)]))
+                slots.append(_snapshot(sim, alive))
+                alive = alive & ~res.terminated
+    finally:
+        memo.clear()
+        sim.lookahead_memo = None
+    arrays = {k: torch.stack([s[k] for s in slots], 1).cpu().numpy() for k in TRACE_FIELDS}
+    scalars = scenario_scalars(scenario)
+    return [
+        Rollout(spec.name, seeds, {k: v[i * n : (i + 1) * n] for k, v in arrays.items()}, scalars)
+        for i, spec in enumerate(specs)
+    ]
+
+
 def summarize(ro: Rollout) -> dict[str, float]:
     """Means over seeds and live slots: reward, sum rate, Jain, QoS satisfaction, infeasible
     slot share, outage share (of users per slot)."""

@@ -11,6 +11,16 @@ error like any other, named by the cell's key: the process pool marks which cell
 when it broke, reruns each of those alone in a fresh process (the one that dies again is the
 culprit, reported with its exit code; the others were bystanders and finish) and puts the cells
 that had not started into a fresh pool.
+
+**Joint cells.** Cells of one study that share a scenario, a seed list and ``per_seed`` but
+fly different planners (Fig. 4's ``ppo`` and ``greedy`` of one grid point, the robustness
+study's planners of one regime) run as one joint rollout, up to ``joint_envs`` environments
+in all (:func:`joint_groups`, :func:`run_joint`): one simulator, each planner on its own block
+of environments, and one look-ahead map per slot for all of them. Small cells are bound by
+per-operation overhead (a slot of 16 environments costs about one of 8), so the pair costs
+about one cell. Each cell's row is the one it gives alone, bit for bit (the simulator and
+every planner are batch-invariant; tested), so the stores, the tables and the cell ids do not
+change. A cell whose joint rollout fails is run again alone, so an error names its own cell.
 """
 
 from __future__ import annotations
@@ -84,7 +94,7 @@ def run_cell(cell: Cell) -> dict[str, Any]:
     import torch
 
     from aeronet.config import PluginSpec, load_scenario
-    from aeronet.experiments.evaluate import Rollout, rollout, summarize
+    from aeronet.experiments.evaluate import rollout
 
     torch.set_num_threads(1)  # the same arithmetic whatever the executor
     scenario = load_scenario(cell.scenario)
@@ -96,6 +106,64 @@ def run_cell(cell: Cell) -> dict[str, Any]:
         planner_params=dict(cell.planner_params),
         device="cpu",
     )
+    return _cell_row(cell, ro)
+
+
+#: Cells of one scenario and seed list run jointly up to this many environments in all: where
+#: a slot is still bound by per-operation overhead on this CPU (E = 16 costs about E = 8).
+JOINT_ENVS = 64
+
+
+def joint_groups(cells: Iterable[Cell], max_envs: int = JOINT_ENVS) -> list[list[Cell]]:
+    """``cells`` in groups that :func:`run_joint` runs as one rollout: one study, scenario,
+    seed list and ``per_seed``, at most ``max_envs`` environments in all (``max_envs`` below
+    twice a cell's seeds: every cell alone). A :class:`Cell` subclass (its own ``run``) is
+    always alone. Groups come in the order of their first cell."""
+    groups: list[list[Cell]] = []
+    open_: dict[str, list[Cell]] = {}
+    for cell in cells:
+        group = None
+        if type(cell) is Cell:
+            key = json.dumps(
+                [cell.study, cell.scenario, list(cell.seeds), cell.per_seed],
+                sort_keys=True,
+                default=str,
+            )
+            group = open_.get(key)
+            if group is not None and (len(group) + 1) * len(cell.seeds) > max_envs:
+                group = None
+        if group is None:
+            group = [cell]
+            groups.append(group)
+            if type(cell) is Cell:
+                open_[key] = group
+        else:
+            group.append(cell)
+    return groups
+
+
+def run_joint(cells: list[Cell]) -> list[dict[str, Any]]:
+    """Run a :func:`joint_groups` group in this process: one joint rollout of every cell's
+    planner (:func:`~aeronet.experiments.evaluate.rollout_joint`), and each cell's row as
+    :func:`run_cell` gives it, in the cells' order."""
+    if len(cells) == 1:
+        return [cells[0].run()]
+    import torch
+
+    from aeronet.config import PluginSpec, load_scenario
+    from aeronet.experiments.evaluate import rollout_joint
+
+    torch.set_num_threads(1)  # the same arithmetic whatever the executor
+    scenario = load_scenario(cells[0].scenario)
+    planners = [(PluginSpec.model_validate(c.planner), dict(c.planner_params)) for c in cells]
+    ros = rollout_joint(scenario, planners, list(cells[0].seeds), device="cpu")
+    return [_cell_row(c, ro) for c, ro in zip(cells, ros, strict=True)]
+
+
+def _cell_row(cell: Cell, ro: Any) -> dict[str, Any]:
+    """A cell's row from its rollout (:func:`run_cell`)."""
+    from aeronet.experiments.evaluate import Rollout, summarize
+
     row = {"id": cell.cell_id, "key": cell.key, "summary": summarize(ro), "series": _series(ro)}
     if cell.per_seed:
         # each seed's own slice through the same code: the numbers of a one-seed cell
@@ -135,14 +203,26 @@ def _safe_run(cell: Cell) -> dict[str, Any]:
         return _error_row(cell, f"{type(exc).__name__}: {exc}", traceback.format_exc())
 
 
+def _safe_run_group(cells: list[Cell]) -> list[dict[str, Any]]:
+    """A :func:`joint_groups` group's rows; if the joint rollout fails, each cell alone (so an
+    error row names the cell that fails)."""
+    if len(cells) == 1:
+        return [_safe_run(cells[0])]
+    try:
+        return run_joint(cells)
+    except Exception:
+        return [_safe_run(c) for c in cells]
+
+
 def _error_row(cell: Cell, error: str, trace: str = "") -> dict[str, Any]:
     return {"id": cell.cell_id, "key": cell.key, "error": error, "traceback": trace}
 
 
-def _marked_run(cell: Cell, marks: str) -> dict[str, Any]:
-    """In a pool worker: leave a mark that this cell started, then run it."""
-    (Path(marks) / cell.cell_id).touch()
-    return _safe_run(cell)
+def _marked_run(cells: list[Cell], marks: str) -> list[dict[str, Any]]:
+    """In a pool worker: leave a mark that these cells started, then run them."""
+    for cell in cells:
+        (Path(marks) / cell.cell_id).touch()
+    return _safe_run_group(cells)
 
 
 def _piped_run(cell: Cell, conn: Any) -> None:
@@ -219,10 +299,13 @@ class Executor:
     """Runs cells; subclasses decide where. ``map`` returns results in the cells' order."""
 
     name = "serial"
+    #: cells run jointly up to this many environments in all (:func:`joint_groups`; 0: alone)
+    joint_envs: int = JOINT_ENVS
 
     def submit_all(self, cells: list[Cell], on_result: Callable[[dict], None]) -> None:
-        for cell in cells:
-            on_result(_safe_run(cell))
+        for group in joint_groups(cells, self.joint_envs):
+            for row in _safe_run_group(group):
+                on_result(row)
 
     def map(
         self,
@@ -274,7 +357,7 @@ class LocalExecutor(Executor):
         self._pool: ProcessPoolExecutor | None = None
 
     def submit_all(self, cells: list[Cell], on_result: Callable[[dict], None]) -> None:
-        if self.workers == 1 or len(cells) == 1:
+        if self.workers == 1 or len(joint_groups(cells, self.joint_envs)) == 1:
             return super().submit_all(cells, on_result)
         marks = tempfile.mkdtemp(prefix="aeronet-cells-")
         try:
@@ -287,30 +370,38 @@ class LocalExecutor(Executor):
     def _pool_round(
         self, cells: list[Cell], on_result: Callable[[dict], None], marks: str
     ) -> list[Cell]:
-        """Run ``cells`` in one pool; if a worker dies, settle the cells that had started one
-        by one and return those that had not (for a fresh pool)."""
+        """Run ``cells`` in one pool (in :func:`joint_groups`); if a worker dies, settle the
+        cells that had started one by one and return those that had not (for a fresh pool)."""
         pool = self.process_pool()
-        cell_of: dict[Future, Cell] = {pool.submit(_marked_run, c, marks): c for c in cells}
-        pending = set(cell_of)
+        group_of: dict[Future, list[Cell]] = {
+            pool.submit(_marked_run, g, marks): g for g in joint_groups(cells, self.joint_envs)
+        }
+        pending = set(group_of)
         broken = False
         while pending and not broken:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished:
                 try:
-                    on_result(fut.result())
+                    rows = fut.result()
                 except BrokenProcessPool:
                     broken = True
+                    continue
+                for row in rows:
+                    on_result(row)
         if not broken:
             return []
         self._pool = None
         pool.shutdown(wait=True)
-        unfinished = []
-        for fut in pending:  # a row may still have arrived before the pool broke
+        unfinished: list[Cell] = []
+        for fut in pending:  # rows may still have arrived before the pool broke
             if fut.done() and fut.exception() is None:
-                on_result(fut.result())
+                for row in fut.result():
+                    on_result(row)
             else:
-                unfinished.append(cell_of[fut])
-        unfinished += [c for f, c in cell_of.items() if f not in pending and f.exception()]
+                unfinished += group_of[fut]
+        for f, g in group_of.items():
+            if f not in pending and f.exception():
+                unfinished += g
         started = [c for c in unfinished if (Path(marks) / c.cell_id).exists()]
         waiting = [c for c in unfinished if c not in started]
         # The culprit is among the started cells (or, if none left a mark, anywhere).
@@ -353,21 +444,22 @@ class RayExecutor(Executor):
             else:
                 kwargs["num_cpus"] = num_cpus or os.cpu_count()
             ray.init(**kwargs)
-        self._remote = ray.remote(num_cpus=1)(_safe_run)
+        self._remote = ray.remote(num_cpus=1)(_safe_run_group)
 
     def submit_all(self, cells: list[Cell], on_result: Callable[[dict], None]) -> None:
-        cell_of = {}
-        for c in cells:
-            cell_of[self._remote.remote(c)] = c
-        pending = list(cell_of)
+        group_of = {}
+        for g in joint_groups(cells, self.joint_envs):
+            group_of[self._remote.remote(g)] = g
+        pending = list(group_of)
         while pending:
             finished, pending = self.ray.wait(pending, num_returns=1)
             for ref in finished:
                 try:
-                    row = self.ray.get(ref)
-                except Exception as exc:  # e.g. WorkerCrashedError: named by the cell's key
-                    row = _error_row(cell_of[ref], f"{type(exc).__name__}: {exc}")
-                on_result(row)
+                    rows = self.ray.get(ref)
+                except Exception as exc:  # e.g. WorkerCrashedError: named by the cells' keys
+                    rows = [_error_row(c, f"{type(exc).__name__}: {exc}") for c in group_of[ref]]
+                for row in rows:
+                    on_result(row)
 
     def close(self) -> None:
         if self._owns and self.ray.is_initialized():
