@@ -78,10 +78,32 @@ def test_a_joint_rollout_scores_one_map_per_slot(scenario, ppo_params, monkeypat
     assert scored == [17, 33] * scenario.world.horizon_slots
 
 
+def test_a_statistical_los_shares_only_identical_maps(paper_yaml, ppo_params, monkeypatch):
+    """A statistical LoS draw depends on the candidate's place in its map: greedy's subset
+    is scored on its own there, and the joint rollout still gives the rows of alone."""
+    scenario = load_scenario(paper_yaml, [*SHORT, "channel.los.name=itu_p1410"])
+    scored: list[int] = []
+    original = la.Lookahead._score
+
+    def counting(self):
+        scored.append(self.num_candidates)
+        return original(self)
+
+    monkeypatch.setattr(la.Lookahead, "_score", counting)
+    planners = _planners(ppo_params)[:3]
+    joint = rollout_joint(scenario, planners, SEEDS)
+    assert scored == [33, 17] * scenario.world.horizon_slots  # greedy_far reads ppo's map
+    monkeypatch.setattr(la.Lookahead, "_score", original)
+    for (spec, params), ro in zip(planners, joint, strict=True):
+        alone = rollout(scenario, spec, SEEDS, planner_params=params)
+        for k, v in alone.arrays.items():
+            assert np.array_equal(ro.arrays[k], v), f"{spec.name}: {k} differs from alone"
+
+
 def test_the_memo_reads_a_subset_in_its_own_order():
     import torch
 
-    memo = la.LookaheadMemo()
+    memo = la.LookaheadMemo(subsets=True)
     offsets = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [2.0, 0.0]])
     score = torch.arange(8.0).reshape(2, 1, 4)
     blocked = torch.tensor([True, False, False, True]).expand(2, 1, 4)
@@ -94,6 +116,10 @@ def test_the_memo_reads_a_subset_in_its_own_order():
     assert memo.get(offsets, None) is None  # another allocator's map
     memo.clear()
     assert memo.get(offsets, alloc) is None
+    exact = la.LookaheadMemo()  # subsets off: only the same candidates in the same order
+    exact.put(offsets, alloc, score, blocked)
+    assert exact.get(torch.tensor([[2.0, 0.0], [0.0, 0.0]]), alloc) is None
+    assert exact.get(offsets.clone(), alloc)[0] is score
 
 
 def _cells(scenario, ppo_params, seeds=(41, 42), per_seed=False):

@@ -40,6 +40,9 @@ class RicianRayleighChannel:
     the defaults. The context is not read.
     """
 
+    #: ``large_scale_gain`` draws nothing from the RNG (candidate worlds may share columns)
+    large_scale_draws = False
+
     class Params(PluginParams):
         beta0_db: float = Field(-50.0, description="channel power gain at 1 m [dB]")
         alpha_los: float = Field(2.2, gt=0, description="LoS path-loss exponent")

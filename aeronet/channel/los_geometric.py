@@ -17,6 +17,9 @@ class GeometricLoS:
     polygon). Deterministic: the RNG is not used. A city without buildings is all LoS.
     """
 
+    #: ``los`` draws nothing from the RNG (candidate worlds may share a look-ahead map's columns)
+    draws = False
+
     class Params(PluginParams):
         """No parameters: user heights come from ``user_xyz_m`` (``users.height_m``)."""
 

@@ -139,6 +139,9 @@ class ItuP1410LoS:
 class AlwaysLoS:
     """Every link is LoS (free space over the city; a bound and a debugging aid)."""
 
+    #: ``los`` draws nothing from the RNG
+    draws = False
+
     class Params(PluginParams):
         """No parameters."""
 

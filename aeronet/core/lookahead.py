@@ -49,6 +49,18 @@ def candidate_offsets(
     return torch.cat(offsets, 0).to(device)
 
 
+def candidates_draw(sim: Any) -> bool:
+    """Whether a candidate world's links may draw from the RNG: unless the LoS model declares
+    ``draws = False`` and the channel has a ``large_scale_gain`` that declares
+    ``large_scale_draws = False`` (a plugin that says nothing is assumed to draw)."""
+    los_draws = getattr(sim.los_model, "draws", True)
+    channel = sim.channel
+    gain_draws = getattr(channel, "large_scale_draws", True) or not hasattr(
+        channel, "large_scale_gain"
+    )
+    return bool(los_draws or gain_draws)
+
+
 class LookaheadMemo:
     """The maps scored for a simulator's current state, for several planners of one batch.
 
@@ -56,14 +68,17 @@ class LookaheadMemo:
     planners side by side in one simulator, each on its own block of environments, and every
     planner that looks ahead (``ppo``'s observation, ``greedy``, ``greedy_far``) scores the
     whole batch. With the memo set on the simulator (``sim.lookahead_memo``) the first map of
-    a slot is computed once and the others are read from it: a candidate set that is a
-    subset of a stored one (the same offsets bit for bit, any order) takes those columns. A
-    candidate's score depends on its own world alone, so the columns are the scores it would
-    compute. Only the owner of the memo knows when the state changes: it calls :meth:`clear`
-    before every slot's planners act.
+    a slot is computed once and the others are read from it. The same candidates (bit for
+    bit, in the same order) always take the stored map. With ``subsets`` (only when the
+    candidate worlds draw nothing: :func:`candidates_draw`) a candidate set that is a subset
+    of a stored one, in any order, takes those columns: a candidate's score depends on its own
+    world alone, but a statistical LoS draw also depends on the candidate's place in the map.
+    Only the owner of the memo knows when the state changes: it calls :meth:`clear` before
+    every slot's planners act.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, subsets: bool = False) -> None:
+        self.subsets = subsets
         self._maps: list[tuple[torch.Tensor, Any, torch.Tensor, torch.Tensor]] = []
 
     def clear(self) -> None:
@@ -74,9 +89,14 @@ class LookaheadMemo:
         self, offsets: torch.Tensor, allocator: Any
     ) -> tuple[torch.Tensor, torch.Tensor] | None:
         """``(score, blocked)`` of ``offsets (C, 2)`` from a stored map of the same allocator
-        whose candidates include them all, else None."""
+        with the same candidates (or, with ``subsets``, candidates that include them all),
+        else None."""
         for stored, alloc, score, blocked in self._maps:
             if alloc is not allocator:
+                continue
+            if stored.shape == offsets.shape and torch.equal(stored, offsets):
+                return score, blocked
+            if not self.subsets:
                 continue
             same = (offsets[:, None, :] == stored[None]).all(-1)  # (C, C_stored)
             if bool(same.any(1).all()):

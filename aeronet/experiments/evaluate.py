@@ -159,10 +159,11 @@ def rollout_joint(
     Every planner acts on the whole batch and keeps its own block's moves; the look-ahead
     maps of a slot are scored once for all of them (:class:`~aeronet.core.lookahead.
     LookaheadMemo`): ``ppo``'s observation and ``greedy_far`` score the same candidates, and
-    ``greedy``'s are a subset. For small batches, whose slots cost per-operation overhead
+    ``greedy``'s are a subset (shared where the candidate worlds draw nothing, as with the
+    geometric LoS). For small batches, whose slots cost per-operation overhead
     rather than arithmetic, two planners then cost about one.
     """
-    from aeronet.core.lookahead import LookaheadMemo
+    from aeronet.core.lookahead import LookaheadMemo, candidates_draw
 
     specs = [PluginSpec(name=p) if isinstance(p, str) else p for p, _ in planners]
     seeds = [int(s) for s in seeds]
@@ -176,7 +177,8 @@ def rollout_joint(
     for agent in agents:
         agent.reset(every)
     alive = every.clone()
-    memo = sim.lookahead_memo = LookaheadMemo()
+    # a subset of a map is its columns only where no candidate's link draws (see the memo)
+    memo = sim.lookahead_memo = LookaheadMemo(subsets=not candidates_draw(sim))
     slots = []
     try:
         with torch.no_grad():
