@@ -61,15 +61,21 @@ def test_every_planner_of_a_joint_rollout_flies_as_alone(scenario, ppo_params):
             assert np.array_equal(ro.arrays[k], v), f"{spec.name}: {k} differs from alone"
 
 
-def test_a_joint_rollout_scores_one_map_per_slot(scenario, ppo_params, monkeypatch):
-    scored: list[int] = []
+@pytest.fixture
+def scored(monkeypatch) -> list[int]:
+    """The candidate count of every map scored (not read from a memo) while the test runs."""
+    counts: list[int] = []
     original = la.Lookahead._score
 
     def counting(self):
-        scored.append(self.num_candidates)
+        counts.append(self.num_candidates)
         return original(self)
 
     monkeypatch.setattr(la.Lookahead, "_score", counting)
+    return counts
+
+
+def test_a_joint_rollout_scores_one_map_per_slot(scenario, ppo_params, scored):
     planners = _planners(ppo_params)[:3]  # ppo's observation (33), greedy (17), greedy_far (33)
     rollout_joint(scenario, planners, SEEDS)
     assert scored == [33] * scenario.world.horizon_slots
@@ -78,22 +84,13 @@ def test_a_joint_rollout_scores_one_map_per_slot(scenario, ppo_params, monkeypat
     assert scored == [17, 33] * scenario.world.horizon_slots
 
 
-def test_a_statistical_los_shares_only_identical_maps(paper_yaml, ppo_params, monkeypatch):
+def test_a_statistical_los_shares_only_identical_maps(paper_yaml, ppo_params, scored):
     """A statistical LoS draw depends on the candidate's place in its map: greedy's subset
     is scored on its own there, and the joint rollout still gives the rows of alone."""
     scenario = load_scenario(paper_yaml, [*SHORT, "channel.los.name=itu_p1410"])
-    scored: list[int] = []
-    original = la.Lookahead._score
-
-    def counting(self):
-        scored.append(self.num_candidates)
-        return original(self)
-
-    monkeypatch.setattr(la.Lookahead, "_score", counting)
     planners = _planners(ppo_params)[:3]
     joint = rollout_joint(scenario, planners, SEEDS)
     assert scored == [33, 17] * scenario.world.horizon_slots  # greedy_far reads ppo's map
-    monkeypatch.setattr(la.Lookahead, "_score", original)
     for (spec, params), ro in zip(planners, joint, strict=True):
         alone = rollout(scenario, spec, SEEDS, planner_params=params)
         for k, v in alone.arrays.items():
