@@ -118,7 +118,6 @@ def rollout(
     spec = PluginSpec(name=planner) if isinstance(planner, str) else planner
     seeds = [int(s) for s in seeds]
     batch = min(num_envs or len(seeds), len(seeds))
-    horizon = scenario.world.horizon_slots
     chunks: list[dict[str, np.ndarray]] = []
     sim: Simulator | None = None
     for start in range(0, len(seeds), batch):
@@ -126,22 +125,40 @@ def rollout(
         if sim is None or sim.num_envs != len(chunk):
             sim = Simulator(scenario, num_envs=len(chunk), device=device)
         sim.reset(seeds=torch.tensor(chunk, dtype=torch.int64, device=sim.device))
-        agent = make_planner(spec, sim, **(planner_params or {}))
-        agent.reset(torch.ones(len(chunk), dtype=torch.bool, device=sim.device))
-        alive = torch.ones(len(chunk), dtype=torch.bool, device=sim.device)
-        slots = []
-        with torch.no_grad():
-            for n in range(horizon):
-                res = sim.step(agent.act())
-                slots.append(_snapshot(sim, alive))
-                alive = alive & ~res.terminated
-                if on_slot is not None:
-                    on_slot(n)
-        chunks.append(
-            {k: torch.stack([s[k] for s in slots], 1).cpu().numpy() for k in TRACE_FIELDS}
-        )
+        chunks.append(_fly(sim, [make_planner(spec, sim, **(planner_params or {}))], on_slot))
     arrays = {k: np.concatenate([c[k] for c in chunks], 0) for k in TRACE_FIELDS}
     return Rollout(spec.name, seeds, arrays, scenario_scalars(scenario))
+
+
+def _fly(
+    sim: Simulator,
+    agents: list[Any],
+    on_slot: Callable[[int], None] | None = None,
+    memo: Any = None,
+) -> dict[str, np.ndarray]:
+    """Fly the reset ``sim`` for its scenario's horizon, agent ``i`` moving the ``i``-th of
+    ``len(agents)`` equal blocks of environments; the per-slot arrays ``(E, N, ...)``. With a
+    ``memo`` (:class:`~aeronet.core.lookahead.LookaheadMemo`), it is cleared before every
+    slot's planners act."""
+    every = torch.ones(sim.num_envs, dtype=torch.bool, device=sim.device)
+    for agent in agents:
+        agent.reset(every)
+    n = sim.num_envs // len(agents)
+    alive = every.clone()
+    slots = []
+    with torch.no_grad():
+        for t in range(sim.horizon):
+            if memo is not None:
+                memo.clear()  # a new state: its maps are scored once, by the first planner
+            moves = [agent.act() for agent in agents]
+            if len(moves) > 1:  # each planner's move on its own block
+                moves = [torch.cat([m[i * n : (i + 1) * n] for i, m in enumerate(moves)])]
+            res = sim.step(moves[0])
+            slots.append(_snapshot(sim, alive))
+            alive = alive & ~res.terminated
+            if on_slot is not None:
+                on_slot(t)
+    return {k: torch.stack([s[k] for s in slots], 1).cpu().numpy() for k in TRACE_FIELDS}
 
 
 def rollout_joint(
@@ -173,25 +190,13 @@ def rollout_joint(
     agents = [
         make_planner(spec, sim, **(params or {})) for spec, (_, params) in zip(specs, planners)
     ]
-    every = torch.ones(sim.num_envs, dtype=torch.bool, device=sim.device)
-    for agent in agents:
-        agent.reset(every)
-    alive = every.clone()
     # a subset of a map is its columns only where no candidate's link draws (see the memo)
     memo = sim.lookahead_memo = LookaheadMemo(subsets=not candidates_draw(sim))
-    slots = []
     try:
-        with torch.no_grad():
-            for _ in range(scenario.world.horizon_slots):
-                memo.clear()  # a new state: its maps are scored once, by the first planner
-                moves = [agent.act() for agent in agents]
-                res = sim.step(torch.cat([m[i * n : (i + 1) * n] for i, m in enumerate(moves)]))
-                slots.append(_snapshot(sim, alive))
-                alive = alive & ~res.terminated
+        arrays = _fly(sim, agents, memo=memo)
     finally:
         memo.clear()
         sim.lookahead_memo = None
-    arrays = {k: torch.stack([s[k] for s in slots], 1).cpu().numpy() for k in TRACE_FIELDS}
     scalars = scenario_scalars(scenario)
     return [
         Rollout(spec.name, seeds, {k: v[i * n : (i + 1) * n] for k, v in arrays.items()}, scalars)

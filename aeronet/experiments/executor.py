@@ -120,25 +120,21 @@ def joint_groups(cells: Iterable[Cell], max_envs: int = JOINT_ENVS) -> list[list
     twice a cell's seeds: every cell alone). A :class:`Cell` subclass (its own ``run``) is
     always alone. Groups come in the order of their first cell."""
     groups: list[list[Cell]] = []
-    open_: dict[str, list[Cell]] = {}
+    open_: dict[str, list[Cell]] = {}  # the group each key is filling
     for cell in cells:
-        group = None
-        if type(cell) is Cell:
-            key = json.dumps(
-                [cell.study, cell.scenario, list(cell.seeds), cell.per_seed],
-                sort_keys=True,
-                default=str,
-            )
-            group = open_.get(key)
-            if group is not None and (len(group) + 1) * len(cell.seeds) > max_envs:
-                group = None
-        if group is None:
-            group = [cell]
+        if type(cell) is not Cell:
+            groups.append([cell])
+            continue
+        key = json.dumps(
+            [cell.study, cell.scenario, list(cell.seeds), cell.per_seed],
+            sort_keys=True,
+            default=str,
+        )
+        group = open_.get(key)
+        if group is None or (len(group) + 1) * len(cell.seeds) > max_envs:
+            group = open_[key] = []
             groups.append(group)
-            if type(cell) is Cell:
-                open_[key] = group
-        else:
-            group.append(cell)
+        group.append(cell)
     return groups
 
 
