@@ -284,20 +284,32 @@ def index_test_city(name: str) -> list[Building]:
     ]
 
 
+def force_split(monkeypatch: pytest.MonkeyPatch, split: bool) -> None:
+    """With ``split``, every indexed query tests column 0 on all links and the later columns
+    on the links that need them (``_slab_hits`` twice); without it, one pass over all."""
+    import aeronet.city.geometry as geometry
+
+    monkeypatch.setattr(geometry, "_SPLIT_MIN_LINKS", 1 if split else 10**12)
+    monkeypatch.setattr(geometry, "_WIDE_SHARE", 1.0)
+
+
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("city_name", ["mixed", "grid"])
 @pytest.mark.parametrize("grow", [True, False])
+@pytest.mark.parametrize("split", [True, False])
 def test_candidate_index_equals_full_query(
-    dtype: torch.dtype, city_name: str, grow: bool, monkeypatch: pytest.MonkeyPatch
+    dtype: torch.dtype, city_name: str, grow: bool, split: bool, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The LoS candidate index (aeronet.city.los_index) gives the full query's answer on every
     link: inside and outside its grid, low and high UAVs (many links fall back, the column
     count adapts), ends swapped, UAVs right above users. Without ``grow`` it keeps one
-    column (the most links fall back, the thresholds decide)."""
+    column (the most links fall back, the thresholds decide). With ``split`` the links that
+    the first candidate answers skip the later columns."""
     import aeronet.city.geometry as geometry
     import aeronet.city.los_index as los_index
 
     monkeypatch.setattr(geometry, "_INDEX_MIN_LINKS", 1)
+    force_split(monkeypatch, split)
     if not grow:
         monkeypatch.setattr(los_index, "_GROW_ABOVE", 2.0)
         monkeypatch.setattr(los_index, "_SHRINK_BELOW", 2.0)
@@ -331,16 +343,23 @@ def test_candidate_index_equals_full_query(
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("city_name", ["mixed", "grid"])
 @pytest.mark.parametrize("min_links", [1, 10**9])  # the indexed query, the full query
+@pytest.mark.parametrize("split", [True, False])
 def test_pairwise_query_equals_the_expanded_links(
-    dtype: torch.dtype, city_name: str, min_links: int, monkeypatch: pytest.MonkeyPatch
+    dtype: torch.dtype,
+    city_name: str,
+    min_links: int,
+    split: bool,
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     """``links_blocked`` (every UAV-user pair, component-major rows written from the
-    broadcast coordinates) answers exactly as ``link_blocked`` on the expanded links: with
-    general pieces (the Cyrus-Beck hits), links the index cannot answer (low UAVs), UAVs right
+    broadcast coordinates, a user's grid cell computed once for all UAVs) answers exactly as
+    ``link_blocked`` on the expanded links: with general pieces (the Cyrus-Beck hits, found
+    in either pass of a ``split`` query), links the index cannot answer (low UAVs), UAVs right
     above users, and UAVs below users (the swapped ends take the link-major path)."""
     import aeronet.city.geometry as geometry
 
     monkeypatch.setattr(geometry, "_INDEX_MIN_LINKS", min_links)
+    force_split(monkeypatch, split)
     bs = index_test_city(city_name)
     geo = CityGeometry.from_buildings(bs, dtype=dtype)
     gen = torch.Generator().manual_seed(11)

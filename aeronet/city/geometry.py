@@ -46,6 +46,12 @@ from aeronet.interfaces import Building
 
 #: (piece x link) elements per slab-stage chunk: 5 float buffers of this size stay in cache.
 _SLAB_ELEMENTS = 1 << 18
+#: Test the later candidate columns on the links that need them only while they are at most
+#: this share of the links (above it, one pass over all columns is cheaper; same answers).
+_WIDE_SHARE = 0.5
+#: ... and only in queries of at least this many links (below it the split's own operations
+#: cost about what it saves: measured at 6,400 and 22,528 links).
+_SPLIT_MIN_LINKS = 1 << 15
 #: Replaces an exactly zero direction component (a perturbation far below any length here).
 _TINY = 1e-20
 #: Link queries at least this large use the candidate index (smaller ones: the full query).
@@ -528,7 +534,12 @@ class CityGeometry:
         def ends(idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
             return at[:, idx].T, q_rows[idx // k]
 
-        out = self._blocked_indexed_cm(ps, self._link_index(ps), at, dt, True, ends)
+        index = self._link_index(ps)
+        cells = None
+        if u > 1:  # a user's grid cell once, not once per UAV (the look-ahead's 33 candidates)
+            cell, base = index.cells(w.reshape(e * k, 3).T)
+            cells = tuple(x.view(e, 1, k).expand(e, u, k).reshape(n_links) for x in (cell, base))
+        out = self._blocked_indexed_cm(ps, index, at, dt, True, ends, cells)
         return out.view(e, u, k)
 
     def _link_index(self, ps: _PieceSet) -> LinkIndex:
@@ -579,19 +590,60 @@ class CityGeometry:
         dt: torch.Tensor,
         with_top: bool,
         ends: Any,
+        cells: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """:meth:`_blocked_indexed` on component-major lower ends ``at`` and steps ``dt``
         ``(k, N)``; ``ends(idx)`` gives the link-major ``(a, b)`` of links ``idx`` for the few
-        the index cannot answer."""
-        k = 3 if with_top else 2
+        the index cannot answer; ``cells``: the links' :meth:`LinkIndex.cells`, if known."""
         inv = _safe_inverse(dt)
         rows = torch.cat([torch.mul(at, inv).neg_(), inv])  # cx, cy, [cz,] ix, iy, [iz]
-        entry, ok, c = index.lookup(at, dt)
         n_links = at.shape[1]
-        out = torch.zeros(n_links, dtype=torch.bool, device=at.device)
-        table = index.table(c)
+        split = n_links >= _SPLIT_MIN_LINKS
+        entry, ok, c, one = index.lookup(at, dt, cells, split)
+        pairs: list[tuple[torch.Tensor, torch.Tensor]] = []
+        # Most links need only their entry's first candidate (``one``: every later one provably
+        # misses them; ~70 % at H = 100 m over the paper city): all links test column 0, and
+        # only the others the columns after it. The same answers with ~half the slab work.
+        wide = None if one is None else (ok & ~one).nonzero().squeeze(1)
+        if wide is not None and wide.numel() <= _WIDE_SHARE * n_links:
+            out = self._slab_hits(ps, index, rows, entry, 0, 1, with_top, pairs, None)
+            if wide.numel():
+                hit = self._slab_hits(
+                    ps, index, rows.index_select(1, wide), entry[wide], 1, c, with_top, pairs, wide
+                )
+                out.index_fill_(0, wide[hit], True)
+        else:
+            out = self._slab_hits(ps, index, rows, entry, 0, c, with_top, pairs, None)
+        _mark_general_hits(ps, at, dt, inv, pairs, with_top, out)
+        out &= ok
+        rest = (~ok).nonzero().squeeze(1)
+        if rest.numel():
+            out[rest] = self._blocked(ps, *ends(rest), with_top)
+        return out
+
+    @staticmethod
+    def _slab_hits(
+        ps: _PieceSet,
+        index: LinkIndex | SegmentIndex,
+        rows: torch.Tensor,
+        entry: torch.Tensor,
+        lo: int,
+        hi: int,
+        with_top: bool,
+        pairs: list[tuple[torch.Tensor, torch.Tensor]],
+        link_ids: torch.Tensor | None,
+    ) -> torch.Tensor:
+        """``(n,)`` bool: one of the candidate columns ``lo .. hi - 1`` of its ``entry (n,)``
+        blocks a link (a rectangle's slab test; a general piece the slab stage cannot rule out
+        goes to ``pairs`` as (piece among the general ones, link), with the link's index among
+        all links: ``link_ids[i]``, or ``i`` when None). ``rows (2k, n)``: the links'
+        ``cx, cy, [cz,] ix, iy, [iz]``."""
+        k = 3 if with_top else 2
+        c = hi - lo
+        n_links = entry.shape[0]
+        out = torch.empty(n_links, dtype=torch.bool, device=rows.device)
+        table = index.table(hi, lo)
         chunk = max(64, _SLAB_ELEMENTS // c)
-        pairs = []
         for s in range(0, n_links, chunk):
             e = entry[s : s + chunk]
             n = e.shape[0]
@@ -615,17 +667,13 @@ class CityGeometry:
                 torch.minimum(b0, b3, out=b0)
             m = b0.clamp_(max=1.0).sub_(b2)  # (c, n) margins
             if index.any_general:
-                gen = index.general[:c].index_select(1, e)  # (c, n)
+                gen = index.general[lo:hi].index_select(1, e)  # (c, n)
                 col, link = ((m >= 0) & gen).nonzero(as_tuple=True)
-                pid = index.piece[:c].index_select(1, e)[col, link]
-                pairs.append((pid - ps.num_rect, link + s))
+                pid = index.piece[lo:hi].index_select(1, e)[col, link]
+                link = link + s
+                pairs.append((pid - ps.num_rect, link if link_ids is None else link_ids[link]))
                 m.masked_fill_(gen, -1.0)
             torch.ge(m.amax(0), 0, out=out[s : s + n])
-        _mark_general_hits(ps, at, dt, inv, pairs, with_top, out)
-        out &= ok
-        rest = (~ok).nonzero().squeeze(1)
-        if rest.numel():
-            out[rest] = self._blocked(ps, *ends(rest), with_top)
         return out
 
     def clip(self, a_m: torch.Tensor, b_m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -17,8 +17,10 @@ class ColumnTables:
     def max_columns(self) -> int:
         return self.fields.shape[1]
 
-    def table(self, c: int) -> torch.Tensor:
-        """``(F c, entries)`` contiguous: the first ``c`` columns of every field."""
-        if c not in self._tables:
-            self._tables[c] = self.fields[:, :c].reshape(self.fields.shape[0] * c, -1).contiguous()
-        return self._tables[c]
+    def table(self, c: int, start: int = 0) -> torch.Tensor:
+        """``(F (c - start), entries)`` contiguous: columns ``start .. c - 1`` of every field."""
+        key = (start, c)
+        if key not in self._tables:
+            cols = self.fields[:, start:c]
+            self._tables[key] = cols.reshape(self.fields.shape[0] * (c - start), -1).contiguous()
+        return self._tables[key]

@@ -154,15 +154,33 @@ class LinkIndex(ColumnTables):
             columns=min(4, c),
         )
 
-    def lookup(self, w: torch.Tensor, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
-        """Entries of the links from ``w (3, N)`` along ``d = q - w (3, N)`` (component-major):
-        ``entry (N,)`` int64, ``ok (N,)`` bool (the entry answers the link exactly; else the
-        full query does) and the column count ``c`` to gather. Adapts :attr:`columns`."""
+    def cells(self, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Grid cells of lower ends ``w (3, N)``: ``cell (N,)`` (float, clamped into the grid)
+        and ``base (N,)`` bool, the end is inside the grid and at least ``Z_REF_M`` high.
+
+        A function of the end alone: links that share one (a user's links to every candidate
+        of a look-ahead) may compute it once per end (:meth:`lookup`'s ``cells``)."""
         gx = torch.floor((w[0] - self.origin[0]) * (1.0 / self.cell_m))
         gy = torch.floor((w[1] - self.origin[1]) * (1.0 / self.cell_m))
         base = (gx >= 0) & (gx < self.nx) & (gy >= 0) & (gy < self.ny) & (w[2] >= Z_REF_M)
-        sec = torch.floor(torch.atan2(d[1], d[0]).add_(math.pi).mul_(self.sectors / (2 * math.pi)))
         cell = gy.clamp_(0, self.ny - 1).mul_(self.nx).add_(gx.clamp_(0, self.nx - 1))
+        return cell, base
+
+    def lookup(
+        self,
+        w: torch.Tensor,
+        d: torch.Tensor,
+        cells: tuple[torch.Tensor, torch.Tensor] | None = None,
+        want_one: bool = True,
+    ) -> tuple[torch.Tensor, torch.Tensor, int, torch.Tensor | None]:
+        """Entries of the links from ``w (3, N)`` along ``d = q - w (3, N)`` (component-major):
+        ``entry (N,)`` int64, ``ok (N,)`` bool (the entry answers the link exactly; else the
+        full query does), the column count ``c`` to gather, and ``one (N,)`` bool, the links
+        that the first column alone answers exactly (None when ``c`` is 1 or not
+        ``want_one``). ``cells``: the links' :meth:`cells`, if the caller has them (this call
+        writes into ``cell``). Adapts :attr:`columns`."""
+        cell, base = self.cells(w) if cells is None else cells
+        sec = torch.floor(torch.atan2(d[1], d[0]).add_(math.pi).mul_(self.sectors / (2 * math.pi)))
         entry = cell.mul_(self.sectors).add_(sec.clamp_(0, self.sectors - 1))
         entry = torch.where(base, entry, 0.0).long()  # NaN positions: any row, then fall back
         # kappa = |d_xy| / dz >= 0 (inf for a horizontal link, nan for a zero-length one:
@@ -186,7 +204,12 @@ class LinkIndex(ColumnTables):
         else:
             c_next = c
         self.columns = c_next
-        return entry, ok, c
+        one = (
+            None
+            if c == 1 or not want_one
+            else base & (kappa < self.kappa_req[1].index_select(0, entry))
+        )
+        return entry, ok, c, one
 
 
 def _triangle_meets_box(

@@ -112,9 +112,18 @@ class SegmentIndex(ColumnTables):
             columns=min(2, c),
         )
 
-    def lookup(self, a: torch.Tensor, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
+    def lookup(
+        self,
+        a: torch.Tensor,
+        d: torch.Tensor,
+        cells: None = None,
+        want_one: bool = True,
+    ) -> tuple[torch.Tensor, torch.Tensor, int, torch.Tensor | None]:
         """Cells of the segments from ``a (2, N)`` along ``d (2, N)`` (component-major):
-        ``cell (N,)`` int64, ``ok (N,)`` bool (answered exactly from the cell) and ``c``."""
+        ``cell (N,)`` int64, ``ok (N,)`` bool (answered exactly from the cell), ``c``, and
+        ``one (N,)`` bool, the segments that the first column alone answers exactly (None
+        when ``c`` is 1 or not ``want_one``). ``cells`` is :class:`LinkIndex`'s argument:
+        a segment's cell costs less than what sharing it would."""
         gx = torch.floor((a[0] - self.origin[0]) * (1.0 / self.cell_m))
         gy = torch.floor((a[1] - self.origin[1]) * (1.0 / self.cell_m))
         base = (gx >= 0) & (gx < self.nx) & (gy >= 0) & (gy < self.ny)
@@ -136,4 +145,9 @@ class SegmentIndex(ColumnTables):
             if int((~fewer).sum()) <= n * _SHRINK_BELOW:
                 c_next = c - 1
         self.columns = c_next
-        return cell, ok, c
+        one = (
+            None
+            if c == 1 or not want_one
+            else base & (length < self.dist_next[1].index_select(0, cell))
+        )
+        return cell, ok, c, one
