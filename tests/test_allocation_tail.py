@@ -66,6 +66,7 @@ def test_numpy_tail_is_the_torch_loop_bit_for_bit(
     # torch only; the tail from 64 rows; the tail at once; the tail after 4 iterations
     for rows, after in ((0, 10**9), (64, 10**9), (10**9, 10**9), (0, 4)):
         monkeypatch.setattr(qh, "_NUMPY_TAIL_ROWS", rows)
+        monkeypatch.setattr(qh, "_NUMPY_SLACK_ROWS", rows)  # the slack passes likewise
         monkeypatch.setattr(qh, "_NUMPY_TAIL_AFTER", after)
         calls.clear()
         stats.clear()

@@ -110,7 +110,7 @@ def _slack_loop(
         p_min, chi, p_sum = (x.index_select(0, rows) for x in (*need, p_sum))
     chi = torch.where(act, chi, _INF)
     # Only the chosen user's slack changes in a pass: the sums and chi are kept up to date by it.
-    if _numpy_tail(s, rows):
+    if _numpy_tail(s, rows, slack=True):
         # A few rows, many passes: the same passes in numpy (see _slack_passes_numpy).
         args = (sr, br, ar, chi, p_min, p_sum, rh_sum)
         s_rows, hit = _slack_passes_numpy(*(x.numpy() for x in args), prob, ds, kind, max_passes)
@@ -167,12 +167,21 @@ _NUMPY_TAIL_ROWS = 2048
 #: ... and the bandwidth loop after this many iterations whatever its rows: the rows still
 #: short then are the long tail, where the numpy loop's cycle jump saves most iterations.
 _NUMPY_TAIL_AFTER = 4
+#: The slack loops' passes go to numpy up to this many busy rows: each pass changes one entry
+#: per row, so numpy's passes cost less than torch's well past 2,048 rows (measured in one
+#: process on the same states: the look-ahead map at K = 50, E = 128 and 256, where 2,000 to
+#: 6,000 rows need power slack, 1.04-1.06x faster; K = 22 unchanged, its rows are fewer).
+_NUMPY_SLACK_ROWS = 8192
 
 
-def _numpy_tail(x: torch.Tensor, rows: torch.Tensor, it: int = 0) -> bool:
+def _numpy_tail(x: torch.Tensor, rows: torch.Tensor, it: int = 0, slack: bool = False) -> bool:
     """Whether a loop on the working set ``rows`` of ``x`` continues in numpy (on CPU, outside
-    autograd): few rows, or the bandwidth loop's iteration ``it`` is past the first ones."""
-    few = rows.numel() <= _NUMPY_TAIL_ROWS or it >= _NUMPY_TAIL_AFTER
+    autograd): few rows (``_NUMPY_SLACK_ROWS`` for the slack loops), or the bandwidth loop's
+    iteration ``it`` is past the first ones."""
+    if slack:
+        few = rows.numel() <= _NUMPY_SLACK_ROWS
+    else:
+        few = rows.numel() <= _NUMPY_TAIL_ROWS or it >= _NUMPY_TAIL_AFTER
     return few and x.device.type == "cpu" and not x.requires_grad
 
 
