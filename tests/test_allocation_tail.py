@@ -93,6 +93,83 @@ def test_numpy_tail_is_the_torch_loop_bit_for_bit(
             assert torch.equal(getattr(out, field), getattr(outs[0], field)), field
 
 
+@pytest.fixture(scope="module")
+def lookahead_tails() -> list[tuple]:
+    """Transfer tails as the look-ahead of ``paper.yaml`` hands them over (E = 16, a UAV that
+    wanders from the users: tails of a few rows to a few dozen that end at different
+    iterations, by fitting or in a cycle)."""
+    from pathlib import Path
+
+    from aeronet.config import load_scenario
+    from aeronet.core.simulator import Simulator
+
+    root = Path(__file__).resolve().parents[1]
+    sim = Simulator(load_scenario(root / "scenarios" / "paper.yaml"), num_envs=16)
+    sim.reset()
+    tails: list[tuple] = []
+    tail = qh._transfer_tail
+
+    def spy(*args: object) -> torch.Tensor:
+        tails.append(tuple(x.clone() if isinstance(x, torch.Tensor) else x for x in args))
+        return tail(*args)
+
+    gen = torch.Generator().manual_seed(3)
+    qh._transfer_tail = spy
+    try:
+        for _ in range(30):
+            step = (torch.rand(16, 1, 2, generator=gen) * 2 - 1) * sim.step_max_m
+            sim.step(step.to(sim.dtype))
+            sim.observer.lookahead.scores()
+    finally:
+        qh._transfer_tail = tail
+    big = [t for t in tails if t[0].shape[0] >= 4]
+    assert len(big) >= 5
+    return big[-6:]
+
+
+@pytest.mark.parametrize("odd", [False, True])  # I_max - 4 transfers to come, or one fewer
+def test_rows_handed_over_alone_are_the_vector_tail(
+    lookahead_tails: list[tuple], odd: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The transfer tail hands its last open rows to ``_one_row_tail`` one by one: the same
+    bits as the vector passes, for rows handed over at every iteration, so in every state a
+    row can be in there (before the first cycle test and after it, with a cycle freeze
+    pending, about to fit or to freeze), and the stats agree."""
+    seen = {"calls": 0, "wait": 0, "prev2": 0, "frozen": 0, "fit": 0}
+    one_row = qh._one_row_tail
+
+    def spy(row, cst, prev2, wait, *rest):  # type: ignore[no-untyped-def]
+        seen["calls"] += 1
+        seen["wait"] += int(wait)
+        seen["prev2"] += int(prev2 is not None)
+        out = one_row(row, cst, prev2, wait, *rest)
+        seen["frozen" if out[2] else "fit"] += 1
+        return out
+
+    monkeypatch.setattr(qh, "_one_row_tail", spy)
+    for args in lookahead_tails:
+        args = (*args[:-1], args[-1] - int(odd))
+        monkeypatch.setattr(qh, "_ONE_ROW", 0)
+        want_stats: dict[str, int] = {}
+        want = qh._transfer_tail(*args, stats=want_stats)
+        assert want_stats["frozen"] > 0 or want_stats["iterations"] < 20
+        monkeypatch.setattr(qh, "_ONE_ROW", 10**9)
+        for start in range(0, want_stats["iterations"] + 2):
+            monkeypatch.setattr(qh, "_ONE_ROW_FROM", start)
+            stats: dict[str, int] = {}
+            got = qh._transfer_tail(*args, stats=stats)
+            assert torch.equal(got, want), start
+            assert stats == want_stats, start
+        for rows in (1, 3):  # the default rule: the last open rows only
+            monkeypatch.setattr(qh, "_ONE_ROW", rows)
+            monkeypatch.setattr(qh, "_ONE_ROW_FROM", 0)
+            assert torch.equal(qh._transfer_tail(*args), want)
+    assert seen["calls"] > 100 and seen["frozen"] > 10 and seen["fit"] > 10
+    assert 0 < seen["prev2"] < seen["calls"]
+    if odd:  # an odd count to come when a cycle is found: its freeze waits one transfer
+        assert seen["wait"] > 0
+
+
 def test_tail_weights_do_not_depend_on_where_an_entry_sits() -> None:
     """The tail's ``w`` is a function of its inputs alone: the same entry gives the same bits
     in arrays of any length and at any offset (torch's scalar remainder loop of ``exp2`` would

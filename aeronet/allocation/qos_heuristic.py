@@ -354,7 +354,20 @@ def _transfer_tail(
         return *st, np.arange(live.size) * width, *flat, cst.reshape(-1, 4), *sums
 
     b, w, wp, p, base, bf, wf, wpf, pf, consts, p_t, row_sum, row_sum_n = views()
+    n_open = live.size
     for it in range(iters):
+        if n_open <= _ONE_ROW and it >= _ONE_ROW_FROM:
+            # The last few open rows (~40 % of the tail's iterations at K = 22 have one):
+            # rows are independent, so each runs its remaining iterations alone, without the
+            # vector passes' per-call overhead.
+            for j in np.flatnonzero(~done).tolist():
+                row_wait = wait is not None and bool(wait[j])
+                row_prev2 = None if prev2 is None else prev2[j]
+                out[live[j]], ran_row, froze = _one_row_tail(
+                    st[:, j].copy(), cst[j], row_prev2, row_wait, db, it, iters, exp2
+                )
+                ran, frozen = max(ran, ran_row), frozen + froze
+            break
         ran = it + 1
         torch.sum(p_t, 1, out=row_sum)  # torch's row sum, as the torch loop's
         open_ = ~done
@@ -385,6 +398,7 @@ def _transfer_tail(
             out[live[final]] = b[final]
             done |= final
             left = int(live.size - done.sum())
+            n_open = left
             if left == 0:
                 break
             if left <= 0.75 * live.size:  # copy the rest only when a quarter has left
@@ -430,6 +444,76 @@ def _transfer_tail(
         stats["iterations"] = ran
         stats["frozen"] = frozen
     return torch.from_numpy(out)
+
+
+#: :func:`_transfer_tail` hands its open rows to :func:`_one_row_tail`, one by one, once at
+#: most this many are left (0: never), from iteration ``_ONE_ROW_FROM`` on (tests hand rows
+#: over at every iteration, with every state a row can be in).
+_ONE_ROW = 3
+_ONE_ROW_FROM = 0
+
+
+def _one_row_tail(
+    row: np.ndarray,
+    cst: np.ndarray,
+    prev2: np.ndarray | None,
+    wait: bool,
+    db: float,
+    it0: int,
+    iters: int,
+    exp2: _Exp2,
+) -> tuple[np.ndarray, int, int]:
+    """:func:`_transfer_tail`'s iterations ``it0 .. iters - 1`` on one open row, operation for
+    operation: ``row (4, K)`` its ``b, w, wp, p``, ``cst (K, 4)`` its constants, ``prev2`` its
+    ``b`` at the last even iteration (None before the first), ``wait`` its pending cycle
+    freeze. Returns the row's final ``b``, the iterations run and 1 if it froze in a cycle.
+
+    The same arithmetic on the same values: the row sum is torch's on a ``(1, K)`` row (a row
+    sum does not depend on the other rows), ``exp2`` the padded one (it does not depend on
+    where an entry sits), argmax / argmin numpy's first index, and the scalar steps IEEE
+    doubles in the vector loop's order."""
+    b, w, wp, p = row
+    rl, inact, inv_a, pen = np.ascontiguousarray(cst.T)
+    p_t = torch.from_numpy(p[None])
+    row_sum = torch.empty(1, dtype=torch.float64)
+    row_sum_n = row_sum.numpy()
+    for it in range(it0, iters):
+        torch.sum(p_t, 1, out=row_sum)
+        short = bool(row_sum_n[0] > 1.0)
+        final = not short
+        if wait:  # found cycling one transfer ago with an odd count to come: frozen now
+            wait = False
+            if short:
+                return b, it + 1, 1
+        if it % 2 == 0:
+            if prev2 is not None and short and bool((b == prev2).all()):
+                if (iters - it) % 2:
+                    wait = True
+                else:
+                    return b, it + 1, 1
+            prev2 = b.copy()
+        if final:
+            return b, it + 1, 0
+        f1 = int(w.argmax())
+        f2 = int(wp.argmin())
+        b[f1] += db
+        g2 = float(b[f2])
+        new2 = max(g2 - db, 1e-12)
+        b[f2] = new2
+        denom = (1.0 + db) - (g2 - new2)
+        if denom != 1.0:
+            b /= denom
+            ws = _weights(b, rl, inact, inv_a, exp2)
+            w[...] = ws
+            np.add(ws, pen, out=wp)
+            np.multiply(b, ws, out=p)
+        f = np.array((f1, f2))
+        bk = b[f]
+        wk = _weights(bk, rl[f], inact[f], inv_a[f], exp2)
+        w[f] = wk
+        wp[f] = wk + pen[f]
+        p[f] = bk * wk
+    return b, iters, 0
 
 
 #: ``exp2`` inputs of the numpy tail are padded to a multiple of this many elements.
