@@ -110,7 +110,7 @@ def _slack_loop(
         p_min, chi, p_sum = (x.index_select(0, rows) for x in (*need, p_sum))
     chi = torch.where(act, chi, _INF)
     # Only the chosen user's slack changes in a pass: the sums and chi are kept up to date by it.
-    if _numpy_tail(s, rows, slack=True):
+    if _numpy_tail(s, rows, max_rows=_NUMPY_SLACK_ROWS):
         # A few rows, many passes: the same passes in numpy (see _slack_passes_numpy).
         args = (sr, br, ar, chi, p_min, p_sum, rh_sum)
         s_rows, hit = _slack_passes_numpy(*(x.numpy() for x in args), prob, ds, kind, max_passes)
@@ -174,14 +174,14 @@ _NUMPY_TAIL_AFTER = 4
 _NUMPY_SLACK_ROWS = 8192
 
 
-def _numpy_tail(x: torch.Tensor, rows: torch.Tensor, it: int = 0, slack: bool = False) -> bool:
+def _numpy_tail(
+    x: torch.Tensor, rows: torch.Tensor, it: int | None = None, max_rows: int | None = None
+) -> bool:
     """Whether a loop on the working set ``rows`` of ``x`` continues in numpy (on CPU, outside
-    autograd): few rows (``_NUMPY_SLACK_ROWS`` for the slack loops), or the bandwidth loop's
-    iteration ``it`` is past the first ones."""
-    if slack:
-        few = rows.numel() <= _NUMPY_SLACK_ROWS
-    else:
-        few = rows.numel() <= _NUMPY_TAIL_ROWS or it >= _NUMPY_TAIL_AFTER
+    autograd): at most ``max_rows`` rows (default ``_NUMPY_TAIL_ROWS``), or the bandwidth
+    loop's iteration ``it`` is past the first ones."""
+    limit = _NUMPY_TAIL_ROWS if max_rows is None else max_rows
+    few = rows.numel() <= limit or (it is not None and it >= _NUMPY_TAIL_AFTER)
     return few and x.device.type == "cpu" and not x.requires_grad
 
 

@@ -599,7 +599,10 @@ class CityGeometry:
         rows = torch.cat([torch.mul(at, inv).neg_(), inv])  # cx, cy, [cz,] ix, iy, [iz]
         n_links = at.shape[1]
         split = n_links >= _SPLIT_MIN_LINKS
-        entry, ok, c, one = index.lookup(at, dt, cells, split)
+        if cells is None:
+            entry, ok, c, one = index.lookup(at, dt, want_one=split)
+        else:  # a LinkIndex: the links' cells are known
+            entry, ok, c, one = index.lookup(at, dt, cells, want_one=split)
         pairs: list[tuple[torch.Tensor, torch.Tensor]] = []
         # Most links need only their entry's first candidate (``one``: every later one provably
         # misses them; ~70 % at H = 100 m over the paper city): all links test column 0, and

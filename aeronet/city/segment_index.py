@@ -113,17 +113,12 @@ class SegmentIndex(ColumnTables):
         )
 
     def lookup(
-        self,
-        a: torch.Tensor,
-        d: torch.Tensor,
-        cells: None = None,
-        want_one: bool = True,
+        self, a: torch.Tensor, d: torch.Tensor, want_one: bool = True
     ) -> tuple[torch.Tensor, torch.Tensor, int, torch.Tensor | None]:
         """Cells of the segments from ``a (2, N)`` along ``d (2, N)`` (component-major):
         ``cell (N,)`` int64, ``ok (N,)`` bool (answered exactly from the cell), ``c``, and
         ``one (N,)`` bool, the segments that the first column alone answers exactly (None
-        when ``c`` is 1 or not ``want_one``). ``cells`` is :class:`LinkIndex`'s argument:
-        a segment's cell costs less than what sharing it would."""
+        when ``c`` is 1 or not ``want_one``)."""
         gx = torch.floor((a[0] - self.origin[0]) * (1.0 / self.cell_m))
         gy = torch.floor((a[1] - self.origin[1]) * (1.0 / self.cell_m))
         base = (gx >= 0) & (gx < self.nx) & (gy >= 0) & (gy < self.ny)
