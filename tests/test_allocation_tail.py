@@ -236,3 +236,30 @@ def test_reused_p_min_and_rates_are_the_recomputed_ones(
     again = QoSHeuristic().allocate(a, act, budget)
     for field in ("bandwidth_hz", "power_w", "slack_bps", "rate_bps", "feasible"):
         assert torch.equal(getattr(reused, field), getattr(again, field)), field
+
+
+@pytest.mark.parametrize("tight", [False, True])
+def test_slack_passes_jump_over_a_users_run(tight: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A slack pass is one change of ``argmin chi``, not one ``delta_s``: it jumps to where the
+    chosen user's ``chi`` passes the second smallest (or the need is met). Counted on the
+    numpy passes: their rows' passes, summed, are well below the increments they add (one
+    increment a pass, still Algorithm 1's result, would need one pass per increment)."""
+    a, act = problems(600, 22, seed=22)
+    budget = Budget(20e6, 2.0, 1e6, 0.6 * 22 * 1e6 if tight else 500e6)
+    ds = 1e4 / 20e6  # delta_s in normalised units
+    seen: list[tuple[str, int, float]] = []  # kind, row-passes, increments
+    passes = qh._slack_passes_numpy
+
+    def spy(*args: object) -> tuple:
+        stats: dict[str, int] = {}
+        out = passes(*args, stats=stats)
+        increments = ((out[0] - args[0]) / ds).round().sum()  # type: ignore[operator]
+        seen.append((str(args[-2]), stats["row_passes"], float(increments)))
+        return out
+
+    monkeypatch.setattr(qh, "_slack_passes_numpy", spy)
+    QoSHeuristic().allocate(a, act, budget)
+    kinds = {kind for kind, _, _ in seen}
+    assert "power" in kinds and ("fronthaul" in kinds) == tight
+    for kind, n_passes, increments in seen:  # measured: 0.54 (power), 0.79 (fronthaul)
+        assert 0 < n_passes < (0.65 if kind == "power" else 0.9) * increments, seen

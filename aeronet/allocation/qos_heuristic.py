@@ -238,29 +238,45 @@ def _slack_passes_numpy(
     ds: float,
     kind: str,
     max_passes: int,
+    stats: dict[str, int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_slack_loop`'s passes on its (few) busy rows ``(M, K)`` / ``(M, 1)``, in numpy,
     bit for bit: the same operations in the same order (``log2`` and ``expm1`` torch's), the
     smallest ``chi`` by first index and the second smallest by value (as ``topk``), rows
-    dropped once they stop growing. Returns the rows' slack ``(M, K)`` and ``stuck (M,)``."""
+    dropped once they stop growing. Returns the rows' slack ``(M, K)`` and ``stuck (M,)``.
+
+    A pass costs its ~70 numpy calls on a handful of rows (at the main job's config 63
+    passes a call, ~7 rows each), so it is written for few calls: per-row values are 1-D, the
+    second smallest ``chi`` is the row minimum with the chosen entry masked (the pass writes
+    that entry anew anyway) rather than ``np.partition``'s copy, and the fronthaul sums are
+    carried only by the fronthaul loop. ``stats`` (tests) receives the ``passes`` run and ``row_passes``, their rows summed."""
     smax, t, cap = prob.slack_max, prob.rate_min, prob.cap
-    out, stuck = sr.copy(), np.zeros(sr.shape[0], dtype=bool)
-    sr, live = out, np.arange(sr.shape[0])
+    m, width = sr.shape
+    out, stuck = sr.copy(), np.zeros(m, dtype=bool)
+    sr, live = out, np.arange(m)
     chi, p_min = chi.copy(), p_min.copy()
-    width = sr.shape[1]
-    base = np.arange(live.size) * width
+    p_sum, rh_sum = p_sum[:, 0].copy(), rh_sum[:, 0].copy()
+    base = np.arange(m) * width
+    fronthaul = kind == "fronthaul"
+    busy_above = cap * (1.0 + 1e-12) if fronthaul else 1.0 + 1e-12
+    at_max = smax * (1.0 - 1e-12)
+    n_live, passes, row_passes = m, 0, 0
     for _ in range(max_passes):
-        busy = (rh_sum > cap * (1.0 + 1e-12)) if kind == "fronthaul" else (p_sum > 1.0 + 1e-12)
-        if chi.shape[1] > 1:
-            k = chi.argmin(1)
-            chi2 = np.partition(chi, 1, axis=1)[:, 1:2]
-        else:
-            k, chi2 = np.zeros(live.size, dtype=np.int64), np.full((live.size, 1), _INF)
+        passes += 1
+        row_passes += n_live
+        busy = (rh_sum if fronthaul else p_sum) > busy_above
+        k = chi.argmin(1)
         fk = k + base  # flat indices of the chosen entries: take / put, not 2-D fancy indexing
-        cur, bk, ak, pk = (x.take(fk)[:, None] for x in (sr, br, ar, p_min))  # flat, any layout
-        blocked = busy & (cur >= smax * (1.0 - 1e-12))
+        if width > 1:
+            chi.put(fk, _INF)  # the second smallest by value: the smallest of the others
+            chi2 = chi.min(1)
+        else:
+            chi2 = np.full(n_live, _INF)
+        cur, bk, ak, pk = sr.take(fk), br.take(fk), ar.take(fk), p_min.take(fk)
+        blocked = cur >= at_max
+        blocked &= busy
         pass_arg = 1.0 + ak / np.maximum(chi2, TINY)
-        if kind == "fronthaul":
+        if fronthaul:
             s_met = cur + (rh_sum - cap)
             s_pass = t - bk * _torch_fn(torch.log2, pass_arg)
         else:
@@ -268,8 +284,8 @@ def _slack_passes_numpy(
             met_arg = 1.0 + ak * np.maximum(room, 0.0) / np.maximum(bk, TINY)
             # one log2 call for both (an element's log2 does not depend on where it sits)
             logs = _torch_fn(torch.log2, np.concatenate((met_arg, pass_arg)))
-            s_met = t - bk * logs[: live.size]
-            s_pass = t - bk * logs[live.size :]
+            s_met = t - bk * logs[:n_live]
+            s_pass = t - bk * logs[n_live:]
             s_met = np.where(room > 0, s_met, _INF)
         n_met = np.ceil((s_met - cur) / ds - 1e-9)
         n_pass = np.floor((s_pass - cur) / ds + 1e-9) + 1.0
@@ -278,21 +294,26 @@ def _slack_passes_numpy(
         n = np.minimum(np.maximum(np.minimum(n_met, n_pass), 1.0), 1e12) * grow
         new = np.minimum(cur + n * ds, smax)
         p_new, chi_new = _need_numpy(bk, t - new, ak)
-        for x, v in ((sr, new), (chi, chi_new), (p_min, p_new)):
-            x.put(fk, v)  # in place, flat indices
-        p_sum, rh_sum = p_sum + (p_new - pk), rh_sum - (new - cur)
+        sr.put(fk, new)  # in place, flat indices
+        chi.put(fk, chi_new)
+        p_min.put(fk, p_new)
+        p_sum = p_sum + (p_new - pk)
+        if fronthaul:
+            rh_sum = rh_sum - (new - cur)
         if not grow.all():
             out[live] = sr
-            stuck[live[blocked[:, 0]]] = True
-            keep = grow[:, 0]
-            live = live[keep]
-            sr, br, ar, chi, p_min, p_sum, rh_sum = (
-                x[keep] for x in (sr, br, ar, chi, p_min, p_sum, rh_sum)
-            )
-            base = np.arange(live.size) * width
-        if live.size == 0:
-            break
+            stuck[live[blocked]] = True
+            live = live[grow]
+            sr, br, ar, chi, p_min, p_sum = (x[grow] for x in (sr, br, ar, chi, p_min, p_sum))
+            if fronthaul:
+                rh_sum = rh_sum[grow]
+            n_live = live.size
+            if n_live == 0:
+                break
+            base = np.arange(n_live) * width
     out[live] = sr
+    if stats is not None:
+        stats["passes"], stats["row_passes"] = passes, row_passes
     return out, stuck
 
 
