@@ -207,10 +207,12 @@ def test_reused_p_min_and_rates_are_the_recomputed_ones(
     seen: dict[str, int] = {}
     final_p_min, waterfill = qh._final_p_min, qh.waterfill_paper
 
-    def spy_p_min(prob, b, s, skipped, live, need):  # type: ignore[no-untyped-def]
-        seen["skipped"] = int(skipped.sum())
+    def spy_p_min(prob, b, s, need):  # type: ignore[no-untyped-def]
+        # the rows that skip the loops: no split serves their power floor (as allocate says)
+        floor = (prob.rate_min - prob.slack_max) * qh.LN2 * prob.actf / prob.a.clamp_min(qh.TINY)
+        seen["skipped"] = int((floor.sum(1) > 1.0).sum())
         seen["busy"] = int(need["busy"].numel())
-        return final_p_min(prob, b, s, skipped, live, need)
+        return final_p_min(prob, b, s, need)
 
     def spy_waterfill(*args, **kw):  # type: ignore[no-untyped-def]
         dp, r0, over = waterfill(*args, **kw)
@@ -223,7 +225,7 @@ def test_reused_p_min_and_rates_are_the_recomputed_ones(
     assert seen["skipped"] > 0 and seen["busy"] > 0
     assert (seen["over"] > 0) == tight
 
-    def full_p_min(prob, b, s, skipped, live, need):  # type: ignore[no-untyped-def]
+    def full_p_min(prob, b, s, need):  # type: ignore[no-untyped-def]
         return qh._need(b, (prob.rate_min - s) * prob.actf, prob.a)[0]
 
     def every_row(*args, **kw):  # type: ignore[no-untyped-def]

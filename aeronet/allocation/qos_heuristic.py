@@ -29,7 +29,6 @@ loops do: they skip them and get that allocation on the equal split. Reported sl
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from typing import Literal
 
 import numpy as np
@@ -70,6 +69,8 @@ def _slack_loop(
     kind: str,
     max_passes: int,
     need_out: dict[str, torch.Tensor] | None = None,
+    skip: torch.Tensor | None = None,
+    r_hat: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Alg. 1's slack loops: while the fronthaul (``kind="fronthaul"``: ``sum R_hat > C_f``) or
     the power (``"power"``: ``sum p_min > P_max``) is short, add ``ds`` to ``argmin chi``.
@@ -79,25 +80,34 @@ def _slack_loop(
     argmin changes) or at ``R_min/10``; the count comes in closed form from eqs. (9)-(10). So
     a pass is one change of ``argmin chi``, not one ``ds``. Updates ``s (N, K)`` in place and
     returns ``stuck (N,)``: rows whose ``argmin chi`` user already sat at ``R_min/10`` when more
-    slack was needed (the heuristic's infeasible rows). The power loop puts in ``need_out``
-    the ``p_min (N, K)`` it starts from and its ``busy`` rows, the only ones it may change.
+    slack was needed (the heuristic's infeasible rows). ``need_out`` receives the ``busy``
+    rows, the only ones the loop may change, and from the power loop the ``p_min (N, K)`` it
+    starts from. Rows flagged in ``skip (N,)`` are never busy; ``r_hat (N, K)``, if given, is
+    ``(R_min - s) * actf`` at the ``s`` passed in (the caller's, computed once).
     """
     stuck = torch.zeros(s.shape[0], dtype=torch.bool, device=s.device)
     smax, t, cap = prob.slack_max, prob.rate_min, prob.cap
     sr, br, ar, act = s, b, prob.a, prob.act
-    r_hat = (t - sr) * prob.actf
-    rh_sum = r_hat.sum(1, keepdim=True)
+    if r_hat is None:
+        r_hat = (t - sr) * prob.actf
     if kind == "fronthaul":  # the usual case: no row is short, and p_min is not needed
+        rh_sum = r_hat.sum(1, keepdim=True)
         busy = rh_sum > cap * (1.0 + 1e-12)
         need = None
     else:
         need = _need(br, r_hat, ar)
         p_sum = need[0].sum(1, keepdim=True)
         busy = p_sum > 1.0 + 1e-12
+    if skip is not None:
+        busy &= ~skip.unsqueeze(1)
     # Rows that need no slack leave before the first pass (most rows: it would only copy them).
     rows = busy.squeeze(1).nonzero().squeeze(1)
-    if need is not None and need_out is not None:
-        need_out["p_min"], need_out["busy"] = need[0], rows
+    if need_out is not None:
+        need_out["busy"] = rows
+        if need is not None:
+            need_out["p_min"] = need[0]
+    if kind != "fronthaul":  # the power passes never read the fronthaul sums: a placeholder
+        rh_sum = p_sum
     if rows.numel() == 0:
         return stuck
     sr, br, ar, act, r_hat, rh_sum = (
@@ -198,32 +208,21 @@ def _need_numpy(b: np.ndarray, r_hat: np.ndarray, a: np.ndarray) -> tuple[np.nda
 
 
 def _final_p_min(
-    prob: Problem,
-    b: torch.Tensor,
-    s: torch.Tensor,
-    skipped: torch.Tensor,
-    live: torch.Tensor,
-    power_need: dict[str, torch.Tensor],
+    prob: Problem, b: torch.Tensor, s: torch.Tensor, power_need: dict[str, torch.Tensor]
 ) -> torch.Tensor:
     """``p_min`` (eq. 9) of every row at the final ``b, s (N, K)``, before the ``actf`` mask.
 
-    The power loop computed it on the ``live`` rows before its passes; the rows it did not
-    touch still have those inputs, and an element's ``expm1`` does not depend on where it
-    sits, so they keep it bit for bit. Only the loop's busy rows and the ``skipped (N,)`` rows
-    (no loop ran on them) are computed here.
+    The power loop computed it on every row before its passes; the rows it did not touch
+    (the rows that skipped the loops among them) still have those inputs, and an element's
+    ``expm1`` does not depend on where it sits, so they keep it bit for bit. Only the loop's
+    busy rows are computed here.
     """
+    p_min, busy = power_need["p_min"], power_need["busy"]
+    if busy.numel() == 0:
+        return p_min
     t = prob.rate_min
-    p_live, busy = power_need["p_min"], power_need["busy"]
-    if busy.numel():
-        rows = live.index_select(0, busy)
-        fresh = _need(b[rows], (t - s[rows]) * prob.actf[rows], prob.a[rows])[0]
-        p_live = p_live.index_copy(0, busy, fresh)
-    if live.numel() == b.shape[0]:
-        return p_live
-    rest = skipped.nonzero().squeeze(1)
-    out = torch.empty_like(b).index_copy_(0, live, p_live)
-    fresh = _need(b[rest], (t - s[rest]) * prob.actf[rest], prob.a[rest])[0]
-    return out.index_copy_(0, rest, fresh)
+    fresh = _need(b[busy], (t - s[busy]) * prob.actf[busy], prob.a[busy])[0]
+    return p_min.index_copy(0, busy, fresh)
 
 
 def _slack_passes_numpy(
@@ -621,20 +620,27 @@ class QoSHeuristic:
         # No split can serve a row whose wideband power floor for 0.9 R_min (a bit costs at
         # least ln2 / a_k of power) exceeds P_max: it skips the loops, all slack at R_min/10.
         floor = ((prob.rate_min - prob.slack_max) * LN2 * actf / a.clamp_min(TINY)).sum(1)
-        stuck = (floor > 1.0) & (prob.rate_min > prob.slack_max)
-        live = (~stuck).nonzero().squeeze(1)
-        if live.numel() < a.shape[0]:
-            s[stuck] = prob.slack_max * actf[stuck]
-        sub = replace(prob, a=a[live], act=act[live], actf=actf[live], n_act=prob.n_act[live])
-        bl, sl = b[live], s[live]
-        stuck_l = _slack_loop(sl, bl, sub, ds, "fronthaul", max_passes)
-        bl = self._bandwidth_loop(bl, sub, (prob.rate_min - sl) * sub.actf, db)
+        skipped = (floor > 1.0) & (prob.rate_min > prob.slack_max)
+        # The loops run on every row and leave the skipped ones alone (``skip``), instead of
+        # on copies of the others: at ~4,000 rows of a look-ahead map each full-size copy
+        # costs what its arithmetic would, and there are a few skipped rows in most maps.
+        skip = skipped if bool(skipped.any()) else None
+        if skip is not None:
+            s[skip] = prob.slack_max * actf[skip]
+        r_hat = (prob.rate_min - s) * actf  # R_hat = R_min - s, unchanged by the bandwidth loop
+        front: dict[str, torch.Tensor] = {}
+        stuck = _slack_loop(s, b, prob, ds, "fronthaul", max_passes, front, skip, r_hat)
+        if front["busy"].numel():  # the fronthaul loop added slack
+            r_hat = (prob.rate_min - s) * actf
+        # (the loop writes b in place only on the rows it works on: never a skipped one)
+        b_loop = self._bandwidth_loop(b, prob, r_hat, db, skip)
+        if skip is not None:  # a skipped row keeps the equal split (not renormalised)
+            b_loop = torch.where(skip.unsqueeze(1), b, b_loop)
+        b = b_loop
         power_need: dict[str, torch.Tensor] = {}
-        stuck_l |= _slack_loop(sl, bl, sub, ds, "power", max_passes, power_need)
-        skipped = stuck  # rows that skipped the loops
-        b, s = b.index_copy(0, live, bl), s.index_copy(0, live, sl)
-        stuck = stuck.index_copy(0, live, stuck_l)
-        p_min = _final_p_min(prob, b, s, skipped, live, power_need) * actf
+        stuck |= _slack_loop(s, b, prob, ds, "power", max_passes, power_need, skip, r_hat)
+        stuck |= skipped
+        p_min = _final_p_min(prob, b, s, power_need) * actf
         dp, r_full, over = waterfill_paper(
             b,
             a,
@@ -660,12 +666,18 @@ class QoSHeuristic:
         return finish(prob, b, p, slack, r, feasible)
 
     def _bandwidth_loop(
-        self, b: torch.Tensor, prob: Problem, r_hat: torch.Tensor, db: float
+        self,
+        b: torch.Tensor,
+        prob: Problem,
+        r_hat: torch.Tensor,
+        db: float,
+        skip: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Alg. 1 lines 2-13 on the rows still short of power (a shrinking working set).
 
         A row stops moving bandwidth as soon as its ``p_min`` fits (masked step); finished
-        rows are dropped from the working set every few iterations.
+        rows are dropped from the working set every few iterations, and the rows flagged in
+        ``skip (N,)`` at the first. Works in ``b`` (N, K) in place.
         """
         rows = torch.arange(b.shape[0], device=b.device)
         br, inv_a = b.clone(), (1.0 / prob.a.clamp_min(TINY)).clamp(max=1e300) * prob.actf
@@ -678,6 +690,8 @@ class QoSHeuristic:
             # to pick rows and users. Active users keep b >= 1e-12 (w stays finite or inf).
             w = (torch.exp2(rl / (br + inact)) - 1.0) * inv_a
             short = (br * w).sum(1, keepdim=True) > 1.0
+            if it == 0 and skip is not None:
+                short &= ~skip.unsqueeze(1)
             if it % 4 == 0:
                 if not bool(short.all()):
                     b.index_copy_(0, rows, br)
