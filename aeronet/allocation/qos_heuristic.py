@@ -680,10 +680,11 @@ class QoSHeuristic:
         ``skip (N,)`` at the first. Works in ``b`` (N, K) in place.
         """
         rows = torch.arange(b.shape[0], device=b.device)
-        br, inv_a = b.clone(), (1.0 / prob.a.clamp_min(TINY)).clamp(max=1e300) * prob.actf
+        # br is replaced, never written in place: it starts as b itself (no copy)
+        br, inv_a = b, (1.0 / prob.a.clamp_min(TINY)).clamp(max=1e300) * prob.actf
         rl = r_hat
-        inact = (~prob.act).to(b.dtype)  # keeps 0/0 out of r_hat / b for inactive users
-        pen = torch.where(prob.act, 0.0, _INF)
+        inact = 1.0 - prob.actf  # keeps 0/0 out of r_hat / b for inactive users
+        pen = None  # +inf on inactive users: made for the rows left after the first iteration
         transfer = self.params.bandwidth_update == "transfer"
         for it in range(self.params.max_iters):
             # w = 1/chi = p_min / b; exp2 - 1 (not expm1) is twice as fast and exact enough
@@ -694,13 +695,18 @@ class QoSHeuristic:
                 short &= ~skip.unsqueeze(1)
             if it % 4 == 0:
                 if not bool(short.all()):
-                    b.index_copy_(0, rows, br)
+                    if it > 0:  # (at the first iteration br is still b)
+                        b.index_copy_(0, rows, br)
                     keep = short.squeeze(1).nonzero().squeeze(1)
-                    rows, br, inv_a, rl, inact, pen, w, short = (
-                        t.index_select(0, keep) for t in (rows, br, inv_a, rl, inact, pen, w, short)
+                    rows, br, inv_a, rl, inact, w, short = (
+                        t.index_select(0, keep) for t in (rows, br, inv_a, rl, inact, w, short)
                     )
+                    pen = None if pen is None else pen.index_select(0, keep)
                 if rows.numel() == 0:
                     break
+                if pen is None:
+                    act = prob.act if rows.numel() == b.shape[0] else prob.act.index_select(0, rows)
+                    pen = torch.where(act, 0.0, _INF)
                 if transfer and _numpy_tail(br, rows, it):
                     # The long tail (rows that never fit run all I_max transfers): the same
                     # arithmetic in numpy, whose per-operation cost is a third of torch's.
@@ -720,7 +726,8 @@ class QoSHeuristic:
                 br_new = w.clamp(max=1e250)
                 br_new = br_new / br_new.sum(1, keepdim=True).clamp_min(TINY)
                 br = torch.where(short, br_new, br)
-        b.index_copy_(0, rows, br)
+        if br is not b:
+            b.index_copy_(0, rows, br)
         return b / b.sum(1, keepdim=True).clamp_min(1.0)
 
     @staticmethod
