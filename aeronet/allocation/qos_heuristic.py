@@ -655,12 +655,12 @@ class QoSHeuristic:
         redo = stuck.clone()  # rows whose power differs from the one r_full was computed at
         if over is not None:
             redo[over] = True
-        if bool(stuck.any()):
-            p = p.index_copy(0, stuck.nonzero().squeeze(1), self._least_violating(p_min[stuck]))
+        if bool(stuck.any()):  # (p and r_full are this call's own tensors: written in place)
+            p.index_copy_(0, stuck.nonzero().squeeze(1), self._least_violating(p_min[stuck]))
         if bool(redo.any()):
             rows = redo.nonzero().squeeze(1)
             r_rows = rate(b.index_select(0, rows), p.index_select(0, rows), a.index_select(0, rows))
-            r_full = r_full.index_copy(0, rows, r_rows)
+            r_full.index_copy_(0, rows, r_rows)
         r = cap_rates(r_full * actf, prob.cap)
         slack, feasible = slack_and_feasible(r, prob)
         return finish(prob, b, p, slack, r, feasible)

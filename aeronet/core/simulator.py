@@ -493,7 +493,13 @@ class Simulator:
             self.noise_psd_w_per_hz,
             mode,
         )
-        missed = outage(planned, delivered, slack, served, self.budget.rate_min_bps)
+        # Only statistical CSI can miss a plan (elsewhere delivered = planned): None there is
+        # the all-False outage, without three (E, U, K) passes per slot and per look-ahead map.
+        missed = (
+            outage(planned, delivered, slack, served, self.budget.rate_min_bps)
+            if mode == "statistical"
+            else None
+        )
         shaped = Allocation(
             bandwidth_hz=bandwidth,
             power_w=power,
