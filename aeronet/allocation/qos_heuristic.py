@@ -248,7 +248,8 @@ def _slack_passes_numpy(
     passes a call, ~7 rows each), so it is written for few calls: per-row values are 1-D, the
     second smallest ``chi`` is the row minimum with the chosen entry masked (the pass writes
     that entry anew anyway) rather than ``np.partition``'s copy, and the fronthaul sums are
-    carried only by the fronthaul loop. ``stats`` (tests) receives the ``passes`` run and ``row_passes``, their rows summed."""
+    carried only by the fronthaul loop. ``stats`` (tests) receives the ``passes`` run and
+    ``row_passes``, their live rows summed over the passes."""
     smax, t, cap = prob.slack_max, prob.rate_min, prob.cap
     m, width = sr.shape
     out, stuck = sr.copy(), np.zeros(m, dtype=bool)
