@@ -106,7 +106,7 @@ def _slack_loop(
         need_out["busy"] = rows
         if need is not None:
             need_out["p_min"] = need[0]
-    if kind != "fronthaul":  # the power passes never read the fronthaul sums: a placeholder
+    if kind != "fronthaul":  # the power passes never read or update the fronthaul sums
         rh_sum = p_sum
     if rows.numel() == 0:
         return stuck
@@ -153,7 +153,9 @@ def _slack_loop(
         p_new, chi_new = _need(bk, t - new, ak)
         sr = sr.scatter(1, k, new)
         chi, p_min = chi.scatter(1, k, chi_new), p_min.scatter(1, k, p_new)
-        p_sum, rh_sum = p_sum + (p_new - pk), rh_sum - (new - cur)
+        p_sum = p_sum + (p_new - pk)
+        if kind == "fronthaul":
+            rh_sum = rh_sum - (new - cur)
         if not bool(grow.all()):
             s.index_copy_(0, rows, sr)
             stuck.index_fill_(0, rows[blocked.squeeze(1)], True)
@@ -255,7 +257,8 @@ def _slack_passes_numpy(
     out, stuck = sr.copy(), np.zeros(m, dtype=bool)
     sr, live = out, np.arange(m)
     chi, p_min = chi.copy(), p_min.copy()
-    p_sum, rh_sum = p_sum[:, 0].copy(), rh_sum[:, 0].copy()
+    p_sum = p_sum[:, 0].copy()
+    rh_sum = rh_sum[:, 0].copy() if kind == "fronthaul" else rh_sum[:, 0]
     base = np.arange(m) * width
     fronthaul = kind == "fronthaul"
     busy_above = cap * (1.0 + 1e-12) if fronthaul else 1.0 + 1e-12
