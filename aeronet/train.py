@@ -96,20 +96,26 @@ def _distributed() -> tuple[int, int, int]:
 
 
 def make_runner(
-    sim: Simulator, train: TrainConfig, device: str | None = None, log_dir: str | Path | None = None
+    sim: Simulator | None,
+    train: TrainConfig,
+    device: str | None = None,
+    log_dir: str | Path | None = None,
+    env: Any = None,
 ) -> Any:
-    """An rsl-rl ``OnPolicyRunner`` over ``sim``.
+    """An rsl-rl ``OnPolicyRunner`` over ``sim`` (or over ``env``, a ready ``VecEnv`` such as
+    :class:`~aeronet.envs.sharded.ShardedVecEnv`; ``sim`` is then None).
 
     With ``log_dir`` rsl-rl's own logger writes TensorBoard event files there (``tensorboard
     --logdir`` on the policy folder); without it training is silent.
     """
     from rsl_rl.runners import OnPolicyRunner
 
-    env = AeroNetVecEnv(
-        sim,
-        cfg={"scenario": sim.scenario.to_dict()},
-        correction_weight=train.correction_weight,
-    )
+    if env is None:
+        env = AeroNetVecEnv(
+            sim,
+            cfg={"scenario": sim.scenario.to_dict()},
+            correction_weight=train.correction_weight,
+        )
     torch.manual_seed(train.seed)
     # rsl-rl prints the model architectures on construction; keep the console for progress.
     with contextlib.redirect_stdout(io.StringIO()):
@@ -149,6 +155,7 @@ def train_policy(
     resume: bool = True,
     init_from: str | Path | None = None,
     tensorboard: bool = True,
+    collect_workers: int = 1,
 ) -> TrainResult:
     """Train PPO on ``scenario`` and write ``checkpoint.pt``, ``policy.pt``, the curve.
 
@@ -164,6 +171,14 @@ def train_policy(
     write the curve, the progress and the atomic checkpoints, and replaces its per-interval
     ``model_<it>.pt`` files with the one ``checkpoint.pt``. ``tensorboard``: rsl-rl's writer
     puts its event files (losses, action std, collection and update times) in ``out_dir``.
+
+    ``collect_workers > 1`` simulates the environments in that many processes
+    (:class:`~aeronet.envs.sharded.ShardedVecEnv`, CPU only): the same policy bit for bit,
+    collected on more cores.
+
+    Raises:
+        ConfigError: ``collect_workers > 1`` with ``train.warm_start``, under ``torchrun``, or
+            on a GPU device.
     """
     train = scenario.train
     total = iterations if iterations is not None else train.iterations
@@ -175,10 +190,62 @@ def train_policy(
     out = Path(out_dir)
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
-    sim = Simulator(
-        scenario, num_envs=num_envs or train.num_envs, device=device, seed=train.seed + 7919 * rank
+    log_dir = out if tensorboard else None
+    if collect_workers > 1:
+        env = _sharded_env(scenario, num_envs or train.num_envs, collect_workers, world)
+        runner = make_runner(None, train, device=str(device), log_dir=log_dir, env=env)
+    else:
+        sim = Simulator(
+            scenario,
+            num_envs=num_envs or train.num_envs,
+            device=device,
+            seed=train.seed + 7919 * rank,
+        )
+        runner = make_runner(sim, train, device=str(device), log_dir=log_dir)
+    try:
+        return _train(runner, scenario, out, total, resume, init_from, progress, rank, device)
+    finally:
+        if collect_workers > 1:
+            runner.env.close()
+
+
+def _sharded_env(scenario: Scenario, num_envs: int, workers: int, world_size: int) -> Any:
+    """:func:`train_policy`'s collection workers (checked first)."""
+    from aeronet.envs.sharded import ShardedVecEnv
+    from aeronet.errors import ConfigError
+
+    if world_size > 1:
+        raise ConfigError("collection workers do not combine with torchrun: use one or the other")
+    if scenario.train.warm_start.planner is not None:
+        raise ConfigError(
+            "train.warm_start flies its teacher on the simulator itself: train with one "
+            "collection worker"
+        )
+    train = scenario.train
+    return ShardedVecEnv(
+        scenario,
+        num_envs,
+        workers,
+        seed=train.seed,
+        correction_weight=train.correction_weight,
+        threads=train.torch_threads,
+        cfg={"scenario": scenario.to_dict()},
     )
-    runner = make_runner(sim, train, device=str(device), log_dir=out if tensorboard else None)
+
+
+def _train(
+    runner: Any,
+    scenario: Scenario,
+    out: Path,
+    total: int,
+    resume: bool,
+    init_from: str | Path | None,
+    progress: Callable[[dict[str, float]], None] | None,
+    rank: int,
+    device: torch.device,
+) -> TrainResult:
+    """:func:`train_policy` once its runner is built."""
+    train = scenario.train
     env: AeroNetVecEnv = runner.env
     ckpt_path, curve_rows = out / CHECKPOINT, []
     start = 0
@@ -347,6 +414,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="folder for checkpoint.pt, policy.pt, curve")
     ap.add_argument("--iterations", type=int, default=None)
     ap.add_argument("--num-envs", type=int, default=None)
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes that simulate the environments (CPU; the same policy, more cores)",
+    )
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args(argv)
     try:
@@ -360,7 +433,14 @@ def main(argv: list[str] | None = None) -> int:
                 flush=True,
             )
 
-        res = train_policy(scenario, args.out, args.iterations, args.num_envs, progress=show)
+        res = train_policy(
+            scenario,
+            args.out,
+            args.iterations,
+            args.num_envs,
+            progress=show,
+            collect_workers=args.workers,
+        )
     except AeroNetError as exc:
         print(f"aeronet: error: {exc}", file=sys.stderr)
         return 2

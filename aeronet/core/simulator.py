@@ -210,9 +210,16 @@ class Simulator:
         num_envs: int = 1,
         device: str | torch.device | None = None,
         seed: int | None = None,
+        first_env_id: int = 0,
     ) -> None:
+        """``first_env_id``: the id of this simulator's first environment (ids ``first_env_id
+        ... + num_envs - 1``). Training episode seeds are a hash of the simulator seed and the
+        id, so a shard of a larger batch (:mod:`aeronet.envs.sharded`) simulates exactly
+        the environments it stands for."""
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if first_env_id < 0:
+            raise ValueError(f"first_env_id must be >= 0, got {first_env_id}")
         # The simulator reads the world part only (a whole Scenario's train/evaluation/studies
         # are the run's business).
         scenario = scenario.world_scenario()
@@ -239,7 +246,9 @@ class Simulator:
         #: (:class:`aeronet.core.lookahead.LookaheadMemo`); None: every map is scored.
         self.lookahead_memo: Any = None
         self._observer: Observer | None = None
-        self.env_ids = torch.arange(num_envs, dtype=torch.int64, device=self.device)
+        self.env_ids = torch.arange(
+            first_env_id, first_env_id + num_envs, dtype=torch.int64, device=self.device
+        )
         self.episode_count = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
         self.episode_seed = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
         self.slot = torch.zeros(num_envs, dtype=torch.int64, device=self.device)

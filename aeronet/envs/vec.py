@@ -112,8 +112,16 @@ class AeroNetVecEnv(VecEnv):
         self._refresh()
         return self.get_observations()
 
-    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        """``actions (E*U, 2)`` raw policy outputs -> obs, rewards ``(E*U,)``, dones, extras."""
+    def advance(
+        self, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, torch.Tensor], torch.Tensor]:
+        """One slot of every environment, without the episode bookkeeping of :meth:`step`.
+
+        ``actions (E*U, 2)`` raw policy outputs. Returns ``rewards (E*U,)`` float32, ``dones``
+        and ``time_outs (E*U,)`` bool, the slot's :meth:`Simulator.metrics` ``(E,)`` per key
+        and ``done (E,)`` bool; finished environments are then reset and the observations
+        refreshed (:meth:`get_observations`). A shard of :class:`~aeronet.envs.sharded.
+        ShardedVecEnv` runs this; its parent keeps the one episode tracker."""
         e, u = self.sim.num_envs, self.num_uavs
         disp = policy_displacement(
             actions.reshape(e, u, 2), self.sim, self.sim.scenario.action, self.sim.observer
@@ -121,7 +129,6 @@ class AeroNetVecEnv(VecEnv):
         res = self.sim.step(disp)
         metrics = self.sim.metrics()
         done = res.terminated | res.truncated
-        finished = self.tracker.add(metrics, done)
         rewards = res.reward.reshape(-1).to(torch.float32)
         if self.correction_weight > 0.0:
             # Training-only shaping: a correction costs its squared length in units of the
@@ -133,7 +140,29 @@ class AeroNetVecEnv(VecEnv):
         if bool(done.any()):
             self.sim.reset(done)
         self._refresh()
-        extras: dict[str, Any] = {"time_outs": time_outs}
-        if finished:
-            extras["log"] = {f"/episode/{k}": v for k, v in finished.items()}
-        return self.get_observations(), rewards, dones, extras
+        return rewards, dones, time_outs, metrics, done
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """``actions (E*U, 2)`` raw policy outputs -> obs, rewards ``(E*U,)``, dones, extras."""
+        rewards, dones, time_outs, metrics, done = self.advance(actions)
+        return (
+            self.get_observations(),
+            rewards,
+            dones,
+            episode_extras(self.tracker, metrics, done, time_outs),
+        )
+
+
+def episode_extras(
+    tracker: EpisodeTracker,
+    metrics: dict[str, torch.Tensor],
+    done: torch.Tensor,
+    time_outs: torch.Tensor,
+) -> dict[str, Any]:
+    """rsl-rl's ``extras`` of one slot: ``time_outs``, and the means of the episodes that
+    ended (``log``), after adding the slot's ``metrics (E,)`` to ``tracker``."""
+    finished = tracker.add(metrics, done)
+    extras: dict[str, Any] = {"time_outs": time_outs}
+    if finished:
+        extras["log"] = {f"/episode/{k}": v for k, v in finished.items()}
+    return extras
