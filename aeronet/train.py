@@ -28,6 +28,7 @@ import torch
 from aeronet.config import Scenario, TrainConfig
 from aeronet.core.simulator import Simulator, resolve_device
 from aeronet.envs.vec import AeroNetVecEnv
+from aeronet.errors import ConfigError
 
 CHECKPOINT = "checkpoint.pt"
 POLICY = "policy.pt"
@@ -181,6 +182,8 @@ def train_policy(
             on a GPU device.
     """
     train = scenario.train
+    if collect_workers < 1:
+        raise ConfigError(f"collection workers must be >= 1, got {collect_workers}")
     total = iterations if iterations is not None else train.iterations
     world, rank, local_rank = _distributed()
     device = resolve_device(scenario.device)
@@ -212,7 +215,6 @@ def train_policy(
 def _sharded_env(scenario: Scenario, num_envs: int, workers: int, world_size: int) -> Any:
     """:func:`train_policy`'s collection workers (checked first)."""
     from aeronet.envs.sharded import ShardedVecEnv
-    from aeronet.errors import ConfigError
 
     if world_size > 1:
         raise ConfigError("collection workers do not combine with torchrun: use one or the other")

@@ -110,13 +110,15 @@ def test_bad_worker_counts_and_combinations_are_config_errors(paper_yaml, tmp_pa
         ShardedVecEnv(sc, 2, workers=3)
     with pytest.raises(ConfigError, match=">= 1"):
         ShardedVecEnv(sc, 2, workers=0)
+    with pytest.raises(ConfigError, match=">= 1"):
+        train_policy(sc, tmp_path / "z", iterations=1, collect_workers=0)
     warm = load_scenario(paper_yaml, [*TINY, "train.warm_start.planner=greedy"])
     with pytest.raises(ConfigError, match="warm_start"):
         train_policy(warm, tmp_path / "w", iterations=1, collect_workers=2)
-    gpu = load_scenario(paper_yaml, [*TINY, "device=cuda"]) if torch.cuda.is_available() else None
-    if gpu is not None:
-        with pytest.raises(ConfigError, match="CPU"):
-            ShardedVecEnv(gpu, 2, workers=2)
+    with pytest.MonkeyPatch.context() as mp:  # a GPU scenario, on a machine without one
+        mp.setattr("aeronet.envs.sharded.resolve_device", lambda _name: torch.device("cuda"))
+        with pytest.raises(ConfigError, match="run on the CPU"):
+            ShardedVecEnv(sc, 2, workers=2)
 
 
 def test_a_failing_or_dead_worker_is_an_error_that_names_it(paper_yaml):
