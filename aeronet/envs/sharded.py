@@ -34,9 +34,9 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from aeronet.config import Scenario
-from aeronet.core.simulator import resolve_device
-from aeronet.envs.vec import EpisodeTracker, episode_extras
+from aeronet.config import Scenario, load_scenario
+from aeronet.core.simulator import Simulator, resolve_device
+from aeronet.envs.vec import AeroNetVecEnv, EpisodeTracker, episode_extras
 from aeronet.errors import ConfigError
 
 #: Seconds to wait for a shard's start (imports, city, first observations) and for a slot.
@@ -95,10 +95,6 @@ def _shard_main(
 ) -> None:
     """A shard's process: build its simulator, then answer ``step`` / ``reset`` / ``close``."""
     try:
-        from aeronet.config import load_scenario
-        from aeronet.core.simulator import Simulator
-        from aeronet.envs.vec import AeroNetVecEnv
-
         torch.set_num_threads(threads)
         sim = Simulator(
             load_scenario(scenario),
@@ -181,8 +177,6 @@ class ShardedVecEnv(VecEnv):
                 f"collection workers run on the CPU, but the scenario's device is {device}: on a "
                 "GPU, scale train.num_envs instead"
             )
-        from aeronet.core.simulator import Simulator
-
         probe = Simulator(scenario, num_envs=1, device="cpu")  # sizes only
         self.num_uavs = probe.num_uavs
         self.obs_dim = probe.obs_dim

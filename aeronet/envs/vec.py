@@ -120,14 +120,14 @@ class AeroNetVecEnv(VecEnv):
         ``actions (E*U, 2)`` raw policy outputs. Returns ``rewards (E*U,)`` float32, ``dones``
         and ``time_outs (E*U,)`` bool, the slot's :meth:`Simulator.metrics` ``(E,)`` per key
         and ``done (E,)`` bool; finished environments are then reset and the observations
-        refreshed (:meth:`get_observations`). A shard of :class:`~aeronet.envs.sharded.
-        ShardedVecEnv` runs this; its parent keeps the one episode tracker."""
+        refreshed (:meth:`get_observations`). A shard of the collection workers
+        (:mod:`aeronet.envs.sharded`) runs this; their parent keeps the one episode tracker."""
         e, u = self.sim.num_envs, self.num_uavs
         disp = policy_displacement(
             actions.reshape(e, u, 2), self.sim, self.sim.scenario.action, self.sim.observer
         )
         res = self.sim.step(disp)
-        metrics = self.sim.metrics()
+        metrics = self.sim.metrics()  # fresh tensors: the reset below leaves them as they are
         done = res.terminated | res.truncated
         rewards = res.reward.reshape(-1).to(torch.float32)
         if self.correction_weight > 0.0:
