@@ -195,21 +195,15 @@ def train_policy(
         out.mkdir(parents=True, exist_ok=True)
     log_dir = out if tensorboard else None
     if collect_workers > 1:
-        env = _sharded_env(scenario, num_envs or train.num_envs, collect_workers, world)
-        runner = make_runner(None, train, device=str(device), log_dir=log_dir, env=env)
-    else:
-        sim = Simulator(
-            scenario,
-            num_envs=num_envs or train.num_envs,
-            device=device,
-            seed=train.seed + 7919 * rank,
-        )
-        runner = make_runner(sim, train, device=str(device), log_dir=log_dir)
-    try:
-        return _train(runner, scenario, out, total, resume, init_from, progress, rank, device)
-    finally:
-        if collect_workers > 1:
-            runner.env.close()
+        # the workers stop however training ends, also if building the runner fails
+        with _sharded_env(scenario, num_envs or train.num_envs, collect_workers, world) as env:
+            runner = make_runner(None, train, device=str(device), log_dir=log_dir, env=env)
+            return _train(runner, scenario, out, total, resume, init_from, progress, rank, device)
+    sim = Simulator(
+        scenario, num_envs=num_envs or train.num_envs, device=device, seed=train.seed + 7919 * rank
+    )
+    runner = make_runner(sim, train, device=str(device), log_dir=log_dir)
+    return _train(runner, scenario, out, total, resume, init_from, progress, rank, device)
 
 
 def _sharded_env(scenario: Scenario, num_envs: int, workers: int, world_size: int) -> Any:

@@ -177,14 +177,12 @@ class ShardedVecEnv(VecEnv):
                 f"collection workers run on the CPU, but the scenario's device is {device}: on a "
                 "GPU, scale train.num_envs instead"
             )
-        probe = Simulator(scenario, num_envs=1, device="cpu")  # sizes only
-        self.num_uavs = probe.num_uavs
-        self.obs_dim = probe.obs_dim
-        residual = scenario.action.mode == "residual"
-        self.correction_weight = float(correction_weight) if residual else 0.0
+        # The rows' width needs the observer; everything else is the scenario's.
+        self.obs_dim = Simulator(scenario, num_envs=1, device="cpu").obs_dim
+        self.num_uavs = scenario.uav.count
         self.num_envs = num_envs * self.num_uavs
         self.num_actions = 2
-        self.max_episode_length = probe.horizon
+        self.max_episode_length = scenario.world.horizon_slots
         self.device = torch.device("cpu")
         self.cfg = cfg or {"scenario": scenario.name}
         self.tracker = EpisodeTracker(num_envs, self.device)
@@ -201,7 +199,7 @@ class ShardedVecEnv(VecEnv):
         try:
             for n in self.sizes:
                 parent, child = ctx.Pipe()
-                args = (child, data, n, first, seed, self.correction_weight, threads, self._bufs)
+                args = (child, data, n, first, seed, correction_weight, threads, self._bufs)
                 proc = ctx.Process(target=_shard_main, args=args, daemon=True)
                 proc.start()
                 child.close()
@@ -296,7 +294,7 @@ class ShardedVecEnv(VecEnv):
         self._bufs.actions.copy_(actions.reshape(self.num_envs, 2))
         self._command("step")
         b = self._bufs
-        metrics = {k: b.metrics[i].clone() for i, k in enumerate(EpisodeTracker.KEYS)}
-        time_outs = b.time_outs.clone()
-        extras = episode_extras(self.tracker, metrics, b.done.clone(), time_outs)
+        # The tracker reads the metrics and done flags now; what is returned outlives the slot.
+        metrics = {k: b.metrics[i] for i, k in enumerate(EpisodeTracker.KEYS)}
+        extras = episode_extras(self.tracker, metrics, b.done, b.time_outs.clone())
         return self.get_observations(), b.rewards.clone(), b.dones.clone(), extras
