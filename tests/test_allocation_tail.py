@@ -9,6 +9,18 @@ import torch
 import aeronet.allocation.qos_heuristic as qh
 from aeronet.allocation.qos_heuristic import QoSHeuristic
 from aeronet.interfaces import Budget
+from aeronet.native import alg1 as native_alg1
+
+
+def require_native_tail() -> None:
+    """Skip where the C tail cannot run here (no compiler, torch's CPU kernels not AVX2,
+    turned off); *fail* where it should and does not (its build or its bit check failed)."""
+    if native_alg1.kernel() is not None:
+        return
+    reason = native_alg1.status()
+    if "build failed" in reason or "differs" in reason or "could not load" in reason:
+        pytest.fail(f"the C transfer tail should run here and does not: {reason}")
+    pytest.skip(f"the C transfer tail is {reason}")
 
 
 def problems(n: int, k: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -38,22 +50,27 @@ def problems(n: int, k: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
 # An odd I_max leaves an odd count of transfers when a cycle is found (on an even iteration):
 # such rows make one more transfer and are frozen then.
 @pytest.mark.parametrize("max_iters", [200, 199])
+@pytest.mark.parametrize("native", [False, True])  # the numpy tail, or the C one
 def test_numpy_tail_is_the_torch_loop_bit_for_bit(
-    k: int, tight: bool, max_iters: int, monkeypatch: pytest.MonkeyPatch
+    k: int, tight: bool, max_iters: int, native: bool, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    if native:
+        require_native_tail()
+    monkeypatch.setattr(qh, "_NATIVE_TAIL", native)
     a, act = problems(600, k, seed=k)
     fronthaul_bps = 0.6 * k * 1e6 if tight else 500e6
     budget = Budget(20e6, 2.0, 1e6, fronthaul_bps)
     calls: list[int] = []
     stats: list[dict[str, int]] = []
-    tail = qh._transfer_tail
+    owner, name = (native_alg1, "transfer_tail") if native else (qh, "_transfer_tail")
+    tail = getattr(owner, name)
 
     def spy(br: torch.Tensor, *rest: object) -> torch.Tensor:
         calls.append(int(rest[-1]))  # the iterations left to it
         stats.append({})
         return tail(br, *rest, stats=stats[-1])
 
-    monkeypatch.setattr(qh, "_transfer_tail", spy)
+    monkeypatch.setattr(owner, name, spy)
     kinds: list[str] = []
     passes = qh._slack_passes_numpy
 
@@ -114,14 +131,15 @@ def lookahead_tails() -> list[tuple]:
         return tail(*args)
 
     gen = torch.Generator().manual_seed(3)
-    qh._transfer_tail = spy
+    qh._transfer_tail, native = spy, qh._NATIVE_TAIL
+    qh._NATIVE_TAIL = False  # the numpy tail, spied on
     try:
         for _ in range(30):
             step = (torch.rand(16, 1, 2, generator=gen) * 2 - 1) * sim.step_max_m
             sim.step(step.to(sim.dtype))
             sim.observer.lookahead.scores()
     finally:
-        qh._transfer_tail = tail
+        qh._transfer_tail, qh._NATIVE_TAIL = tail, native
     big = [t for t in tails if t[0].shape[0] >= 4]
     assert len(big) >= 5
     return big[-6:]
@@ -168,6 +186,22 @@ def test_rows_handed_over_alone_are_the_vector_tail(
     assert 0 < seen["prev2"] < seen["calls"]
     if odd:  # an odd count to come when a cycle is found: its freeze waits one transfer
         assert seen["wait"] > 0
+
+
+@pytest.mark.parametrize("less", [0, 1, 7, 150])  # I_max - 4 transfers to come, or fewer
+def test_c_tail_is_the_numpy_tail(lookahead_tails: list[tuple], less: int) -> None:
+    """The C transfer tail (:mod:`aeronet.native.alg1`) gives the numpy tail's bandwidths and
+    stats bit for bit, on the look-ahead's own tails (rows that fit, rows frozen in a cycle,
+    with an even or odd count of transfers to come, and rows cut short by ``I_max``)."""
+    require_native_tail()
+    for args in lookahead_tails:
+        args = (*args[:-1], args[-1] - less)
+        want_stats: dict[str, int] = {}
+        got_stats: dict[str, int] = {}
+        want = qh._transfer_tail(*args, stats=want_stats)
+        got = native_alg1.transfer_tail(*args, stats=got_stats)
+        assert got.dtype == want.dtype and torch.equal(got, want)
+        assert got_stats == want_stats
 
 
 def test_tail_weights_do_not_depend_on_where_an_entry_sits() -> None:

@@ -47,6 +47,7 @@ from aeronet.allocation.common import (
     waterfill_paper,
 )
 from aeronet.interfaces import Allocation, Budget, BuildContext, PluginParams
+from aeronet.native import alg1 as native_alg1
 
 _INF = float("inf")
 
@@ -318,6 +319,27 @@ def _slack_passes_numpy(
     if stats is not None:
         stats["passes"], stats["row_passes"] = passes, row_passes
     return out, stuck
+
+
+#: The transfer tail runs in C (:mod:`aeronet.native.alg1`) where that reproduces the numpy
+#: tail bit for bit (checked on first use); tests set this to False to run numpy's.
+_NATIVE_TAIL = True
+
+
+def _tail(
+    br: torch.Tensor,
+    rl: torch.Tensor,
+    inv_a: torch.Tensor,
+    inact: torch.Tensor,
+    pen: torch.Tensor,
+    db: float,
+    iters: int,
+) -> torch.Tensor:
+    """The bandwidth loop's tail: :func:`aeronet.native.alg1.transfer_tail` where it is
+    available, else :func:`_transfer_tail` (the same bits either way)."""
+    if _NATIVE_TAIL and native_alg1.kernel() is not None:
+        return native_alg1.transfer_tail(br, rl, inv_a, inact, pen, db, iters)
+    return _transfer_tail(br, rl, inv_a, inact, pen, db, iters)
 
 
 def _transfer_tail(
@@ -714,7 +736,7 @@ class QoSHeuristic:
                 if transfer and _numpy_tail(br, rows, it):
                     # The long tail (rows that never fit run all I_max transfers): the same
                     # arithmetic in numpy, whose per-operation cost is a third of torch's.
-                    br = _transfer_tail(br, rl, inv_a, inact, pen, db, self.params.max_iters - it)
+                    br = _tail(br, rl, inv_a, inact, pen, db, self.params.max_iters - it)
                     break
             if transfer:
                 step = db * short.to(br.dtype)  # (M, 1): zero once a row's p_min fits

@@ -1,0 +1,145 @@
+"""Algorithm 1's transfer tail in C (``alg1_tail.c``): the numpy tail's bits, without its
+per-call overhead.
+
+The bandwidth loop of ``qos_heuristic`` hands its last rows (those still short of power after
+a few iterations: a few to a few dozen per call at the main job's config) to a tail loop of up
+to ``I_max`` transfers. In numpy each transfer costs ~15 calls of a few microseconds whatever
+the row count, and the tail was a fifth of a training's collection. The C loop runs each row to
+its end (it fits, or it settles into a 2-cycle, or ``I_max``) in microseconds.
+
+It is used only where it reproduces the numpy tail bit for bit, which is checked on first use
+(:func:`transfer_tail`): torch's CPU kernels must be the AVX2 ones (the C loop calls torch's
+own vector ``exp2``, Sleef's ``exp2d4_u10``, and replays the 4-lane order of torch's row sum),
+and the kernel's ``exp2`` and row sums must equal torch's on a probe set. Otherwise, or without
+a compiler, the numpy tail runs, with the same results. ``AERONET_NATIVE=0`` turns it off.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from aeronet.native import build
+
+_KERNEL = "alg1_tail"
+_STATE: dict[str, object] = {}
+
+_f64p = ctypes.POINTER(ctypes.c_double)
+_i64p = ctypes.POINTER(ctypes.c_int64)
+
+
+def _ptr(a: np.ndarray) -> ctypes._Pointer:
+    return a.ctypes.data_as(_f64p)
+
+
+def _declare(lib: ctypes.CDLL) -> None:
+    i64, f64 = ctypes.c_int64, ctypes.c_double
+    lib.aeronet_set_exp2.argtypes = [ctypes.c_void_p]
+    lib.aeronet_set_exp2.restype = None
+    lib.aeronet_row_sums.argtypes = [i64, i64, _f64p, _f64p]
+    lib.aeronet_row_sums.restype = None
+    lib.aeronet_exp2.argtypes = [i64, _f64p, _f64p]
+    lib.aeronet_exp2.restype = None
+    lib.aeronet_transfer_tail.argtypes = [i64, i64, *([_f64p] * 5), f64, i64, _i64p]
+    lib.aeronet_transfer_tail.restype = ctypes.c_int
+
+
+def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
+    """What differs between the kernel's primitives and torch's on a probe set, or None."""
+    g = np.random.default_rng(20261222)
+    # exp2 over the tail's range: rates per bandwidth share from ~0 to past overflow.
+    x = np.concatenate(
+        [
+            g.uniform(-2.0, 2.0, 4096),
+            g.uniform(0.0, 1100.0, 4096),
+            10.0 ** g.uniform(-12, 3, 4096),
+            [0.0, 1e-300, 1023.999, 1024.0, 1100.0, np.inf],
+        ]
+    )
+    x = np.concatenate([x, np.zeros(-x.size % 16)])  # whole blocks: torch's vector path
+    want = torch.exp2(torch.from_numpy(x)).numpy()
+    got = np.empty_like(x)
+    lib.aeronet_exp2(x.size, _ptr(x), _ptr(got))
+    if not np.array_equal(got, want):
+        return f"exp2 differs from torch's on {int((got != want).sum())} of {x.size} probes"
+    for n in [*range(1, 80), 128, 200, 255, 256, 257, 1000, 4099]:
+        rows = g.uniform(0.0, 1.0, (37, n)) * 10.0 ** g.uniform(-6, 2, (37, 1))
+        want = torch.sum(torch.from_numpy(rows), 1).numpy()
+        got = np.empty(rows.shape[0])
+        lib.aeronet_row_sums(rows.shape[0], n, _ptr(rows), _ptr(got))
+        if not np.array_equal(got, want):
+            return f"the row sum of {n} entries differs from torch's"
+    return None
+
+
+def _load() -> ctypes.CDLL | None:
+    capability = torch.backends.cpu.get_cpu_capability()
+    if capability != "AVX2":
+        # AVX-512 kernels sum in 8 lanes and call exp2d8: another order (not replayed here).
+        _STATE["reason"] = f"torch's CPU kernels are {capability}, the C tail replays AVX2's"
+        return None
+    exp2 = build.torch_symbol("Sleef_exp2d4_u10")
+    if exp2 is None:
+        _STATE["reason"] = "torch's library exports no Sleef_exp2d4_u10"
+        return None
+    lib = build.load(_KERNEL)
+    if lib is None:
+        _STATE["reason"] = build.REASONS.get(_KERNEL, "not built")
+        return None
+    _declare(lib)
+    lib.aeronet_set_exp2(exp2)
+    bad = _probe_mismatch(lib)
+    if bad is not None:
+        _STATE["reason"] = bad
+        return None
+    return lib
+
+
+def kernel() -> ctypes.CDLL | None:
+    """The checked kernel library (loaded, built and checked once per process), or None."""
+    if "lib" not in _STATE:
+        _STATE["lib"] = _load() if build.enabled() else None
+        if not build.enabled():
+            _STATE["reason"] = "turned off (AERONET_NATIVE=0)"
+    return _STATE["lib"]  # type: ignore[return-value]
+
+
+def status() -> str:
+    """``"on"``, or why the numpy tail runs instead."""
+    return "on" if kernel() is not None else f"off: {_STATE.get('reason', 'unknown')}"
+
+
+def transfer_tail(
+    br: torch.Tensor,
+    rl: torch.Tensor,
+    inv_a: torch.Tensor,
+    inact: torch.Tensor,
+    pen: torch.Tensor,
+    db: float,
+    iters: int,
+    stats: dict[str, int] | None = None,
+) -> torch.Tensor:
+    """``qos_heuristic._transfer_tail`` in C: the same ``(M, K)`` float64 CPU bandwidths and
+    ``stats`` (``iterations``, ``frozen``). Call only when :func:`kernel` is not None."""
+    lib = kernel()
+    assert lib is not None, "the C tail is not available (see aeronet.native.alg1.status())"
+    m, k = br.shape
+    out = np.array(br.numpy(), dtype=np.float64, order="C", copy=True)
+    args = [np.ascontiguousarray(t.numpy(), dtype=np.float64) for t in (rl, inv_a, inact, pen)]
+    st = np.zeros(2, dtype=np.int64)
+    rc = lib.aeronet_transfer_tail(
+        m, k, _ptr(out), *(_ptr(a) for a in args), float(db), int(iters), st.ctypes.data_as(_i64p)
+    )
+    if rc != 0:
+        raise MemoryError(f"the C transfer tail could not allocate {5 * k} doubles")
+    if stats is not None:
+        stats["iterations"], stats["frozen"] = int(st[0]), int(st[1])
+    return torch.from_numpy(out)
+
+
+def tail_function() -> Callable[..., torch.Tensor] | None:
+    """:func:`transfer_tail` where it is available, else None."""
+    return transfer_tail if kernel() is not None else None

@@ -1,0 +1,108 @@
+"""Build and load the small C kernels of :mod:`aeronet.native` (CPU only, optional).
+
+A kernel is one C file next to this module, compiled on first use with the system C compiler
+(``$CC``, else ``cc``) into a shared library in the native cache (``$AERONET_NATIVE_DIR``, else
+``$XDG_CACHE_HOME/aeronet/native``, else ``~/.cache/aeronet/native``), named by a hash of the
+source, the flags, the compiler and torch's version, and loaded with :mod:`ctypes`. Concurrent
+builds (the main job's worker processes) are safe: each compiles into its own temporary file and
+renames it into place. Nothing here is required: without a compiler, on another platform or
+with ``AERONET_NATIVE=0``, :func:`load` returns None and the caller keeps its numpy path.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import torch
+
+_HERE = Path(__file__).resolve().parent
+#: IEEE double arithmetic in the source's order: no contraction into FMA, no fast-math.
+_FLAGS = ("-O2", "-shared", "-fPIC", "-mavx2", "-mfma", "-ffp-contract=off", "-fno-fast-math")
+_LOADED: dict[str, ctypes.CDLL | None] = {}
+#: Why the last :func:`load` returned None, per kernel (for :func:`status`).
+REASONS: dict[str, str] = {}
+
+
+def enabled() -> bool:
+    """Whether native kernels may be used at all (``AERONET_NATIVE=0`` turns them off)."""
+    return os.environ.get("AERONET_NATIVE", "1") != "0"
+
+
+def cache_dir() -> Path:
+    env = os.environ.get("AERONET_NATIVE_DIR")
+    if env:
+        return Path(env)
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "aeronet" / "native"
+
+
+def _compiler() -> str | None:
+    cc = os.environ.get("CC", "cc")
+    return shutil.which(cc)
+
+
+def load(name: str) -> ctypes.CDLL | None:
+    """The compiled kernel ``<name>.c`` (built on first use, cached), or None with the reason
+    in :data:`REASONS` (not x86-64 Linux, no compiler, the build failed, turned off)."""
+    if name in _LOADED:
+        return _LOADED[name]
+    lib = None
+    if not enabled():
+        REASONS[name] = "turned off (AERONET_NATIVE=0)"
+    elif platform.system() != "Linux" or platform.machine() not in ("x86_64", "AMD64"):
+        REASONS[name] = f"no native kernels on {platform.system()} {platform.machine()}"
+    elif (cc := _compiler()) is None:
+        REASONS[name] = "no C compiler ($CC or cc) on the PATH"
+    else:
+        lib = _build_and_load(name, cc)
+    _LOADED[name] = lib
+    return lib
+
+
+def _build_and_load(name: str, cc: str) -> ctypes.CDLL | None:
+    source = (_HERE / f"{name}.c").read_bytes()
+    tag = hashlib.sha256(
+        b"\0".join([source, " ".join(_FLAGS).encode(), cc.encode(), torch.__version__.encode()])
+    ).hexdigest()[:16]
+    target = cache_dir() / f"{name}-{tag}.so"
+    if not target.exists():
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
+            os.close(fd)
+            cmd = [cc, *_FLAGS, "-o", tmp, str(_HERE / f"{name}.c")]
+            done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+            if done.returncode != 0:
+                os.unlink(tmp)
+                REASONS[name] = f"the build failed: {done.stderr.strip()[:400]}"
+                return None
+            os.replace(tmp, target)  # atomic: a concurrent build renames the same bytes
+        except (OSError, subprocess.SubprocessError) as exc:
+            REASONS[name] = f"the build failed: {exc}"
+            return None
+    try:
+        return ctypes.CDLL(str(target))
+    except OSError as exc:
+        REASONS[name] = f"could not load {target}: {exc}"
+        return None
+
+
+def torch_symbol(symbol: str) -> int | None:
+    """The address of an exported function of torch's CPU library (its Sleef kernels), or
+    None."""
+    lib_dir = Path(torch.__file__).resolve().parent / "lib"
+    for path in (lib_dir / "libtorch_cpu.so",):
+        if not path.exists():
+            continue
+        try:
+            lib = ctypes.CDLL(str(path))  # already loaded by torch: the same handle
+            return ctypes.cast(getattr(lib, symbol), ctypes.c_void_p).value
+        except (OSError, AttributeError):
+            return None
+    return None
