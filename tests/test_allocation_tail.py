@@ -56,7 +56,7 @@ def test_numpy_tail_is_the_torch_loop_bit_for_bit(
 ) -> None:
     if native:
         require_native_tail()
-    monkeypatch.setattr(qh, "_NATIVE_TAIL", native)
+    monkeypatch.setattr(qh, "_NATIVE", native)
     a, act = problems(600, k, seed=k)
     fronthaul_bps = 0.6 * k * 1e6 if tight else 500e6
     budget = Budget(20e6, 2.0, 1e6, fronthaul_bps)
@@ -72,13 +72,14 @@ def test_numpy_tail_is_the_torch_loop_bit_for_bit(
 
     monkeypatch.setattr(owner, name, spy)
     kinds: list[str] = []
-    passes = qh._slack_passes_numpy
+    owner, name = (native_alg1, "slack_passes") if native else (qh, "_slack_passes_numpy")
+    passes = getattr(owner, name)
 
     def slack_spy(*args: object) -> tuple:
         kinds.append(str(args[-2]))
         return passes(*args)
 
-    monkeypatch.setattr(qh, "_slack_passes_numpy", slack_spy)
+    monkeypatch.setattr(owner, name, slack_spy)
     outs = []
     # torch only; the tail from 64 rows; the tail at once; the tail after 4 iterations
     for rows, after in ((0, 10**9), (64, 10**9), (10**9, 10**9), (0, 4)):
@@ -131,15 +132,15 @@ def lookahead_tails() -> list[tuple]:
         return tail(*args)
 
     gen = torch.Generator().manual_seed(3)
-    qh._transfer_tail, native = spy, qh._NATIVE_TAIL
-    qh._NATIVE_TAIL = False  # the numpy tail, spied on
+    qh._transfer_tail, native = spy, qh._NATIVE
+    qh._NATIVE = False  # the numpy tail, spied on
     try:
         for _ in range(30):
             step = (torch.rand(16, 1, 2, generator=gen) * 2 - 1) * sim.step_max_m
             sim.step(step.to(sim.dtype))
             sim.observer.lookahead.scores()
     finally:
-        qh._transfer_tail, qh._NATIVE_TAIL = tail, native
+        qh._transfer_tail, qh._NATIVE = tail, native
     big = [t for t in tails if t[0].shape[0] >= 4]
     assert len(big) >= 5
     return big[-6:]
@@ -284,6 +285,7 @@ def test_slack_passes_jump_over_a_users_run(tight: bool, monkeypatch: pytest.Mon
     budget = Budget(20e6, 2.0, 1e6, 0.6 * 22 * 1e6 if tight else 500e6)
     ds = 1e4 / 20e6  # delta_s in normalised units
     seen: list[tuple[str, int, float]] = []  # kind, row-passes, increments
+    monkeypatch.setattr(qh, "_NATIVE", False)  # numpy's passes, counted
     passes = qh._slack_passes_numpy
 
     def spy(*args: object) -> tuple:

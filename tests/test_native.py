@@ -27,7 +27,7 @@ def fresh(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
 
 
 def allocate(native: bool, monkeypatch: pytest.MonkeyPatch) -> object:
-    monkeypatch.setattr(qh, "_NATIVE_TAIL", native)
+    monkeypatch.setattr(qh, "_NATIVE", native)
     a, act = problems(400, 22, seed=5)
     return QoSHeuristic().allocate(a, act, Budget(20e6, 2.0, 1e6, 500e6))
 
@@ -103,3 +103,50 @@ def test_allocations_are_the_same_with_and_without_the_c_tail(
     b = allocate(False, monkeypatch)
     for field in ("bandwidth_hz", "power_w", "slack_bps", "rate_bps", "feasible"):
         assert torch.equal(getattr(a, field), getattr(b, field)), field
+
+
+@pytest.mark.parametrize("tight", [False, True])  # power passes only, or fronthaul ones too
+def test_c_slack_passes_are_the_numpy_passes(tight: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The C slack passes give the numpy passes' slack, stuck rows and stats bit for bit, on
+    the busy rows ``allocate`` hands over (whole runs, and runs cut short after 1 and 3
+    passes), and leave their inputs alone."""
+    require_native_tail()
+    monkeypatch.setattr(qh, "_NATIVE", False)
+    captured: list[tuple] = []
+    passes = qh._slack_passes_numpy
+
+    def spy(*args: object) -> tuple:
+        captured.append(tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args))
+        return passes(*args)
+
+    monkeypatch.setattr(qh, "_slack_passes_numpy", spy)
+    a, act = problems(600, 22, seed=11)
+    QoSHeuristic().allocate(a, act, Budget(20e6, 2.0, 1e6, 0.6 * 22 * 1e6 if tight else 500e6))
+    assert ({c[-2] for c in captured} == {"power", "fronthaul"}) == tight
+    for args in captured:
+        for max_passes in (args[-1], 3, 1):
+            call = (*args[:-1], max_passes)
+            want_stats: dict[str, int] = {}
+            got_stats: dict[str, int] = {}
+            want = passes(*(x.copy() if isinstance(x, np.ndarray) else x for x in call),
+                          stats=want_stats)  # fmt: skip
+            got = alg1.slack_passes(*call, stats=got_stats)
+            assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+            assert got_stats == want_stats
+            for before, after in zip(args, call):  # inputs untouched
+                if isinstance(before, np.ndarray):
+                    assert np.array_equal(before, after, equal_nan=True)
+
+
+def test_an_error_in_torchs_kernels_is_raised(monkeypatch: pytest.MonkeyPatch) -> None:
+    """torch's log2 runs in a call back from C, where an exception cannot propagate: it is
+    raised once the C loop returns, not swallowed."""
+    require_native_tail()
+    a, act = problems(64, 22, seed=3)
+
+    def broken(*args: object, **kw: object) -> None:
+        raise ValueError("log2 is broken")
+
+    monkeypatch.setattr(torch, "log2", broken)
+    with pytest.raises(RuntimeError, match="inside the C slack passes"):
+        QoSHeuristic().allocate(a, act, Budget(20e6, 2.0, 1e6, 500e6))

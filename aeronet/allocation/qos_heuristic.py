@@ -124,7 +124,7 @@ def _slack_loop(
     if _numpy_tail(s, rows, max_rows=_NUMPY_SLACK_ROWS):
         # A few rows, many passes: the same passes in numpy (see _slack_passes_numpy).
         args = (sr, br, ar, chi, p_min, p_sum, rh_sum)
-        s_rows, hit = _slack_passes_numpy(*(x.numpy() for x in args), prob, ds, kind, max_passes)
+        s_rows, hit = _slack_passes(*(x.numpy() for x in args), prob, ds, kind, max_passes)
         s.index_copy_(0, rows, torch.from_numpy(s_rows))
         stuck.index_fill_(0, rows[torch.from_numpy(hit)], True)
         return stuck
@@ -321,9 +321,18 @@ def _slack_passes_numpy(
     return out, stuck
 
 
-#: The transfer tail runs in C (:mod:`aeronet.native.alg1`) where that reproduces the numpy
-#: tail bit for bit (checked on first use); tests set this to False to run numpy's.
-_NATIVE_TAIL = True
+#: The transfer tail and the slack passes run in C (:mod:`aeronet.native.alg1`) where that
+#: reproduces the numpy loops bit for bit (checked on first use); tests set this to False to
+#: run numpy's.
+_NATIVE = True
+
+
+def _slack_passes(*args: object) -> tuple[np.ndarray, np.ndarray]:
+    """The slack loops' passes on their busy rows: :func:`aeronet.native.alg1.slack_passes`
+    where it is available, else :func:`_slack_passes_numpy` (the same bits either way)."""
+    if _NATIVE and native_alg1.kernel() is not None:
+        return native_alg1.slack_passes(*args)  # type: ignore[arg-type]
+    return _slack_passes_numpy(*args)  # type: ignore[arg-type]
 
 
 def _tail(
@@ -337,7 +346,7 @@ def _tail(
 ) -> torch.Tensor:
     """The bandwidth loop's tail: :func:`aeronet.native.alg1.transfer_tail` where it is
     available, else :func:`_transfer_tail` (the same bits either way)."""
-    if _NATIVE_TAIL and native_alg1.kernel() is not None:
+    if _NATIVE and native_alg1.kernel() is not None:
         return native_alg1.transfer_tail(br, rl, inv_a, inact, pen, db, iters)
     return _transfer_tail(br, rl, inv_a, inact, pen, db, iters)
 

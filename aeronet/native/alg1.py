@@ -22,6 +22,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from aeronet.allocation.common import LN2, TINY, Problem
 from aeronet.native import build
 
 _KERNEL = "alg1_tail"
@@ -29,6 +30,37 @@ _STATE: dict[str, object] = {}
 
 _f64p = ctypes.POINTER(ctypes.c_double)
 _i64p = ctypes.POINTER(ctypes.c_int64)
+#: ``void (*)(int which, int64_t n)``: the C passes' call back into torch (log2, expm1).
+_TORCH_FN = ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.c_int64)
+
+
+class _TorchCall:
+    """The slack passes' log2 / expm1, torch's own kernels (on torch's CPU wheels they are
+    MKL's, not Sleef's: no C code can give their bits) applied in place to a buffer shared
+    with the C loop. A Python exception cannot cross the C frames: it is kept and raised
+    after the call returns."""
+
+    def __init__(self) -> None:
+        self.buf = np.zeros(0)
+        self.view = torch.from_numpy(self.buf)
+        self.error: BaseException | None = None
+        self.c_fn = _TORCH_FN(self._call)  # kept alive as long as this object
+
+    def buffer(self, n: int) -> np.ndarray:
+        if self.buf.size < n:
+            self.buf = np.zeros(max(n, 2 * self.buf.size))
+            self.view = torch.from_numpy(self.buf)
+        return self.buf
+
+    def _call(self, which: int, n: int) -> None:
+        try:
+            x = self.view[:n]
+            (torch.log2 if which == 0 else torch.expm1)(x, out=x)
+        except BaseException as exc:  # raised by slack_passes once C returns
+            self.error = exc
+
+
+_CALL: list[_TorchCall] = []
 
 
 def _ptr(a: np.ndarray) -> ctypes._Pointer:
@@ -45,6 +77,11 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.aeronet_exp2.restype = None
     lib.aeronet_transfer_tail.argtypes = [i64, i64, *([_f64p] * 5), f64, i64, _i64p]
     lib.aeronet_transfer_tail.restype = ctypes.c_int
+    lib.aeronet_slack_passes.argtypes = [
+        i64, i64, *([_f64p] * 7), f64, f64, f64, f64, ctypes.c_int, i64, f64, f64,
+        ctypes.POINTER(ctypes.c_uint8), _i64p, _f64p, _TORCH_FN,
+    ]  # fmt: skip
+    lib.aeronet_slack_passes.restype = ctypes.c_int
 
 
 def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
@@ -138,6 +175,54 @@ def transfer_tail(
     if stats is not None:
         stats["iterations"], stats["frozen"] = int(st[0]), int(st[1])
     return torch.from_numpy(out)
+
+
+def slack_passes(
+    sr: np.ndarray,
+    br: np.ndarray,
+    ar: np.ndarray,
+    chi: np.ndarray,
+    p_min: np.ndarray,
+    p_sum: np.ndarray,
+    rh_sum: np.ndarray,
+    prob: Problem,
+    ds: float,
+    kind: str,
+    max_passes: int,
+    stats: dict[str, int] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``qos_heuristic._slack_passes_numpy`` in C: the same slack rows ``(M, K)``, ``stuck
+    (M,)`` and ``stats`` (``passes``, ``row_passes``), its log2 and expm1 torch's through a
+    call back. Call only when :func:`kernel` is not None, with ``M >= 1``."""
+    lib = kernel()
+    assert lib is not None, "the C passes are not available (see aeronet.native.alg1.status())"
+    if not _CALL:
+        _CALL.append(_TorchCall())
+    call = _CALL[0]
+    m, k = sr.shape
+    out = np.array(sr, dtype=np.float64, order="C", copy=True)
+    chi_w = np.array(chi, dtype=np.float64, order="C", copy=True)
+    p_min_w = np.array(p_min, dtype=np.float64, order="C", copy=True)
+    br_c, ar_c = (np.ascontiguousarray(x, dtype=np.float64) for x in (br, ar))
+    sums = [np.ascontiguousarray(x.reshape(-1), dtype=np.float64) for x in (p_sum, rh_sum)]
+    stuck = np.zeros(m, dtype=np.uint8)
+    st = np.zeros(2, dtype=np.int64)
+    buf = call.buffer(2 * m)
+    call.error = None
+    rc = lib.aeronet_slack_passes(
+        m, k, _ptr(out), _ptr(br_c), _ptr(ar_c), _ptr(chi_w), _ptr(p_min_w),
+        _ptr(sums[0]), _ptr(sums[1]), float(prob.slack_max), float(prob.rate_min),
+        float(prob.cap), float(ds), int(kind == "fronthaul"), int(max_passes), LN2, TINY,
+        stuck.ctypes.data_as(ctypes.POINTER(ctypes.c_uint8)), st.ctypes.data_as(_i64p),
+        _ptr(buf), call.c_fn,
+    )  # fmt: skip
+    if call.error is not None:
+        raise RuntimeError("torch's log2 / expm1 failed inside the C slack passes") from call.error
+    if rc != 0:
+        raise MemoryError(f"the C slack passes could not allocate scratch for {m} rows")
+    if stats is not None:
+        stats["passes"], stats["row_passes"] = int(st[0]), int(st[1])
+    return out, stuck.astype(bool)
 
 
 def tail_function() -> Callable[..., torch.Tensor] | None:

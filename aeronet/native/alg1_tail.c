@@ -12,6 +12,7 @@
 #include <immintrin.h>
 #include <stdint.h>
 #include <stdlib.h>
+#include <math.h>
 #include <string.h>
 
 typedef __m256d (*vec4_fn)(__m256d);
@@ -186,5 +187,121 @@ int aeronet_transfer_tail(int64_t m, int64_t k, double *b_all, const double *rl_
   free(buf);
   stats[0] = ran;
   stats[1] = frozen;
+  return 0;
+}
+
+/* numpy's maximum / minimum: NaN if either is NaN. */
+static double np_max(double a, double b) { return (a != a || b != b) ? a + b : (a >= b ? a : b); }
+static double np_min(double a, double b) { return (a != a || b != b) ? a + b : (a <= b ? a : b); }
+
+/* Applies torch's log2 (which = 0) or expm1 (which = 1) in place to the first n entries of
+ * the buffer the caller handed in (a Python callback: those two are MKL's on torch's CPU
+ * wheels, whose bits only torch can give). */
+typedef void (*torch_fn_cb)(int which, int64_t n);
+
+/* _slack_passes_numpy: the passes of Algorithm 1's fronthaul (fronthaul = 1) or power slack
+ * loop over the rows of sr (m, k), in place, all rows in lockstep (one log2 and one expm1
+ * call per pass, as the numpy passes make them). chi and p_min (m, k) are the rows' working
+ * copies (overwritten); p_sum, rh_sum (m,); stuck (m,) receives 1 for the rows whose
+ * argmin-chi user sat at the slack cap when more was needed; buf: 2m doubles the callback
+ * works on. stats[0]: passes run, stats[1]: live rows summed over the passes.
+ * Returns 0, or -1 (no memory). */
+int aeronet_slack_passes(int64_t m, int64_t k, double *sr_all, const double *br_all,
+                         const double *ar_all, double *chi_all, double *p_min_all,
+                         const double *p_sum_in, const double *rh_sum_in, double smax, double t,
+                         double cap, double ds, int fronthaul, int64_t max_passes, double ln2,
+                         double tiny, uint8_t *stuck, int64_t *stats, double *buf,
+                         torch_fn_cb torch_fn) {
+  const double inf = __builtin_inf();
+  const double busy_above = fronthaul ? cap * (1.0 + 1e-12) : 1.0 + 1e-12;
+  const double at_max = smax * (1.0 - 1e-12);
+  int64_t *live = (int64_t *)malloc(sizeof(int64_t) * (size_t)(m > 0 ? m : 1));
+  int64_t *kk = (int64_t *)malloc(sizeof(int64_t) * (size_t)(m > 0 ? m : 1));
+  double *scr = (double *)malloc(sizeof(double) * 8 * (size_t)(m > 0 ? m : 1));
+  if (!live || !kk || !scr) { free(live); free(kk); free(scr); return -1; }
+  double *p_sum = scr, *rh_sum = scr + m, *cur = scr + 2 * m, *pk = scr + 3 * m,
+         *room = scr + 4 * m, *nw = scr + 5 * m, *grow = scr + 6 * m, *blocked = scr + 7 * m;
+  int64_t n_live = m, passes = 0, row_passes = 0;
+  for (int64_t i = 0; i < m; ++i) {
+    live[i] = i;
+    p_sum[i] = p_sum_in[i];
+    rh_sum[i] = rh_sum_in[i];
+    stuck[i] = 0;
+  }
+  for (int64_t pass = 0; pass < max_passes && n_live > 0; ++pass) {
+    ++passes;
+    row_passes += n_live;
+    for (int64_t j = 0; j < n_live; ++j) { /* up to the log2 arguments */
+      const int64_t r = live[j];
+      double *chi = chi_all + r * k;
+      const int busy = (fronthaul ? rh_sum[j] : p_sum[j]) > busy_above;
+      const int64_t c = argmin_first(chi, k);
+      double chi2 = inf;
+      if (k > 1) { /* the smallest of the others (the chosen entry is written anew below) */
+        chi[c] = inf;
+        chi2 = chi[0];
+        for (int64_t i = 1; i < k; ++i) chi2 = np_min(chi2, chi[i]);
+      }
+      kk[j] = c;
+      cur[j] = sr_all[r * k + c];
+      pk[j] = p_min_all[r * k + c];
+      const double bk = br_all[r * k + c], ak = ar_all[r * k + c];
+      blocked[j] = (cur[j] >= at_max) && busy;
+      grow[j] = busy && !(cur[j] >= at_max);
+      const double pass_arg = 1.0 + ak / np_max(chi2, tiny);
+      if (fronthaul) {
+        buf[j] = pass_arg;
+      } else {
+        room[j] = 1.0 - (p_sum[j] - pk[j]);
+        buf[j] = 1.0 + ak * np_max(room[j], 0.0) / np_max(bk, tiny);
+        buf[n_live + j] = pass_arg;
+      }
+    }
+    torch_fn(0, fronthaul ? n_live : 2 * n_live);
+    for (int64_t j = 0; j < n_live; ++j) { /* up to the expm1 arguments */
+      const int64_t r = live[j];
+      const double bk = br_all[r * k + kk[j]];
+      double s_met, s_pass;
+      if (fronthaul) {
+        s_met = cur[j] + (rh_sum[j] - cap);
+        s_pass = t - bk * buf[j];
+      } else {
+        s_met = t - bk * buf[j];
+        s_pass = t - bk * buf[n_live + j];
+        s_met = (room[j] > 0) ? s_met : inf;
+      }
+      const double n_met = ceil((s_met - cur[j]) / ds - 1e-9);
+      const double n_pass = floor((s_pass - cur[j]) / ds + 1e-9) + 1.0;
+      const double n = np_min(np_max(np_min(n_met, n_pass), 1.0), 1e12) * grow[j];
+      nw[j] = np_min(cur[j] + n * ds, smax);
+      buf[j] = np_min((t - nw[j]) / np_max(bk, 1e-12), 700.0) * ln2;
+    }
+    torch_fn(1, n_live);
+    int64_t kept = 0;
+    for (int64_t j = 0; j < n_live; ++j) { /* _need_numpy's rest, the updates, the drops */
+      const int64_t r = live[j], at = r * k + kk[j];
+      const double bk = br_all[at], ak = ar_all[at], e = buf[j];
+      const double p_new = np_min(bk * e / np_max(ak, tiny), 1e250);
+      sr_all[at] = nw[j];
+      chi_all[at] = ak / np_max(e, tiny);
+      p_min_all[at] = p_new;
+      const double ps = p_sum[j] + (p_new - pk[j]);
+      const double rs = fronthaul ? rh_sum[j] - (nw[j] - cur[j]) : rh_sum[j];
+      if (grow[j] != 0.0) { /* compacted in place: kept <= j */
+        live[kept] = r;
+        p_sum[kept] = ps;
+        rh_sum[kept] = rs;
+        ++kept;
+      } else if (blocked[j] != 0.0) {
+        stuck[r] = 1;
+      }
+    }
+    n_live = kept;
+  }
+  stats[0] = passes;
+  stats[1] = row_passes;
+  free(live);
+  free(kk);
+  free(scr);
   return 0;
 }
