@@ -150,3 +150,20 @@ def test_an_error_in_torchs_kernels_is_raised(monkeypatch: pytest.MonkeyPatch) -
     monkeypatch.setattr(torch, "log2", broken)
     with pytest.raises(RuntimeError, match="inside the C slack passes"):
         QoSHeuristic().allocate(a, act, Budget(20e6, 2.0, 1e6, 500e6))
+
+
+def test_the_c_passes_run_inside_and_outside_inference_mode(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A rollout allocates under ``torch.inference_mode()`` and the next training step outside
+    it, in one process: the C passes' call back into torch must work in both orders."""
+    require_native_tail()
+    want = allocate(False, monkeypatch)
+    with torch.inference_mode():
+        inside = allocate(True, monkeypatch)
+    outside = allocate(True, monkeypatch)
+    with torch.inference_mode():
+        again = allocate(True, monkeypatch)
+    for got in (inside, outside, again):
+        for field in ("bandwidth_hz", "power_w", "slack_bps", "rate_bps", "feasible"):
+            assert torch.equal(getattr(got, field), getattr(want, field)), field

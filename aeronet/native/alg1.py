@@ -1,17 +1,24 @@
-"""Algorithm 1's transfer tail in C (``alg1_tail.c``): the numpy tail's bits, without its
-per-call overhead.
+"""Algorithm 1's two overhead-bound loops in C (``alg1_tail.c``): the numpy loops' bits,
+without their per-call overhead.
 
-The bandwidth loop of ``qos_heuristic`` hands its last rows (those still short of power after
-a few iterations: a few to a few dozen per call at the main job's config) to a tail loop of up
-to ``I_max`` transfers. In numpy each transfer costs ~15 calls of a few microseconds whatever
-the row count, and the tail was a fifth of a training's collection. The C loop runs each row to
-its end (it fits, or it settles into a 2-cycle, or ``I_max``) in microseconds.
+- **The transfer tail** (``qos_heuristic._transfer_tail``). The bandwidth loop hands its last
+  rows (a few to a few dozen per call at the main job's config) to a loop of up to ``I_max``
+  transfers; in numpy each transfer costs ~15 calls of a few microseconds whatever the row
+  count. The C loop runs each row to its end (it fits, settles into a 2-cycle, or reaches
+  ``I_max``) in microseconds. Its ``exp2`` is torch's own vector kernel (Sleef's
+  ``exp2d4_u10``, from torch's library), its row sum replays the 4-lane order of torch's
+  AVX2 sum kernel.
+- **The slack passes** (``qos_heuristic._slack_passes_numpy``): every busy row's passes in
+  lockstep, as numpy runs them, with one ``log2`` and one ``expm1`` call per pass. Those two
+  are *not* Sleef's on torch's CPU wheels (Sleef's ``log2d4_u10`` differs from ``torch.log2``
+  on 42 of 8,208 probes near 1, measured; they are MKL's, whose symbols torch does not
+  export), so the C loop calls back into torch for them, on a buffer it shares with Python.
 
-It is used only where it reproduces the numpy tail bit for bit, which is checked on first use
-(:func:`transfer_tail`): torch's CPU kernels must be the AVX2 ones (the C loop calls torch's
-own vector ``exp2``, Sleef's ``exp2d4_u10``, and replays the 4-lane order of torch's row sum),
-and the kernel's ``exp2`` and row sums must equal torch's on a probe set. Otherwise, or without
-a compiler, the numpy tail runs, with the same results. ``AERONET_NATIVE=0`` turns it off.
+Both are used only where they reproduce the numpy loops bit for bit, which is checked on first
+use (:func:`kernel`): torch's CPU kernels must be the AVX2 ones, and the kernel's ``exp2`` and
+row sums must equal torch's on a probe set (``log2`` and ``expm1`` are torch's calls).
+Otherwise, or without a C compiler, the numpy loops run, with the same results; the tests
+compare both loops on the look-ahead's own inputs. ``AERONET_NATIVE=0`` turns both off.
 """
 
 from __future__ import annotations
@@ -42,19 +49,19 @@ class _TorchCall:
 
     def __init__(self) -> None:
         self.buf = np.zeros(0)
-        self.view = torch.from_numpy(self.buf)
         self.error: BaseException | None = None
         self.c_fn = _TORCH_FN(self._call)  # kept alive as long as this object
 
     def buffer(self, n: int) -> np.ndarray:
         if self.buf.size < n:
             self.buf = np.zeros(max(n, 2 * self.buf.size))
-            self.view = torch.from_numpy(self.buf)
         return self.buf
 
     def _call(self, which: int, n: int) -> None:
         try:
-            x = self.view[:n]
+            # A view made now, not kept: one made under torch.inference_mode() (a rollout's)
+            # is an inference tensor, which may not be written outside it.
+            x = torch.from_numpy(self.buf[:n])
             (torch.log2 if which == 0 else torch.expm1)(x, out=x)
         except BaseException as exc:  # raised by slack_passes once C returns
             self.error = exc

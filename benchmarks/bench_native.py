@@ -1,0 +1,160 @@
+"""Algorithm 1's C loops (``aeronet.native``) against the numpy ones, side by side in one run.
+
+1. **Per call**: the transfer tails and slack passes that the look-ahead of ``paper.yaml``
+   hands over (E = 128, K = 22 and 50, UAVs flying random half steps), each timed with numpy
+   and with C on the same inputs (min of 3), and checked equal bit for bit.
+2. **Training**: the scenario's policy for ``--iterations``, numpy and C alternating for
+   ``--rounds`` rounds in this process (the machine's speed drifts: compare within a round);
+   collection and update seconds from the training curve, end-to-end env-steps/s; then a check
+   that every run trained the same weights, bit for bit.
+
+    python benchmarks/bench_native.py [--iterations 12] [--rounds 2] [--threads 1]
+        [--set key=value ...]
+
+Nothing else may run beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import aeronet.allocation.qos_heuristic as qh
+from aeronet.config import load_scenario
+from aeronet.core.simulator import Simulator
+from aeronet.native import alg1
+from aeronet.train import train_policy
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def captured_inputs(k: int, e: int = 128, slots: int = 10) -> tuple[list, list]:
+    """The (tail, passes) argument tuples of ``slots`` look-ahead maps at K users."""
+    tails, passes = [], []
+    tail_fn, pass_fn = qh._transfer_tail, qh._slack_passes_numpy
+
+    def spy_tail(*args):  # type: ignore[no-untyped-def]
+        tails.append(tuple(a.clone() if isinstance(a, torch.Tensor) else a for a in args))
+        return tail_fn(*args)
+
+    def spy_passes(*args):  # type: ignore[no-untyped-def]
+        passes.append(copy.deepcopy(args))
+        return pass_fn(*args)
+
+    sim = Simulator(load_scenario(ROOT / "scenarios" / "paper.yaml", [f"users.num_users={k}"]), e)
+    sim.reset()
+    gen = torch.Generator().manual_seed(0)
+    qh._NATIVE, qh._transfer_tail, qh._slack_passes_numpy = False, spy_tail, spy_passes
+    try:
+        for _ in range(slots):
+            step = (torch.rand(e, sim.num_uavs, 2, generator=gen) * 2 - 1) * (0.5 * sim.step_max_m)
+            sim.step(step.to(sim.dtype))
+            sim.observer.lookahead.scores()
+    finally:
+        qh._NATIVE, qh._transfer_tail, qh._slack_passes_numpy = True, tail_fn, pass_fn
+    return tails, passes
+
+
+def best_of(fn, args, n: int = 3) -> tuple[float, object]:  # type: ignore[no-untyped-def]
+    best, out = float("inf"), None
+    for _ in range(n):
+        fresh = copy.deepcopy(args)
+        t0 = time.perf_counter()
+        out = fn(*fresh)
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def per_call() -> None:
+    print("per call, look-ahead inputs (E = 128, 10 slots), ms per call (min of 3):")
+    print(
+        f"{'K':>4} {'loop':<13} {'calls':>5} {'rows/call':>9} {'numpy':>8} {'C':>8} {'speed-up':>8}"
+    )
+    for k in (22, 50):
+        tails, passes = captured_inputs(k)
+        for name, calls, ref, native in (
+            ("transfer tail", tails, qh._transfer_tail, alg1.transfer_tail),
+            ("slack passes", passes, qh._slack_passes_numpy, alg1.slack_passes),
+        ):
+            t_ref = t_c = 0.0
+            for args in calls:
+                a, want = best_of(ref, args)
+                b, got = best_of(native, args)
+                t_ref, t_c = t_ref + a, t_c + b
+                same = (
+                    torch.equal(want, got)
+                    if isinstance(want, torch.Tensor)
+                    else all(np.array_equal(x, y) for x, y in zip(want, got))
+                )
+                assert same, f"{name} at K = {k}: the C loop differs from numpy's"
+            n = max(1, len(calls))
+            rows = sum(c[0].shape[0] for c in calls) / n
+            print(
+                f"{k:>4} {name:<13} {len(calls):>5} {rows:>9.1f} {t_ref / n * 1e3:>8.3f} "
+                f"{t_c / n * 1e3:>8.3f} {t_ref / max(t_c, 1e-12):>7.1f}x"
+            )
+    print("(every call: the same bits)")
+
+
+def training(scenario, iterations: int, rounds: int) -> None:  # type: ignore[no-untyped-def]
+    steps = iterations * scenario.train.num_envs * scenario.train.num_steps_per_env
+    steps *= scenario.uav.count
+    print(f"\ntraining, {iterations} iterations x {scenario.train.num_envs} envs:")
+    print(
+        f"{'round':>5} {'loops':<6} {'collect s':>9} {'update s':>8} {'env-steps/s':>11} {'speed-up':>8}"
+    )
+    checkpoints = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(rounds):
+            collect = {}
+            for native in (False, True):
+                qh._NATIVE = native
+                out = Path(tmp) / f"r{r}-{int(native)}"
+                res = train_policy(
+                    scenario, out, iterations=iterations, resume=False, tensorboard=False
+                )
+                c = sum(x["collect_s"] for x in res.curve)
+                u = sum(x["update_s"] for x in res.curve)
+                collect[native] = c
+                ratio = f"{collect[False] / c:>7.2f}x" if native else ""
+                print(
+                    f"{r + 1:>5} {'C' if native else 'numpy':<6} {c:>9.1f} {u:>8.1f} {steps / (c + u):>11,.0f} {ratio:>8}"
+                )
+                checkpoints.append(torch.load(res.checkpoint, weights_only=False))
+        qh._NATIVE = True
+    first = checkpoints[0]
+    same = all(
+        torch.equal(first[net][n], other[net][n])
+        for other in checkpoints[1:]
+        for net in ("actor_state_dict", "critic_state_dict")
+        for n in first[net]
+    )
+    print(f"every run trained the same weights, bit for bit: {same}")
+    if not same:
+        raise SystemExit(1)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--iterations", type=int, default=12)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {args.threads} thread(s); C loops: {alg1.status()}")
+    if alg1.kernel() is None:
+        raise SystemExit("nothing to compare: the C loops are off here")
+    per_call()
+    scenario = load_scenario(ROOT / "scenarios" / "paper.yaml", args.set)
+    training(scenario, args.iterations, args.rounds)
+
+
+if __name__ == "__main__":
+    main()
