@@ -167,3 +167,35 @@ def test_the_c_passes_run_inside_and_outside_inference_mode(
     for got in (inside, outside, again):
         for field in ("bandwidth_hz", "power_w", "slack_bps", "rate_bps", "feasible"):
             assert torch.equal(getattr(got, field), getattr(want, field)), field
+
+
+def test_the_lookahead_map_is_the_same_with_the_c_loops(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The look-ahead map of ``paper.yaml`` at K = 50 (Algorithm 1 in every candidate world,
+    many of them short of power) with the C loops and with the numpy ones: the same scores,
+    bit for bit, slot after slot."""
+    require_native_tail()
+    from aeronet.config import load_scenario
+    from aeronet.core.simulator import Simulator
+    from tests.conftest import ROOT
+
+    calls = {"transfer_tail": 0, "slack_passes": 0}
+    for name in calls:
+        real = getattr(alg1, name)
+
+        def spy(*args, _real=real, _name=name, **kw):  # type: ignore[no-untyped-def]
+            calls[_name] += 1
+            return _real(*args, **kw)
+
+        monkeypatch.setattr(alg1, name, spy)
+    scenario = load_scenario(ROOT / "scenarios" / "paper.yaml", ["users.num_users=50"])
+    sim = Simulator(scenario, num_envs=12)
+    sim.reset()
+    gen = torch.Generator().manual_seed(9)
+    for _ in range(4):
+        sim.step(((torch.rand(12, 1, 2, generator=gen) * 2 - 1) * sim.step_max_m).to(sim.dtype))
+        monkeypatch.setattr(qh, "_NATIVE", False)
+        want = sim.observer.lookahead.scores()
+        monkeypatch.setattr(qh, "_NATIVE", True)
+        got = sim.observer.lookahead.scores()
+        assert all(torch.equal(x, y) for x, y in zip(want, got))
+    assert calls["transfer_tail"] > 0 and calls["slack_passes"] > 0  # the C loops ran

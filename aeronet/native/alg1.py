@@ -24,6 +24,7 @@ compare both loops on the look-ahead's own inputs. ``AERONET_NATIVE=0`` turns bo
 from __future__ import annotations
 
 import ctypes
+import threading
 from collections.abc import Callable
 
 import numpy as np
@@ -67,7 +68,9 @@ class _TorchCall:
             self.error = exc
 
 
-_CALL: list[_TorchCall] = []
+#: One call-back buffer per thread (ctypes releases the GIL while C runs, so two threads'
+#: passes could otherwise share it).
+_CALLS = threading.local()
 
 
 def _ptr(a: np.ndarray) -> ctypes._Pointer:
@@ -203,9 +206,9 @@ def slack_passes(
     call back. Call only when :func:`kernel` is not None, with ``M >= 1``."""
     lib = kernel()
     assert lib is not None, "the C passes are not available (see aeronet.native.alg1.status())"
-    if not _CALL:
-        _CALL.append(_TorchCall())
-    call = _CALL[0]
+    call = getattr(_CALLS, "call", None)
+    if call is None:
+        call = _CALLS.call = _TorchCall()
     m, k = sr.shape
     out = np.array(sr, dtype=np.float64, order="C", copy=True)
     chi_w = np.array(chi, dtype=np.float64, order="C", copy=True)

@@ -76,7 +76,7 @@ def _build_and_load(name: str, cc: str) -> ctypes.CDLL | None:
             target.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
             os.close(fd)
-            cmd = [cc, *_FLAGS, "-o", tmp, str(_HERE / f"{name}.c")]
+            cmd = [cc, *_FLAGS, "-o", tmp, str(_HERE / f"{name}.c"), "-lm"]
             done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
             if done.returncode != 0:
                 os.unlink(tmp)
