@@ -34,7 +34,7 @@ from aeronet.train import train_policy
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def captured_inputs(k: int, e: int = 128, slots: int = 10) -> tuple[list, list]:
+def captured_inputs(k: int, e: int = 128, slots: int = 30) -> tuple[list, list]:
     """The (tail, passes) argument tuples of ``slots`` look-ahead maps at K users."""
     tails, passes = [], []
     tail_fn, pass_fn = qh._transfer_tail, qh._slack_passes_numpy
@@ -72,7 +72,7 @@ def best_of(fn, args, n: int = 3) -> tuple[float, object]:  # type: ignore[no-un
 
 
 def per_call() -> None:
-    print("per call, look-ahead inputs (E = 128, 10 slots), ms per call (min of 3):")
+    print("per call, look-ahead inputs (E = 128, 30 slots), ms per call (min of 3):")
     print(
         f"{'K':>4} {'loop':<13} {'calls':>5} {'rows/call':>9} {'numpy':>8} {'C':>8} {'speed-up':>8}"
     )
