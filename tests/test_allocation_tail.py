@@ -13,14 +13,14 @@ from aeronet.native import alg1 as native_alg1
 
 
 def require_native_tail() -> None:
-    """Skip where the C tail cannot run here (no compiler, torch's CPU kernels not AVX2,
-    turned off); *fail* where it should and does not (its build or its bit check failed)."""
-    if native_alg1.kernel() is not None:
+    """Skip where the C loops cannot run here (no compiler, torch's CPU kernels not AVX2,
+    turned off); *fail* where they should and do not (the build or the bit check failed)."""
+    if native_alg1.tail_kernel() is not None:
         return
     reason = native_alg1.status()
     if "build failed" in reason or "differs" in reason or "could not load" in reason:
-        pytest.fail(f"the C transfer tail should run here and does not: {reason}")
-    pytest.skip(f"the C transfer tail is {reason}")
+        pytest.fail(f"the C loops should run here and do not: {reason}")
+    pytest.skip(f"the C loops are {reason}")
 
 
 def problems(n: int, k: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:

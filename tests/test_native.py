@@ -199,3 +199,39 @@ def test_the_lookahead_map_is_the_same_with_the_c_loops(monkeypatch: pytest.Monk
         got = sim.observer.lookahead.scores()
         assert all(torch.equal(x, y) for x, y in zip(want, got))
     assert calls["transfer_tail"] > 0 and calls["slack_passes"] > 0  # the C loops ran
+
+
+def test_avx512_keeps_the_numpy_tail_and_the_c_passes(
+    fresh: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Where torch's CPU kernels are the AVX-512 ones (8-lane sums, ``exp2d8``), the tail's
+    replayed primitives would not be torch's: the tail stays numpy's, the slack passes (IEEE
+    doubles and torch's own calls) run in C, and the allocation is the same."""
+    require_native_tail()
+    want = allocate(False, monkeypatch)
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX512")
+    build._LOADED.clear()
+    alg1._STATE.clear()
+    assert alg1.status().startswith("slack passes on, transfer tail off: torch's CPU kernels")
+    assert alg1.kernel() is not None and alg1.tail_kernel() is None
+    used = {"tail": 0, "passes": 0}
+    real_tail, real_passes = qh._transfer_tail, alg1.slack_passes
+
+    def tail(*args, **kw):  # type: ignore[no-untyped-def]
+        used["tail"] += 1
+        return real_tail(*args, **kw)
+
+    def passes(*args, **kw):  # type: ignore[no-untyped-def]
+        used["passes"] += 1
+        return real_passes(*args, **kw)
+
+    monkeypatch.setattr(qh, "_transfer_tail", tail)
+    monkeypatch.setattr(alg1, "slack_passes", passes)
+    got = allocate(True, monkeypatch)
+    assert used["tail"] > 0 and used["passes"] > 0  # numpy's tail, C's passes
+    for field in ("bandwidth_hz", "power_w", "slack_bps", "rate_bps", "feasible"):
+        assert torch.equal(getattr(got, field), getattr(want, field)), field
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "DEFAULT")
+    build._LOADED.clear()
+    alg1._STATE.clear()
+    assert alg1.status() == "off: torch's CPU kernels are DEFAULT: no AVX2 here"

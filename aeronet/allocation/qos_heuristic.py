@@ -346,7 +346,7 @@ def _tail(
 ) -> torch.Tensor:
     """The bandwidth loop's tail: :func:`aeronet.native.alg1.transfer_tail` where it is
     available, else :func:`_transfer_tail` (the same bits either way)."""
-    if _NATIVE and native_alg1.kernel() is not None:
+    if _NATIVE and native_alg1.tail_kernel() is not None:
         return native_alg1.transfer_tail(br, rl, inv_a, inact, pen, db, iters)
     return _transfer_tail(br, rl, inv_a, inact, pen, db, iters)
 

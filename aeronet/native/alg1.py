@@ -14,18 +14,20 @@ without their per-call overhead.
   on 42 of 8,208 probes near 1, measured; they are MKL's, whose symbols torch does not
   export), so the C loop calls back into torch for them, on a buffer it shares with Python.
 
-Both are used only where they reproduce the numpy loops bit for bit, which is checked on first
-use (:func:`kernel`): torch's CPU kernels must be the AVX2 ones, and the kernel's ``exp2`` and
-row sums must equal torch's on a probe set (``log2`` and ``expm1`` are torch's calls).
-Otherwise, or without a C compiler, the numpy loops run, with the same results; the tests
-compare both loops on the look-ahead's own inputs. ``AERONET_NATIVE=0`` turns both off.
+Both are used only where they reproduce the numpy loops bit for bit. The slack passes need
+IEEE doubles and torch's own calls, so they run in C on any x86-64 CPU with AVX2 where the
+kernel builds (:func:`kernel`). The tail's ``exp2`` and row sum are torch's AVX2 kernels
+replayed, so it runs in C only where torch's CPU kernels are the AVX2 ones and the kernel's
+``exp2`` and row sums equal torch's on a probe set, checked on first use (:func:`tail_kernel`;
+AVX-512 machines keep the numpy tail for now). Otherwise, or without a C compiler, the numpy
+loops run, with the same results; the tests compare both loops on the look-ahead's own inputs.
+``AERONET_NATIVE=0`` turns both off; :func:`status` says what runs.
 """
 
 from __future__ import annotations
 
 import ctypes
 import threading
-from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -123,30 +125,35 @@ def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
 
 
 def _load() -> ctypes.CDLL | None:
+    """The library for both loops, or None; whether the tail's primitives hold is set apart
+    (``_STATE["tail"]``): the slack passes need only IEEE doubles and torch's call back."""
+    _STATE["tail"] = False
     capability = torch.backends.cpu.get_cpu_capability()
-    if capability != "AVX2":
-        # AVX-512 kernels sum in 8 lanes and call exp2d8: another order (not replayed here).
-        _STATE["reason"] = f"torch's CPU kernels are {capability}, the C tail replays AVX2's"
-        return None
-    exp2 = build.torch_symbol("Sleef_exp2d4_u10")
-    if exp2 is None:
-        _STATE["reason"] = "torch's library exports no Sleef_exp2d4_u10"
+    if capability not in ("AVX2", "AVX512"):  # the kernel is built for AVX2 (and FMA)
+        _STATE["reason"] = f"torch's CPU kernels are {capability}: no AVX2 here"
         return None
     lib = build.load(_KERNEL)
     if lib is None:
         _STATE["reason"] = build.REASONS.get(_KERNEL, "not built")
         return None
     _declare(lib)
-    lib.aeronet_set_exp2(exp2)
-    bad = _probe_mismatch(lib)
-    if bad is not None:
-        _STATE["reason"] = bad
-        return None
+    exp2 = build.torch_symbol("Sleef_exp2d4_u10")
+    if capability != "AVX2":
+        # AVX-512 kernels sum in 8 lanes and call exp2d8: another order (not replayed here).
+        _STATE["tail_reason"] = f"torch's CPU kernels are {capability}, the C tail replays AVX2's"
+    elif exp2 is None:
+        _STATE["tail_reason"] = "torch's library exports no Sleef_exp2d4_u10"
+    else:
+        lib.aeronet_set_exp2(exp2)
+        bad = _probe_mismatch(lib)
+        _STATE["tail"] = bad is None
+        _STATE["tail_reason"] = bad or ""
     return lib
 
 
 def kernel() -> ctypes.CDLL | None:
-    """The checked kernel library (loaded, built and checked once per process), or None."""
+    """The kernel library (built and loaded once per process): the slack passes run in C
+    when this is not None."""
     if "lib" not in _STATE:
         _STATE["lib"] = _load() if build.enabled() else None
         if not build.enabled():
@@ -154,9 +161,20 @@ def kernel() -> ctypes.CDLL | None:
     return _STATE["lib"]  # type: ignore[return-value]
 
 
+def tail_kernel() -> ctypes.CDLL | None:
+    """The library when the transfer tail may run in C too (torch's AVX2 kernels, whose
+    ``exp2`` and row sums the kernel matched on the probe set), else None."""
+    lib = kernel()
+    return lib if lib is not None and _STATE.get("tail") else None
+
+
 def status() -> str:
-    """``"on"``, or why the numpy tail runs instead."""
-    return "on" if kernel() is not None else f"off: {_STATE.get('reason', 'unknown')}"
+    """``"on"`` (both loops in C), or what runs in numpy and why."""
+    if kernel() is None:
+        return f"off: {_STATE.get('reason', 'unknown')}"
+    if tail_kernel() is None:
+        return f"slack passes on, transfer tail off: {_STATE.get('tail_reason', 'unknown')}"
+    return "on"
 
 
 def transfer_tail(
@@ -170,8 +188,8 @@ def transfer_tail(
     stats: dict[str, int] | None = None,
 ) -> torch.Tensor:
     """``qos_heuristic._transfer_tail`` in C: the same ``(M, K)`` float64 CPU bandwidths and
-    ``stats`` (``iterations``, ``frozen``). Call only when :func:`kernel` is not None."""
-    lib = kernel()
+    ``stats`` (``iterations``, ``frozen``). Call only when :func:`tail_kernel` is not None."""
+    lib = tail_kernel()
     assert lib is not None, "the C tail is not available (see aeronet.native.alg1.status())"
     m, k = br.shape
     out = np.array(br.numpy(), dtype=np.float64, order="C", copy=True)
@@ -233,8 +251,3 @@ def slack_passes(
     if stats is not None:
         stats["passes"], stats["row_passes"] = int(st[0]), int(st[1])
     return out, stuck.astype(bool)
-
-
-def tail_function() -> Callable[..., torch.Tensor] | None:
-    """:func:`transfer_tail` where it is available, else None."""
-    return transfer_tail if kernel() is not None else None
