@@ -1,12 +1,14 @@
-"""Algorithm 1's C loops (``aeronet.native``) against the numpy ones, side by side in one run.
+"""The C loops (``aeronet.native``) against numpy's and torch's, side by side in one run.
 
 1. **Per call**: the transfer tails and slack passes that the look-ahead of ``paper.yaml``
    hands over (E = 128, K = 22 and 50, UAVs flying random half steps), each timed with numpy
-   and with C on the same inputs (min of 3), and checked equal bit for bit.
-2. **Training**: the scenario's policy for ``--iterations``, numpy and C alternating for
-   ``--rounds`` rounds in this process (the machine's speed drifts: compare within a round);
-   collection and update seconds from the training curve, end-to-end env-steps/s; then a check
-   that every run trained the same weights, bit for bit.
+   and with C on the same inputs (min of 3), and checked equal bit for bit; and the look-ahead's
+   LoS query (every user to every candidate UAV position) with torch's query and with C's.
+2. **Training**: the scenario's policy for ``--iterations``, alternating for ``--rounds``
+   rounds in this process (the machine's speed drifts: compare within a round) with no C loop,
+   with Algorithm 1's and with Algorithm 1's and the city query's; collection and update seconds
+   from the training curve, end-to-end env-steps/s; then a check that every run trained the
+   same weights, bit for bit.
 
     python benchmarks/bench_native.py [--iterations 12] [--rounds 2] [--threads 1]
         [--set key=value ...]
@@ -29,6 +31,7 @@ import aeronet.allocation.qos_heuristic as qh
 from aeronet.config import load_scenario
 from aeronet.core.simulator import Simulator
 from aeronet.native import alg1
+from aeronet.native import city as native_city
 from aeronet.train import train_policy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,6 +103,33 @@ def per_call() -> None:
                 f"{t_c / n * 1e3:>8.3f} {t_ref / max(t_c, 1e-12):>7.1f}x"
             )
     print("(every call: the same bits)")
+    sc = load_scenario(ROOT / "scenarios" / "paper.yaml")
+    sim = Simulator(sc, 128)
+    sim.reset()
+    offsets = sim.observer.lookahead.offsets
+    moved = (sim.uav_xy_m[:, :, None, :] + offsets[None, None]).reshape(128, -1, 2)
+    uav = torch.cat([moved, torch.full_like(moved[..., :1], sc.uav.altitude_m)], -1)
+    user = sim.mob.user_xy_m
+    user = torch.cat([user, torch.full_like(user[..., :1], sc.users.height_m)], -1)
+    times, answers = {}, {}
+    for enabled in (False, True, False, True):
+        native_city.ENABLED = enabled
+        best = float("inf")
+        for _ in range(10):
+            t0 = time.perf_counter()
+            answers[enabled] = sim.city.links_blocked(user, uav)
+            best = min(best, time.perf_counter() - t0)
+        times[enabled] = min(times.get(enabled, best), best)
+    native_city.ENABLED = True
+    assert torch.equal(answers[False], answers[True]), "the C city query differs from torch's"
+    n = user.shape[0] * user.shape[1] * uav.shape[1]
+    print(
+        f"look-ahead LoS, {n:,} links: torch {times[False] * 1e3:.2f} ms, C "
+        f"{times[True] * 1e3:.2f} ms, {times[False] / times[True]:.1f}x (the same answers)"
+    )
+
+
+VARIANTS = (("numpy", False, False), ("C Alg. 1", True, False), ("C all", True, True))
 
 
 def training(scenario, iterations: int, rounds: int) -> None:  # type: ignore[no-untyped-def]
@@ -107,27 +137,27 @@ def training(scenario, iterations: int, rounds: int) -> None:  # type: ignore[no
     steps *= scenario.uav.count
     print(f"\ntraining, {iterations} iterations x {scenario.train.num_envs} envs:")
     print(
-        f"{'round':>5} {'loops':<6} {'collect s':>9} {'update s':>8} {'env-steps/s':>11} {'speed-up':>8}"
+        f"{'round':>5} {'C loops':<9} {'collect s':>9} {'update s':>8} {'env-steps/s':>11} {'speed-up':>8}"
     )
     checkpoints = []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(rounds):
-            collect = {}
-            for native in (False, True):
-                qh._NATIVE = native
-                out = Path(tmp) / f"r{r}-{int(native)}"
+            base = None
+            for name, alg1_on, city_on in VARIANTS:
+                qh._NATIVE, native_city.ENABLED = alg1_on, city_on
+                out = Path(tmp) / f"r{r}-{name}"
                 res = train_policy(
                     scenario, out, iterations=iterations, resume=False, tensorboard=False
                 )
                 c = sum(x["collect_s"] for x in res.curve)
                 u = sum(x["update_s"] for x in res.curve)
-                collect[native] = c
-                ratio = f"{collect[False] / c:>7.2f}x" if native else ""
+                base = c if base is None else base
+                ratio = f"{base / c:>7.2f}x" if c != base else ""
                 print(
-                    f"{r + 1:>5} {'C' if native else 'numpy':<6} {c:>9.1f} {u:>8.1f} {steps / (c + u):>11,.0f} {ratio:>8}"
+                    f"{r + 1:>5} {name:<9} {c:>9.1f} {u:>8.1f} {steps / (c + u):>11,.0f} {ratio:>8}"
                 )
                 checkpoints.append(torch.load(res.checkpoint, weights_only=False))
-        qh._NATIVE = True
+        qh._NATIVE, native_city.ENABLED = True, True
     first = checkpoints[0]
     same = all(
         torch.equal(first[net][n], other[net][n])
@@ -148,8 +178,11 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {args.threads} thread(s); C loops: {alg1.status()}")
-    if alg1.kernel() is None:
+    print(
+        f"torch {torch.__version__}, {args.threads} thread(s); Algorithm 1's C loops: "
+        f"{alg1.status()}; the city's C query: {native_city.status()}"
+    )
+    if alg1.tail_kernel() is None or native_city.kernel() is None:
         raise SystemExit("nothing to compare: the C loops are off here")
     per_call()
     scenario = load_scenario(ROOT / "scenarios" / "paper.yaml", args.set)

@@ -3,6 +3,7 @@ bits before use, and out of the way where they cannot run."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -235,3 +236,142 @@ def test_avx512_keeps_the_numpy_tail_and_the_c_passes(
     build._LOADED.clear()
     alg1._STATE.clear()
     assert alg1.status() == "off: torch's CPU kernels are DEFAULT: no AVX2 here"
+
+
+# ----------------------------------------------------------------------------------------
+# The city's indexed slab query (aeronet.native.city)
+# ----------------------------------------------------------------------------------------
+def require_native_city() -> None:
+    """As :func:`require_native_tail`, for the city query."""
+    from aeronet.native import city
+
+    if city.kernel() is not None:
+        return
+    reason = city.status()
+    if "build failed" in reason or "not one fused" in reason or "could not load" in reason:
+        pytest.fail(f"the C city query should run here and does not: {reason}")
+    pytest.skip(f"the C city query is {reason}")
+
+
+def paper_city() -> object:
+    from aeronet.config import load_scenario
+    from aeronet.core.simulator import Simulator
+    from tests.conftest import ROOT
+
+    return Simulator(load_scenario(ROOT / "scenarios" / "paper.yaml"), num_envs=2).city
+
+
+def grazing_links(city: object, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(n, 3)`` users and UAVs: random, plus users on walls and corners of the buildings,
+    links aimed at corners, UAVs straight above, UAVs low and high."""
+    g = np.random.default_rng(seed)
+    box = city.bbox_m.double().numpy()  # (P, 4) xmin, ymin, xmax, ymax
+    lo, hi = box[:, :2].min(0) - 30, box[:, 2:].max(0) + 30
+    w = np.concatenate([g.uniform(lo, hi, (n, 2)), g.choice([0.0, 1.5], (n, 1))], 1)
+    q = np.concatenate([g.uniform(lo, hi, (n, 2)), g.choice([15.0, 40.0, 100.0, 150.0], (n, 1))], 1)
+    p = g.integers(0, box.shape[0], n)
+    corner = np.stack([box[p, 2 * g.integers(0, 2, n)], box[p, 1 + 2 * g.integers(0, 2, n)]], 1)
+    q4 = n // 4
+    w[:q4, :2] = corner[:q4]  # users on corners
+    w[q4 : 2 * q4, 0] = box[p[q4 : 2 * q4], 0]  # users on a west wall
+    q[2 * q4 : 3 * q4, :2] = (
+        2 * corner[2 * q4 : 3 * q4] - w[2 * q4 : 3 * q4, :2]
+    )  # through a corner
+    q[3 * q4 : 3 * q4 + 64, :2] = w[3 * q4 : 3 * q4 + 64, :2]  # straight above
+    return torch.as_tensor(w, dtype=torch.float32), torch.as_tensor(q, dtype=torch.float32)
+
+
+def both(fn, monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
+    """``fn()`` with torch's query, then with the C loop."""
+    from aeronet.native import city
+
+    monkeypatch.setattr(city, "ENABLED", False)
+    want = fn()
+    monkeypatch.setattr(city, "ENABLED", True)
+    return want, fn()
+
+
+def test_c_city_query_is_torchs_on_links(monkeypatch: pytest.MonkeyPatch) -> None:
+    """LoS of links over the paper city, through the candidate index (in and outside its
+    grid, low and high UAVs, users on walls and corners, links through corners, UAVs right
+    above): the C loop's answers are torch's, each link."""
+    require_native_city()
+    from aeronet.native import city as native_city
+
+    city = paper_city()
+    w, q = grazing_links(city, 20000, seed=1)
+    calls = []
+    real = native_city.blocked_indexed
+
+    def spy(*args):  # type: ignore[no-untyped-def]
+        out = real(*args)
+        calls.append(out is not None)
+        return out
+
+    monkeypatch.setattr(native_city, "blocked_indexed", spy)
+    want, got = both(lambda: city.link_blocked(w[None], q[None]), monkeypatch)
+    assert calls == [False, True]  # torch's run asked too, and was refused (ENABLED False)
+    assert bool(want.any()) and not bool(want.all())
+    assert torch.equal(got, want)
+    # the look-ahead's shape: every user to every candidate UAV
+    users, uavs = w[:4400].reshape(200, 22, 3), q[:6600].reshape(200, 33, 3)
+    want, got = both(lambda: city.links_blocked(users, uavs), monkeypatch)
+    assert torch.equal(got, want)
+
+
+@pytest.mark.parametrize("min_height_m", [-math.inf, 100.0])
+def test_c_city_query_is_torchs_on_segments(
+    min_height_m: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Movers' steps (every building blocks) and UAV chords (buildings at least 100 m tall):
+    short and long segments from random points, from walls and corners, ending on walls."""
+    require_native_city()
+    city = paper_city()
+    w, q = grazing_links(city, 12000, seed=2)
+    a = w[:, :2].clone()
+    g = torch.Generator().manual_seed(4)
+    step = (torch.rand(a.shape, generator=g) * 2 - 1) * torch.tensor([[2.0], [30.0]]).repeat(
+        6000, 1
+    )
+    b = a + step
+    b[:500] = q[:500, :2]  # long ones
+    walls = city.bbox_m[torch.arange(500) % city.bbox_m.shape[0], 0]
+    b[500:1000, 0] = walls  # ending on a west wall
+    want, got = both(lambda: city.segment_blocked(a[None], b[None], min_height_m), monkeypatch)
+    assert bool(want.any()) or min_height_m > 0
+    assert torch.equal(got, want)
+
+
+def test_cities_with_other_pieces_keep_torchs_query() -> None:
+    """A triangle is a convex piece that is not a rectangle: the C loop has no Cyrus-Beck
+    stage, so such a city answers through torch's query (and says so by returning None)."""
+    from shapely.geometry import Polygon, box
+
+    from aeronet.city.geometry import CityGeometry
+    from aeronet.interfaces import Building
+    from aeronet.native import city as native_city
+
+    geo = CityGeometry.from_buildings(
+        [Building(box(0, 0, 10, 10), 20.0), Building(Polygon([(30, 0), (40, 0), (35, 9)]), 20.0)]
+    )
+    ps = geo._pieces(-math.inf)
+    at = torch.zeros(3, 8)
+    assert native_city.blocked_indexed(ps, geo._link_index(ps), at, at + 1, True) is None
+
+
+def test_c_city_query_leaves_non_finite_links_to_torch(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Links with a NaN or infinite coordinate follow torch's NaN rules (and its index's
+    answers for them), which the C loop's finite arithmetic does not: a query with one is
+    answered by torch's query, whole."""
+    require_native_city()
+    city = paper_city()
+    w, q = grazing_links(city, 6000, seed=3)
+    w[:40, 0] = float("nan")
+    w[40:80, 1] = float("inf")
+    q[80:120, 2] = float("inf")
+    q[120:160, 0] = -float("inf")
+    want, got = both(lambda: city.link_blocked(w[None], q[None]), monkeypatch)
+    assert torch.equal(got, want)
+    a, b = w[:, :2].clone(), q[:, :2].clone()
+    want, got = both(lambda: city.segment_blocked(a[None], b[None]), monkeypatch)
+    assert torch.equal(got, want)

@@ -43,6 +43,7 @@ from shapely.geometry.polygon import orient
 from aeronet.city.los_index import LinkIndex
 from aeronet.city.segment_index import SegmentIndex
 from aeronet.interfaces import Building
+from aeronet.native import city as native_city
 
 #: (piece x link) elements per slab-stage chunk: 5 float buffers of this size stay in cache.
 _SLAB_ELEMENTS = 1 << 18
@@ -594,7 +595,12 @@ class CityGeometry:
     ) -> torch.Tensor:
         """:meth:`_blocked_indexed` on component-major lower ends ``at`` and steps ``dt``
         ``(k, N)``; ``ends(idx)`` gives the link-major ``(a, b)`` of links ``idx`` for the few
-        the index cannot answer; ``cells``: the links' :meth:`LinkIndex.cells`, if known."""
+        the index cannot answer; ``cells``: the links' :meth:`LinkIndex.cells`, if known.
+        Rectangles only, on the CPU: the same answers from the C loop
+        (:mod:`aeronet.native.city`) where it runs."""
+        native = native_city.blocked_indexed(ps, index, at, dt, with_top)
+        if native is not None:
+            return native
         inv = _safe_inverse(dt)
         rows = torch.cat([torch.mul(at, inv).neg_(), inv])  # cx, cy, [cz,] ix, iy, [iz]
         n_links = at.shape[1]
