@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from aeronet.city.los_index import Z_REF_M
 from aeronet.native import build
 
 _KERNEL = "city_slab"
@@ -113,11 +114,8 @@ def _tables(ps: Any, index: Any, with_top: bool) -> dict[str, Any]:
     f32 = np.float32
     if with_top:
         thr = index.kappa_req
-        extra = {"sectors": index.sectors, "z_ref": f32(0.0),
-                 "scale": f32(index.sectors / (2 * math.pi))}  # fmt: skip
-        from aeronet.city.los_index import Z_REF_M
-
-        extra["z_ref"] = f32(Z_REF_M)
+        scale = f32(index.sectors / (2 * math.pi))
+        extra = {"sectors": index.sectors, "z_ref": f32(Z_REF_M), "scale": scale}
     else:
         thr = index.dist_next
         extra = {"sectors": 1, "z_ref": f32(0.0), "scale": f32(0.0)}
@@ -138,7 +136,7 @@ def _tables(ps: Any, index: Any, with_top: bool) -> dict[str, Any]:
         "cols": c,
         "table": table,
         "pieces": np.ascontiguousarray(
-            torch.cat([c.reshape(1, -1) for c in cols]).detach().cpu().numpy(), dtype=f32
+            torch.cat([col.reshape(1, -1) for col in cols]).detach().cpu().numpy(), dtype=f32
         ),
         **extra,
     }
