@@ -375,3 +375,16 @@ def test_c_city_query_leaves_non_finite_links_to_torch(monkeypatch: pytest.Monke
     a, b = w[:, :2].clone(), q[:, :2].clone()
     want, got = both(lambda: city.segment_blocked(a[None], b[None]), monkeypatch)
     assert torch.equal(got, want)
+
+
+def test_no_c_city_query_without_avx2(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The kernels are built for AVX2: where torch's own kernels are not AVX2 or AVX-512 the
+    CPU may lack it, and the city query stays torch's (a cached library is never called)."""
+    from aeronet.native import city
+
+    monkeypatch.setattr(city, "_STATE", {})
+    monkeypatch.setattr(build, "_LOADED", {})
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "DEFAULT")
+    assert city.kernel() is None
+    assert city.status() == "off: torch's CPU kernels are DEFAULT: no AVX2 here"
+    assert not build._LOADED  # not even loaded

@@ -129,7 +129,7 @@ def _load() -> ctypes.CDLL | None:
     (``_STATE["tail"]``): the slack passes need only IEEE doubles and torch's call back."""
     _STATE["tail"] = False
     capability = torch.backends.cpu.get_cpu_capability()
-    if capability not in ("AVX2", "AVX512"):  # the kernel is built for AVX2 (and FMA)
+    if not build.has_avx2():  # the kernel is built for AVX2 (and FMA)
         _STATE["reason"] = f"torch's CPU kernels are {capability}: no AVX2 here"
         return None
     lib = build.load(_KERNEL)

@@ -6,7 +6,10 @@ A kernel is one C file next to this module, compiled on first use with the syste
 source, the flags, the compiler and torch's version, and loaded with :mod:`ctypes`. Concurrent
 builds (the main job's worker processes) are safe: each compiles into its own temporary file and
 renames it into place. Nothing here is required: without a compiler, on another platform or
-with ``AERONET_NATIVE=0``, :func:`load` returns None and the caller keeps its numpy path.
+with ``AERONET_NATIVE=0``, :func:`load` returns None and the caller keeps its reference path.
+The kernels are built for AVX2 and FMA: callers load them only where :func:`has_avx2` says
+torch itself runs AVX2 or AVX-512 kernels (so the CPU has them; a cached library from another
+machine is never called on a CPU without them).
 """
 
 from __future__ import annotations
@@ -40,6 +43,11 @@ def cache_dir() -> Path:
     if env:
         return Path(env)
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "aeronet" / "native"
+
+
+def has_avx2() -> bool:
+    """Whether torch's CPU kernels are AVX2 or AVX-512 ones (the kernels' build target)."""
+    return torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512")
 
 
 def _compiler() -> str | None:
@@ -77,12 +85,15 @@ def _build_and_load(name: str, cc: str) -> ctypes.CDLL | None:
             fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
             os.close(fd)
             cmd = [cc, *_FLAGS, "-o", tmp, str(_HERE / f"{name}.c"), "-lm"]
-            done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-            if done.returncode != 0:
-                os.unlink(tmp)
-                REASONS[name] = f"the build failed: {done.stderr.strip()[:400]}"
-                return None
-            os.replace(tmp, target)  # atomic: a concurrent build renames the same bytes
+            try:
+                done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+                if done.returncode != 0:
+                    REASONS[name] = f"the build failed: {done.stderr.strip()[:400]}"
+                    return None
+                os.replace(tmp, target)  # atomic: a concurrent build renames the same bytes
+            finally:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
         except (OSError, subprocess.SubprocessError) as exc:
             REASONS[name] = f"the build failed: {exc}"
             return None
@@ -96,13 +107,9 @@ def _build_and_load(name: str, cc: str) -> ctypes.CDLL | None:
 def torch_symbol(symbol: str) -> int | None:
     """The address of an exported function of torch's CPU library (its Sleef kernels), or
     None."""
-    lib_dir = Path(torch.__file__).resolve().parent / "lib"
-    for path in (lib_dir / "libtorch_cpu.so",):
-        if not path.exists():
-            continue
-        try:
-            lib = ctypes.CDLL(str(path))  # already loaded by torch: the same handle
-            return ctypes.cast(getattr(lib, symbol), ctypes.c_void_p).value
-        except (OSError, AttributeError):
-            return None
-    return None
+    path = Path(torch.__file__).resolve().parent / "lib" / "libtorch_cpu.so"
+    try:
+        lib = ctypes.CDLL(str(path))  # already loaded by torch: the same handle
+        return ctypes.cast(getattr(lib, symbol), ctypes.c_void_p).value
+    except (OSError, AttributeError):
+        return None

@@ -74,6 +74,10 @@ def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
 
 
 def _load() -> ctypes.CDLL | None:
+    if not build.has_avx2():  # the kernel is built for AVX2 (and FMA)
+        capability = torch.backends.cpu.get_cpu_capability()
+        _STATE["reason"] = f"torch's CPU kernels are {capability}: no AVX2 here"
+        return None
     lib = build.load(_KERNEL)
     if lib is None:
         _STATE["reason"] = build.REASONS.get(_KERNEL, "not built")
