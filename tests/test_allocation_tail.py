@@ -11,16 +11,23 @@ from aeronet.allocation.qos_heuristic import QoSHeuristic
 from aeronet.interfaces import Budget
 from aeronet.native import alg1 as native_alg1
 
+#: Reasons a C kernel is off that are failures where a compiler and AVX2 are there.
+BROKEN = ("build failed", "could not load", "differs", "not one fused")
+
+
+def require_native(available: bool, status: str, what: str) -> None:
+    """Skip where a C kernel cannot run here (no compiler, torch's CPU kernels not AVX2,
+    turned off); *fail* where it should and does not (its build or its bit check failed)."""
+    if available:
+        return
+    if any(word in status for word in BROKEN):
+        pytest.fail(f"{what} should run here and does not: {status}")
+    pytest.skip(f"{what} is {status}")
+
 
 def require_native_tail() -> None:
-    """Skip where the C loops cannot run here (no compiler, torch's CPU kernels not AVX2,
-    turned off); *fail* where they should and do not (the build or the bit check failed)."""
-    if native_alg1.tail_kernel() is not None:
-        return
-    reason = native_alg1.status()
-    if "build failed" in reason or "differs" in reason or "could not load" in reason:
-        pytest.fail(f"the C loops should run here and do not: {reason}")
-    pytest.skip(f"the C loops are {reason}")
+    """:func:`require_native` for Algorithm 1's C loops (the tail's checks included)."""
+    require_native(native_alg1.tail_kernel() is not None, native_alg1.status(), "the C loops")
 
 
 def problems(n: int, k: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -14,7 +14,7 @@ import aeronet.allocation.qos_heuristic as qh
 from aeronet.allocation.qos_heuristic import QoSHeuristic
 from aeronet.interfaces import Budget
 from aeronet.native import alg1, build
-from tests.test_allocation_tail import problems, require_native_tail
+from tests.test_allocation_tail import problems, require_native, require_native_tail
 
 
 @pytest.fixture
@@ -242,15 +242,10 @@ def test_avx512_keeps_the_numpy_tail_and_the_c_passes(
 # The city's indexed slab query (aeronet.native.city)
 # ----------------------------------------------------------------------------------------
 def require_native_city() -> None:
-    """As :func:`require_native_tail`, for the city query."""
+    """:func:`require_native` for the city query."""
     from aeronet.native import city
 
-    if city.kernel() is not None:
-        return
-    reason = city.status()
-    if "build failed" in reason or "not one fused" in reason or "could not load" in reason:
-        pytest.fail(f"the C city query should run here and does not: {reason}")
-    pytest.skip(f"the C city query is {reason}")
+    require_native(city.kernel() is not None, city.status(), "the C city query")
 
 
 def paper_city() -> object:

@@ -128,15 +128,11 @@ def _load() -> ctypes.CDLL | None:
     """The library for both loops, or None; whether the tail's primitives hold is set apart
     (``_STATE["tail"]``): the slack passes need only IEEE doubles and torch's call back."""
     _STATE["tail"] = False
-    capability = torch.backends.cpu.get_cpu_capability()
-    if not build.has_avx2():  # the kernel is built for AVX2 (and FMA)
-        _STATE["reason"] = f"torch's CPU kernels are {capability}: no AVX2 here"
-        return None
-    lib = build.load(_KERNEL)
+    lib = build.load_for_cpu(_KERNEL, _STATE)
     if lib is None:
-        _STATE["reason"] = build.REASONS.get(_KERNEL, "not built")
         return None
     _declare(lib)
+    capability = torch.backends.cpu.get_cpu_capability()
     exp2 = build.torch_symbol("Sleef_exp2d4_u10")
     if capability != "AVX2":
         # AVX-512 kernels sum in 8 lanes and call exp2d8: another order (not replayed here).
@@ -154,11 +150,7 @@ def _load() -> ctypes.CDLL | None:
 def kernel() -> ctypes.CDLL | None:
     """The kernel library (built and loaded once per process): the slack passes run in C
     when this is not None."""
-    if "lib" not in _STATE:
-        _STATE["lib"] = _load() if build.enabled() else None
-        if not build.enabled():
-            _STATE["reason"] = "turned off (AERONET_NATIVE=0)"
-    return _STATE["lib"]  # type: ignore[return-value]
+    return build.once(_STATE, _load)
 
 
 def tail_kernel() -> ctypes.CDLL | None:

@@ -21,6 +21,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -48,6 +49,30 @@ def cache_dir() -> Path:
 def has_avx2() -> bool:
     """Whether torch's CPU kernels are AVX2 or AVX-512 ones (the kernels' build target)."""
     return torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512")
+
+
+def load_for_cpu(name: str, state: dict) -> ctypes.CDLL | None:
+    """:func:`load` where the CPU runs the kernels' build target (:func:`has_avx2`), else
+    None; why it is None goes to ``state["reason"]``."""
+    if not has_avx2():
+        capability = torch.backends.cpu.get_cpu_capability()
+        state["reason"] = f"torch's CPU kernels are {capability}: no AVX2 here"
+        return None
+    lib = load(name)
+    if lib is None:
+        state["reason"] = REASONS.get(name, "not built")
+    return lib
+
+
+def once(state: dict, loader: Callable[[], ctypes.CDLL | None]) -> ctypes.CDLL | None:
+    """``loader()``'s library, kept in ``state["lib"]`` (one load and check per process), or
+    None with ``state["reason"]``; None without calling it when turned off."""
+    if "lib" not in state:
+        if enabled():
+            state["lib"] = loader()
+        else:
+            state["lib"], state["reason"] = None, "turned off (AERONET_NATIVE=0)"
+    return state["lib"]
 
 
 def _compiler() -> str | None:

@@ -74,13 +74,8 @@ def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
 
 
 def _load() -> ctypes.CDLL | None:
-    if not build.has_avx2():  # the kernel is built for AVX2 (and FMA)
-        capability = torch.backends.cpu.get_cpu_capability()
-        _STATE["reason"] = f"torch's CPU kernels are {capability}: no AVX2 here"
-        return None
-    lib = build.load(_KERNEL)
+    lib = build.load_for_cpu(_KERNEL, _STATE)
     if lib is None:
-        _STATE["reason"] = build.REASONS.get(_KERNEL, "not built")
         return None
     _declare(lib)
     bad = _probe_mismatch(lib)
@@ -92,11 +87,7 @@ def _load() -> ctypes.CDLL | None:
 
 def kernel() -> ctypes.CDLL | None:
     """The checked kernel library (loaded, built and checked once per process), or None."""
-    if "lib" not in _STATE:
-        _STATE["lib"] = _load() if build.enabled() else None
-        if not build.enabled():
-            _STATE["reason"] = "turned off (AERONET_NATIVE=0)"
-    return _STATE["lib"]  # type: ignore[return-value]
+    return build.once(_STATE, _load)
 
 
 def status() -> str:
