@@ -9,10 +9,11 @@ without their per-call overhead.
   ``exp2d4_u10``, from torch's library), its row sum replays the 4-lane order of torch's
   AVX2 sum kernel.
 - **The slack passes** (``qos_heuristic._slack_passes_numpy``): every busy row's passes in
-  lockstep, as numpy runs them, with one ``log2`` and one ``expm1`` call per pass. Those two
-  are *not* Sleef's on torch's CPU wheels (Sleef's ``log2d4_u10`` differs from ``torch.log2``
-  on 42 of 8,208 probes near 1, measured; they are MKL's, whose symbols torch does not
-  export), so the C loop calls back into torch for them, on a buffer it shares with Python.
+  lockstep, as numpy runs them, with one ``log2`` and one ``expm1`` call per pass.
+  ``torch.log2`` is *not* Sleef's exported ``log2d4_u10`` on torch's CPU wheels (42 of 8,208
+  probes near 1 differ, measured; by all signs MKL's, which torch does not export), and no
+  other exported kernel was found to match, so the C loop calls back into torch for both, on
+  a buffer it shares with Python.
 
 Both are used only where they reproduce the numpy loops bit for bit. The slack passes need
 IEEE doubles and torch's own calls, so they run in C on any x86-64 CPU with AVX2 where the
@@ -45,9 +46,9 @@ _TORCH_FN = ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.c_int64)
 
 
 class _TorchCall:
-    """The slack passes' log2 / expm1, torch's own kernels (on torch's CPU wheels they are
-    MKL's, not Sleef's: no C code can give their bits) applied in place to a buffer shared
-    with the C loop. A Python exception cannot cross the C frames: it is kept and raised
+    """The slack passes' log2 / expm1, torch's own kernels (``torch.log2`` is not the exported
+    Sleef kernel on torch's CPU wheels: see the module docstring) applied in place to a buffer
+    shared with the C loop. A Python exception cannot cross the C frames: it is kept and raised
     after the call returns."""
 
     def __init__(self) -> None:

@@ -195,8 +195,8 @@ static double np_max(double a, double b) { return (a != a || b != b) ? a + b : (
 static double np_min(double a, double b) { return (a != a || b != b) ? a + b : (a <= b ? a : b); }
 
 /* Applies torch's log2 (which = 0) or expm1 (which = 1) in place to the first n entries of
- * the buffer the caller handed in (a Python callback: those two are MKL's on torch's CPU
- * wheels, whose bits only torch can give). */
+ * the buffer the caller handed in (a Python callback: torch.log2 is not the exported Sleef
+ * kernel on torch's CPU wheels, so only torch gives its bits). */
 typedef void (*torch_fn_cb)(int which, int64_t n);
 
 /* _slack_passes_numpy: the passes of Algorithm 1's fronthaul (fronthaul = 1) or power slack
