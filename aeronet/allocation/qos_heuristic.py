@@ -335,20 +335,13 @@ def _slack_passes(*args: object) -> tuple[np.ndarray, np.ndarray]:
     return _slack_passes_numpy(*args)  # type: ignore[arg-type]
 
 
-def _tail(
-    br: torch.Tensor,
-    rl: torch.Tensor,
-    inv_a: torch.Tensor,
-    inact: torch.Tensor,
-    pen: torch.Tensor,
-    db: float,
-    iters: int,
-) -> torch.Tensor:
-    """The bandwidth loop's tail: :func:`aeronet.native.alg1.transfer_tail` where it is
-    available, else :func:`_transfer_tail` (the same bits either way)."""
+def _tail(*args: object) -> torch.Tensor:
+    """The bandwidth loop's tail, :func:`_transfer_tail`'s arguments:
+    :func:`aeronet.native.alg1.transfer_tail` where it is available, else
+    :func:`_transfer_tail` (the same bits either way)."""
     if _NATIVE and native_alg1.tail_kernel() is not None:
-        return native_alg1.transfer_tail(br, rl, inv_a, inact, pen, db, iters)
-    return _transfer_tail(br, rl, inv_a, inact, pen, db, iters)
+        return native_alg1.transfer_tail(*args)  # type: ignore[arg-type]
+    return _transfer_tail(*args)  # type: ignore[arg-type]
 
 
 def _transfer_tail(

@@ -30,7 +30,7 @@ import itertools
 import math
 import os
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -538,8 +538,11 @@ class CityGeometry:
         index = self._link_index(ps)
         cells = None
         if u > 1:  # a user's grid cell once, not once per UAV (the look-ahead's 33 candidates)
-            cell, base = index.cells(w.reshape(e * k, 3).T)
-            cells = tuple(x.view(e, 1, k).expand(e, u, k).reshape(n_links) for x in (cell, base))
+
+            def cells() -> tuple[torch.Tensor, torch.Tensor]:  # only if torch's query runs
+                cell, base = index.cells(w.reshape(e * k, 3).T)
+                return tuple(x.view(e, 1, k).expand(e, u, k).reshape(n_links) for x in (cell, base))
+
         out = self._blocked_indexed_cm(ps, index, at, dt, True, ends, cells)
         return out.view(e, u, k)
 
@@ -591,11 +594,12 @@ class CityGeometry:
         dt: torch.Tensor,
         with_top: bool,
         ends: Any,
-        cells: tuple[torch.Tensor, torch.Tensor] | None = None,
+        cells: Callable[[], tuple[torch.Tensor, torch.Tensor]] | None = None,
     ) -> torch.Tensor:
         """:meth:`_blocked_indexed` on component-major lower ends ``at`` and steps ``dt``
         ``(k, N)``; ``ends(idx)`` gives the link-major ``(a, b)`` of links ``idx`` for the few
-        the index cannot answer; ``cells``: the links' :meth:`LinkIndex.cells`, if known.
+        the index cannot answer; ``cells``: gives the links' :meth:`LinkIndex.cells`, if known
+        (called only when torch's query runs).
         Rectangles only, on the CPU: the same answers from the C loop
         (:mod:`aeronet.native.city`) where it runs."""
         native = native_city.blocked_indexed(ps, index, at, dt, with_top)
@@ -608,7 +612,7 @@ class CityGeometry:
         if cells is None:
             entry, ok, c, one = index.lookup(at, dt, want_one=split)
         else:  # a LinkIndex: the links' cells are known
-            entry, ok, c, one = index.lookup(at, dt, cells, want_one=split)
+            entry, ok, c, one = index.lookup(at, dt, cells(), want_one=split)
         pairs: list[tuple[torch.Tensor, torch.Tensor]] = []
         # Most links need only their entry's first candidate (``one``: every later one provably
         # misses them; ~70 % at H = 100 m over the paper city): all links test column 0, and
