@@ -39,12 +39,13 @@ from __future__ import annotations
 import hashlib
 import math
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
 from aeronet.city.geometry import CityGeometry
 from aeronet.core.rng import BatchedRNG
+from aeronet.native import motion as native_motion
 
 #: Conjugate golden ratio: step of the retry-direction sequence.
 _PHI = 0.6180339887498949
@@ -66,6 +67,7 @@ class Obstacles:
         cell_m: raster cell side [m]; ``nx``, ``ny``: raster size.
         margin_m: slack [m] for float rounding in the skip test.
         index_max: ``(2,)`` int64 ``(nx - 1, ny - 1)``.
+        native: the C rule's view of these obstacles (:mod:`aeronet.native.motion`).
     """
 
     city: CityGeometry
@@ -76,6 +78,7 @@ class Obstacles:
     ny: int
     margin_m: float
     index_max: torch.Tensor
+    native: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def inv_cell(self) -> float:
@@ -325,20 +328,7 @@ def move(
     a, s = xy_m.reshape(-1, 2), step_m.reshape(-1, 2)
     if active is not None:
         s = torch.where(active.reshape(-1, 1), s, torch.zeros_like(s))
-    u = box.unfold(a + s)  # the unfolded end: at most one reflection
-    new = box.fold(u)
-    blocked = torch.zeros(a.shape[0], dtype=torch.bool, device=a.device)
     obs = obstacles(city, min_height_m, area_m, xy_m.dtype)
-    if obs is None:
-        return new.view(num_envs, num_movers, 2), blocked.view(num_envs, num_movers)
-    d = u - a
-    # The reflected path has the unfolded length and starts at a: it stays within `length`.
-    near = obs.clearance_at(a) <= torch.hypot(d[:, 0], d[:, 1]) + obs.margin_m
-    if active is not None:
-        near &= active.reshape(-1)
-    near = near.nonzero().squeeze(1)
-    if near.numel() == 0:
-        return new.view(num_envs, num_movers, 2), blocked.view(num_envs, num_movers)
 
     def retry_steps(idx: torch.Tensor) -> torch.Tensor:
         """``(n, R, 2)`` retry displacements of movers ``idx`` (flat indices)."""
@@ -351,6 +341,24 @@ def move(
         sp = s[idx]
         length = torch.hypot(sp[:, 0], sp[:, 1])[:, None] * (shrink ** (r + 1))
         return torch.stack((length * torch.cos(theta), length * torch.sin(theta)), -1)
+
+    if obs is not None:  # the same rule in C, where it runs (rectangle cities, float32, CPU)
+        done = native_motion.move(obs, area_m, a, s, active, retries, retry_steps)
+        if done is not None:
+            return done[0].view(num_envs, num_movers, 2), done[1].view(num_envs, num_movers)
+    u = box.unfold(a + s)  # the unfolded end: at most one reflection
+    new = box.fold(u)
+    blocked = torch.zeros(a.shape[0], dtype=torch.bool, device=a.device)
+    if obs is None:
+        return new.view(num_envs, num_movers, 2), blocked.view(num_envs, num_movers)
+    d = u - a
+    # The reflected path has the unfolded length and starts at a: it stays within `length`.
+    near = obs.clearance_at(a) <= torch.hypot(d[:, 0], d[:, 1]) + obs.margin_m
+    if active is not None:
+        near &= active.reshape(-1)
+    near = near.nonzero().squeeze(1)
+    if near.numel() == 0:
+        return new.view(num_envs, num_movers, 2), blocked.view(num_envs, num_movers)
 
     def first_free(
         idx: torch.Tensor, steps: torch.Tensor, cull: bool

@@ -22,6 +22,8 @@ from functools import lru_cache
 import numpy as np
 import torch
 
+from aeronet.native import rng as native_rng
+
 _MASK64 = (1 << 64) - 1
 
 
@@ -96,8 +98,8 @@ def _mix_np_(z: np.ndarray) -> np.ndarray:
     return z
 
 
-#: Draws on the CPU hash in numpy (False: torch everywhere, as on other devices; the tests
-#: compare the two paths).
+#: Draws on the CPU hash in C (:mod:`aeronet.native.rng`) or, where that does not run, numpy
+#: (False: torch everywhere, as on other devices; the tests compare the paths).
 NUMPY_ON_CPU = True
 
 _OFFSETS: dict[tuple[int, str], torch.Tensor] = {}
@@ -173,7 +175,9 @@ class BatchedRNG:
         """Raw int64 hashes ``(E, *shape)`` for ``stream`` at the current slot."""
         sid, n = _draw_id(stream, index), math.prod(shape)
         if self.device.type == "cpu" and NUMPY_ON_CPU:
-            out = torch.from_numpy(self._bits_numpy(sid, n).view(np.int64))
+            out = native_rng.bits(self.key, self.counter, sid & _MASK64, n)  # C, where it runs
+            if out is None:
+                out = torch.from_numpy(self._bits_numpy(sid, n).view(np.int64))
             return out.reshape((self.num_envs, *shape))
         base = splitmix64(self.key ^ splitmix64(self.counter * 0x100000001B3 + sid))  # (E,)
         # (base + i golden) + golden, summed in the other order (wrapping: the same bits).
@@ -202,7 +206,11 @@ class BatchedRNG:
     ) -> torch.Tensor:
         """Uniform draws in the open interval (0, 1), shape ``(E, *shape)``."""
         bits = 53 if dtype == torch.float64 else 24
-        if self.device.type == "cpu" and NUMPY_ON_CPU:  # the same exact steps in numpy
+        if self.device.type == "cpu" and NUMPY_ON_CPU:  # the same exact steps in C or numpy
+            sid, n = _draw_id(stream, index), math.prod(shape)
+            fast = native_rng.uniform(self.key, self.counter, sid & _MASK64, n, dtype)
+            if fast is not None:
+                return fast.reshape((self.num_envs, *shape)).to(dtype)
             h = self._bits_numpy(_draw_id(stream, index), math.prod(shape))
             h >>= _U64(64 - bits)
             mant = h.astype(np.float64 if dtype == torch.float64 else np.float32)

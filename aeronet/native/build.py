@@ -1,6 +1,6 @@
 """Build and load the small C kernels of :mod:`aeronet.native` (CPU only, optional).
 
-A kernel is one C file next to this module, compiled on first use with the system C compiler
+A kernel is one C file next to this module (with the files it links, :data:`_LINKS`), compiled on first use with the system C compiler
 (``$CC``, else ``cc``) into a shared library in the native cache (``$AERONET_NATIVE_DIR``, else
 ``$XDG_CACHE_HOME/aeronet/native``, else ``~/.cache/aeronet/native``), named by a hash of the
 source, the flags, the compiler and torch's version, and loaded with :mod:`ctypes`. Concurrent
@@ -30,6 +30,8 @@ _HERE = Path(__file__).resolve().parent
 #: IEEE double arithmetic in the source's order: no contraction into FMA, no fast-math.
 _FLAGS = ("-O2", "-shared", "-fPIC", "-mavx2", "-mfma", "-ffp-contract=off", "-fno-fast-math")
 _LOADED: dict[str, ctypes.CDLL | None] = {}
+#: The other C files a kernel's library links (``motion`` calls ``city_slab``'s query).
+_LINKS: dict[str, tuple[str, ...]] = {"motion": ("city_slab",)}
 #: Why the last :func:`load` returned None, per kernel (for :func:`status`).
 REASONS: dict[str, str] = {}
 
@@ -99,9 +101,10 @@ def load(name: str) -> ctypes.CDLL | None:
 
 
 def _build_and_load(name: str, cc: str) -> ctypes.CDLL | None:
-    source = (_HERE / f"{name}.c").read_bytes()
+    files = [_HERE / f"{part}.c" for part in (name, *_LINKS.get(name, ()))]
+    sources = [f.read_bytes() for f in files]
     tag = hashlib.sha256(
-        b"\0".join([source, " ".join(_FLAGS).encode(), cc.encode(), torch.__version__.encode()])
+        b"\0".join([*sources, " ".join(_FLAGS).encode(), cc.encode(), torch.__version__.encode()])
     ).hexdigest()[:16]
     target = cache_dir() / f"{name}-{tag}.so"
     if not target.exists():
@@ -109,7 +112,7 @@ def _build_and_load(name: str, cc: str) -> ctypes.CDLL | None:
             target.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
             os.close(fd)
-            cmd = [cc, *_FLAGS, "-o", tmp, str(_HERE / f"{name}.c"), "-lm"]
+            cmd = [cc, *_FLAGS, "-o", tmp, *map(str, files), "-lm"]
             try:
                 done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
                 if done.returncode != 0:

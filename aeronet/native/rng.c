@@ -1,0 +1,67 @@
+/* The counter-based RNG's hashes and uniforms in C: aeronet.core.rng.BatchedRNG's numpy path
+ * (_bits_numpy, uniform), bit for bit, in one pass instead of a dozen numpy passes.
+ *
+ * Integer arithmetic on uint64 wraps as numpy's does, so the hashes are the same by
+ * construction. A uniform is (float)(h >> (64 - bits)) + 0.5 in the draw's own precision
+ * (rounded to nearest even there, as numpy's float32 / float64 add is), times 2^-bits.
+ */
+#include <stdint.h>
+
+#define GOLDEN 0x9E3779B97F4A7C15ULL
+#define M1 0xBF58476D1CE4E5B9ULL
+#define M2 0x94D049BB133111EBULL
+#define STREAM_MULT 0x100000001B3ULL
+
+static inline uint64_t mix(uint64_t z) {
+  z ^= z >> 30;
+  z *= M1;
+  z ^= z >> 27;
+  z *= M2;
+  z ^= z >> 31;
+  return z;
+}
+
+/* Environment e's base hash of draw sid at its counter (_bits_numpy's base). */
+static inline uint64_t base_of(uint64_t key, uint64_t counter, uint64_t sid) {
+  uint64_t b = mix(counter * STREAM_MULT + sid + GOLDEN);
+  b ^= key;
+  return mix(b + GOLDEN);
+}
+
+/* out (e, n): the raw hashes. */
+void aeronet_rng_bits(int64_t e, int64_t n, const uint64_t *key, const uint64_t *counter,
+                      uint64_t sid, uint64_t *out) {
+  for (int64_t i = 0; i < e; ++i) {
+    const uint64_t b = base_of(key[i], counter[i], sid);
+    uint64_t *o = out + i * n;
+    for (int64_t j = 0; j < n; ++j) o[j] = mix(b + ((uint64_t)j * GOLDEN + GOLDEN));
+  }
+}
+
+/* out (e, n) float32 uniforms in (0, 1) from the top 24 bits. */
+void aeronet_rng_uniform_f32(int64_t e, int64_t n, const uint64_t *key, const uint64_t *counter,
+                             uint64_t sid, float *out) {
+  const float scale = 1.0f / 16777216.0f; /* 2^-24 */
+  for (int64_t i = 0; i < e; ++i) {
+    const uint64_t b = base_of(key[i], counter[i], sid);
+    float *o = out + i * n;
+    for (int64_t j = 0; j < n; ++j) {
+      const uint64_t h = mix(b + ((uint64_t)j * GOLDEN + GOLDEN)) >> 40;
+      o[j] = ((float)h + 0.5f) * scale;
+    }
+  }
+}
+
+/* out (e, n) float64 uniforms in (0, 1) from the top 53 bits. */
+void aeronet_rng_uniform_f64(int64_t e, int64_t n, const uint64_t *key, const uint64_t *counter,
+                             uint64_t sid, double *out) {
+  const double scale = 1.0 / 9007199254740992.0; /* 2^-53 */
+  for (int64_t i = 0; i < e; ++i) {
+    const uint64_t b = base_of(key[i], counter[i], sid);
+    double *o = out + i * n;
+    for (int64_t j = 0; j < n; ++j) {
+      const uint64_t h = mix(b + ((uint64_t)j * GOLDEN + GOLDEN)) >> 11;
+      o[j] = ((double)h + 0.5) * scale;
+    }
+  }
+}

@@ -1,0 +1,146 @@
+"""The counter-based RNG's hashes and uniforms in C (``rng.c``): the numpy path's bits of
+:class:`aeronet.core.rng.BatchedRNG` in one pass.
+
+A slot draws a dozen streams (mobility steps, join / leave coins, fading, the look-ahead's
+forks), ~80k values per slot at E = 1024; numpy's path hashes them in ~12 passes over uint64
+temporaries, the C loop in one. The arithmetic is wrapping uint64 (numpy's) and one rounding
+to the draw's precision, so the values are the same by construction; the loader still
+compares it with an independent Python reference before first use. ``AERONET_NATIVE=0`` turns it off (numpy then
+draws); :func:`status` says which runs.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+import torch
+
+from aeronet.native import build
+
+_KERNEL = "rng"
+_STATE: dict[str, object] = {}
+_vp = ctypes.c_void_p
+
+#: Tests set this to False to draw with numpy.
+ENABLED = True
+
+
+def _declare(lib: ctypes.CDLL) -> None:
+    i64, u64 = ctypes.c_int64, ctypes.c_uint64
+    for name in ("aeronet_rng_bits", "aeronet_rng_uniform_f32", "aeronet_rng_uniform_f64"):
+        fn = getattr(lib, name)
+        fn.argtypes = [i64, i64, _vp, _vp, u64, _vp]
+        fn.restype = None
+
+
+_MASK = (1 << 64) - 1
+_GOLDEN, _M1, _M2, _STREAM_MULT = (
+    0x9E3779B97F4A7C15, 0xBF58476D1CE4E5B9, 0x94D049BB133111EB, 0x100000001B3,
+)  # fmt: skip
+
+
+def _mix(z: int) -> int:
+    """SplitMix64's mixing on a Python int (the probe's independent reference)."""
+    z ^= z >> 30
+    z = (z * _M1) & _MASK
+    z ^= z >> 27
+    z = (z * _M2) & _MASK
+    return z ^ (z >> 31)
+
+
+def _reference(key: int, counter: int, sid: int, j: int) -> int:
+    """Hash ``j`` of draw ``sid`` at ``(key, counter)``, as :mod:`aeronet.core.rng` defines it."""
+    base = _mix((counter * _STREAM_MULT + sid + _GOLDEN) & _MASK) ^ key
+    base = _mix((base + _GOLDEN) & _MASK)
+    return _mix((base + j * _GOLDEN + _GOLDEN) & _MASK)
+
+
+def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
+    """Where the C hashes and uniforms differ from an independent Python reference on a
+    probe, or None (the tests compare them with numpy's path on larger draws)."""
+    g = np.random.default_rng(20261222)
+    e, n = 7, 29
+    key = g.integers(0, 2**63, e, dtype=np.int64).view(np.uint64)
+    counter = g.integers(0, 2**20, e, dtype=np.int64).view(np.uint64)
+    key[0], counter[0] = np.uint64(_MASK), np.uint64(0)
+    for sid in (0, 12345, (1 << 62) - 1):
+        want = np.array(
+            [[_reference(int(k), int(c), sid, j) for j in range(n)] for k, c in zip(key, counter)],
+            dtype=np.uint64,
+        )
+        got = np.empty_like(want)
+        lib.aeronet_rng_bits(e, n, key.ctypes.data, counter.ctypes.data, sid, got.ctypes.data)
+        if not np.array_equal(got, want):
+            return "the C hashes differ from the reference"
+        for bits, ftype, fn in ((24, np.float32, lib.aeronet_rng_uniform_f32),
+                                (53, np.float64, lib.aeronet_rng_uniform_f64)):  # fmt: skip
+            ref = (want >> np.uint64(64 - bits)).astype(ftype)
+            ref += 0.5
+            ref *= 2.0**-bits
+            out = np.empty(want.shape, dtype=ftype)
+            fn(e, n, key.ctypes.data, counter.ctypes.data, sid, out.ctypes.data)
+            if not np.array_equal(out, ref):
+                return f"the C {ftype.__name__} uniforms differ from numpy's rounding"
+    return None
+
+
+def _load() -> ctypes.CDLL | None:
+    lib = build.load_for_cpu(_KERNEL, _STATE)
+    if lib is None:
+        return None
+    _declare(lib)
+    bad = _probe_mismatch(lib)
+    if bad is not None:
+        _STATE["reason"] = bad
+        return None
+    return lib
+
+
+def kernel() -> ctypes.CDLL | None:
+    """The checked kernel library (loaded, built and checked once per process), or None."""
+    return build.once(_STATE, _load)
+
+
+def status() -> str:
+    """``"on"``, or why numpy draws instead."""
+    return "on" if kernel() is not None else f"off: {_STATE.get('reason', 'unknown')}"
+
+
+def _plain(key: torch.Tensor, counter: torch.Tensor) -> bool:
+    """Whether the keys and counters are the contiguous CPU int64 vectors the loop reads."""
+    return (
+        key.device.type == "cpu"
+        and key.dtype == counter.dtype == torch.int64
+        and key.is_contiguous()
+        and counter.is_contiguous()
+        and key.shape == counter.shape
+    )
+
+
+def bits(key: torch.Tensor, counter: torch.Tensor, sid: int, n: int) -> torch.Tensor | None:
+    """``(E, n)`` int64 hashes of draw ``sid`` (:meth:`BatchedRNG.bits`), or None (numpy's
+    path then runs)."""
+    lib = kernel() if ENABLED and _plain(key, counter) else None
+    if lib is None:
+        return None
+    e = key.shape[0]
+    out = torch.empty(e, n, dtype=torch.int64)
+    lib.aeronet_rng_bits(e, n, key.data_ptr(), counter.data_ptr(), sid, out.data_ptr())
+    return out
+
+
+def uniform(
+    key: torch.Tensor, counter: torch.Tensor, sid: int, n: int, dtype: torch.dtype
+) -> torch.Tensor | None:
+    """``(E, n)`` uniforms of draw ``sid`` in float64 for ``dtype`` float64, float32 for the
+    others (:meth:`BatchedRNG.uniform` casts), or None (numpy's path then runs)."""
+    lib = kernel() if ENABLED and _plain(key, counter) else None
+    if lib is None:
+        return None
+    e = key.shape[0]
+    wide = dtype == torch.float64
+    out = torch.empty(e, n, dtype=torch.float64 if wide else torch.float32)
+    fn = lib.aeronet_rng_uniform_f64 if wide else lib.aeronet_rng_uniform_f32
+    fn(e, n, key.data_ptr(), counter.data_ptr(), sid, out.data_ptr())
+    return out
