@@ -262,3 +262,98 @@ def test_c_draws_are_numpys(dtype: torch.dtype, monkeypatch: pytest.MonkeyPatch)
     want_u = rng.uniform("s", (27, 3), dtype)
     monkeypatch.setattr(rng_mod, "NUMPY_ON_CPU", True)
     assert torch.equal(rng.uniform("s", (27, 3), dtype), want_u)
+
+
+# ----------------------------------------------------------------------------------------
+# The hybrid RPGM mobility's passes (aeronet.native.rpgm)
+# ----------------------------------------------------------------------------------------
+RPGM_CASES = {
+    "paper": [],
+    "resample": ["users.mobility.params.deviation=resample"],
+    "always_join_and_leave": [
+        "users.mobility.params.membership.params.p_join=1.0",
+        "users.mobility.params.membership.params.p_leave=1.0",
+        "users.mobility.params.membership.params.radius_m=8.0",
+    ],
+    "fixed": [
+        "users.mobility.params.membership.name=fixed",
+        "users.mobility.params.membership.params={radius_m: 20.0}",
+    ],
+    "fixed_unbounded": [
+        "users.mobility.params.membership.name=fixed",
+        "users.mobility.params.membership.params={radius_m: null}",
+    ],
+}
+
+
+def _mobility_slots(overrides: list[str], scatter: bool, slots: int = 8):  # type: ignore[no-untyped-def]
+    """``slots`` mobility steps from one state with torch's step, then with the C passes
+    (the same RNG counters): both traces. ``scatter`` puts the users uniformly in the area
+    first, so members start far from their RPs (their steps are capped, many leave)."""
+    from aeronet.config import load_scenario
+    from aeronet.core.simulator import Simulator
+    from aeronet.native import rpgm
+    from tests.conftest import ROOT
+
+    sim = Simulator(load_scenario(ROOT / "scenarios" / "paper.yaml", overrides), 32, seed=4)
+    if scatter:
+        g = torch.Generator().manual_seed(2)
+        sim.mob.user_xy_m.copy_(torch.rand(sim.mob.user_xy_m.shape, generator=g) * 500.0)
+    traces = []
+    for enabled in (False, True):
+        rpgm.ENABLED = enabled
+        try:
+            state, counter, out = sim.mob, sim.rng.counter.clone(), []
+            for _ in range(slots):
+                state = sim.mobility.step(state, sim.rng)
+                out.append(state)
+                sim.rng.advance()
+            sim.rng.counter.copy_(counter)
+        finally:
+            rpgm.ENABLED = True
+        traces.append(out)
+    return traces
+
+
+def _fields(state) -> list[torch.Tensor]:  # type: ignore[no-untyped-def]
+    return [state.user_xy_m, state.user_group, state.rp_xy_m, *state.extra.values()]
+
+
+@pytest.mark.parametrize("scatter", [False, True], ids=["as-placed", "scattered"])
+@pytest.mark.parametrize("case", list(RPGM_CASES))
+def test_c_rpgm_steps_are_torchs(case: str, scatter: bool) -> None:
+    """Users, groups, RPs, deviations, joins and leaves over 8 slots, for both deviation
+    models and the built-in membership rules: the C passes' values are torch's, bit for bit;
+    the cases join, leave and cap members' steps."""
+    from aeronet.native import rpgm
+
+    require_native(rpgm.kernel() is not None, rpgm.status(), "the C RPGM passes")
+    want, got = _mobility_slots(RPGM_CASES[case], scatter)
+    for a, b in zip(want, got):
+        assert [x.dtype for x in _fields(a)] == [x.dtype for x in _fields(b)]
+        assert all(torch.equal(x, y) for x, y in zip(_fields(a), _fields(b)))
+    joined = sum(int(s.extra["joined"].sum()) for s in want)
+    left = sum(int(s.extra["left"].sum()) for s in want)
+    if case in ("paper", "always_join_and_leave"):
+        assert joined > 0 and left > 0
+
+
+def test_a_plugins_membership_rule_keeps_torchs_step() -> None:
+    """The C passes implement the built-in rules only: a plugin's rule (here a subclass that
+    could override anything) runs torch's step."""
+    from aeronet.config import load_scenario
+    from aeronet.core.simulator import Simulator
+    from aeronet.mobility.membership import DistanceProbabilistic
+    from aeronet.native import rpgm
+    from tests.conftest import ROOT
+
+    require_native(rpgm.kernel() is not None, rpgm.status(), "the C RPGM passes")
+    sim = Simulator(load_scenario(ROOT / "scenarios" / "paper.yaml"), 4, seed=1)
+    assert sim.mobility._step_native(sim.mob, sim.rng) is not None
+    rule = sim.mobility.membership
+
+    class Custom(DistanceProbabilistic):
+        pass
+
+    sim.mobility.membership = Custom(rule.params)
+    assert sim.mobility._step_native(sim.mob, sim.rng) is None

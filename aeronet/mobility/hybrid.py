@@ -33,6 +33,7 @@ member held back by a building simply carries a larger offset.
 
 from __future__ import annotations
 
+import ctypes
 import math
 from collections.abc import Callable
 from typing import Literal
@@ -45,7 +46,8 @@ from aeronet.core.motion import move, points_blocked, reflect
 from aeronet.core.rng import BatchedRNG
 from aeronet.core.xy_ops import gather_xy, where_xy
 from aeronet.interfaces import BuildContext, MobilityState, PluginParams, UserLayout
-from aeronet.mobility.membership import MembershipSpec
+from aeronet.mobility.membership import DistanceProbabilistic, FixedMembership, MembershipSpec
+from aeronet.native import rpgm as native_rpgm
 
 #: Placement candidates per entity and round at reset, and the most rounds before giving up.
 _CANDIDATES = 16
@@ -180,6 +182,9 @@ class HybridRpgm:
         )
 
     def step(self, state: MobilityState, rng: BatchedRNG) -> MobilityState:
+        fast = self._step_native(state, rng)  # the same values from C passes, where they run
+        if fast is not None:
+            return fast
         xy, group, rp = state.user_xy_m, state.user_group, state.rp_xy_m
         num_users, num_groups = xy.shape[1], rp.shape[1]
         movers = num_groups + num_users
@@ -236,3 +241,85 @@ class HybridRpgm:
         deviation = where_xy(group >= 0, new_xy - at_group(rp_new, group), torch.zeros_like(new_xy))
         extra = {"deviation_m": deviation, "joined": joined, "left": left}
         return MobilityState(user_xy_m=new_xy, user_group=group, rp_xy_m=rp_new, extra=extra)
+
+    def _native_params(self, e: int, k: int, g: int, nu: int) -> native_rpgm.Params | None:
+        """The C passes' scalars (as torch casts them), or None for a membership rule they do
+        not implement (a plugin's)."""
+        rule, radius, p_leave, p_join = self.membership, 0.0, 0.0, 0.0
+        if type(rule) is DistanceProbabilistic:
+            code = native_rpgm.DISTANCE
+            radius, p_leave, p_join = rule.params.radius_m, rule.params.p_leave, rule.params.p_join
+        elif type(rule) is FixedMembership:
+            radius = rule.params.radius_m
+            code = native_rpgm.FIXED if radius is not None else native_rpgm.FIXED_UNBOUNDED
+            radius = radius or 0.0
+        else:
+            return None
+        cap = self.member_step_max_m
+        return native_rpgm.Params(
+            e, k, g, nu, self.area_m[0], self.area_m[1], self.step_max_m, radius,
+            radius * radius, p_leave, p_join, cap, cap * cap, code,
+        )  # fmt: skip
+
+    def _step_native(self, state: MobilityState, rng: BatchedRNG) -> MobilityState | None:
+        """:meth:`step` with its elementwise passes in C (:mod:`aeronet.native.rpgm`): the
+        same draws, the same torch calls for cos, sin, sqrt and the move, the same values.
+        None where it does not apply (no groups, not float32 on the CPU, a plugin's rule)."""
+        xy, group, rp = state.user_xy_m, state.user_group, state.rp_xy_m
+        if rp.shape[1] == 0 or not native_rpgm.plain(xy, group, rp) or group.dtype != torch.int64:
+            return None
+        lib = native_rpgm.kernel()
+        if lib is None:
+            return None
+        e, k, g = xy.shape[0], xy.shape[1], rp.shape[1]
+        m, resample = g + k, self.params.deviation == "resample"
+        par = self._native_params(e, k, g, m + (k if resample else 0))
+        if par is None:
+            return None
+        ptr, f32 = native_rpgm.ptr, torch.float32
+        u = rng.uniform("mobility.step", (par.nu, 3), xy.dtype)
+        heading = (2.0 * math.pi) * u[:, :m, 1]
+        cos, sin = torch.cos(heading), torch.sin(heading)
+        off_rs = None
+        if resample:  # the literal eq. (2): torch's polar, as step() draws it
+            w = u[:, m:]
+            r = self.params.deviation_max_m * torch.sqrt(w[..., 0])
+            off_rs = polar(r, (2.0 * math.pi) * w[..., 1]).contiguous()
+        distance = par.rule == native_rpgm.DISTANCE
+        leave = rng.uniform("membership.leave", (k,), xy.dtype) if distance else None
+        steps, pos = torch.empty(e, m, 2, dtype=f32), torch.empty(e, m, 2, dtype=f32)
+        aim, off = torch.empty(e, g, 2, dtype=f32), torch.empty(e, k, 2, dtype=f32)
+        grp = torch.empty(e, k, dtype=torch.int64)
+        left, pull = torch.empty(e, k, dtype=torch.bool), torch.empty(e, k, dtype=torch.bool)
+        d2c, target = torch.empty(e, k, dtype=f32), torch.empty(e, k, 2, dtype=f32)
+        len2, len2c = torch.empty(e, k, dtype=f32), torch.empty(e, k, dtype=f32)
+        pp = ctypes.byref(par)  # (every tensor passed by pointer is held by a name: no temporary)
+        lib.aeronet_rpgm_a1(
+            pp, ptr(xy), ptr(group), ptr(rp), ptr(u), ptr(cos), ptr(sin), ptr(off_rs),
+            ptr(leave), ptr(steps), ptr(aim), ptr(off), ptr(grp), ptr(left), ptr(pull), ptr(d2c),
+        )  # fmt: skip
+        sq = torch.sqrt(d2c)
+        lib.aeronet_rpgm_a2(
+            pp, ptr(xy), ptr(aim), ptr(grp), ptr(pull), ptr(sq), ptr(off),
+            ptr(target), ptr(len2), ptr(len2c),
+        )  # fmt: skip
+        sq = torch.sqrt(len2c)
+        lib.aeronet_rpgm_a3(
+            pp, ptr(xy), ptr(rp), ptr(grp), ptr(target), ptr(len2), ptr(sq),
+            ptr(steps), ptr(pos),
+        )  # fmt: skip
+        p = self.params
+        moved, _ = move(
+            pos, steps, self.area_m, self.city, rng, "mobility.move", -math.inf, p.retries,
+            p.shrink, retry_uniform=u[:, :m, 2],
+        )  # fmt: skip
+        moved = moved.contiguous()
+        join = rng.uniform("membership.join", (k,), xy.dtype) if distance else None
+        new_xy, rp_new = torch.empty(e, k, 2, dtype=f32), torch.empty(e, g, 2, dtype=f32)
+        joined, deviation = torch.empty(e, k, dtype=torch.bool), torch.empty(e, k, 2, dtype=f32)
+        lib.aeronet_rpgm_b(
+            pp, ptr(moved), ptr(group), ptr(join), ptr(grp), ptr(new_xy), ptr(rp_new),
+            ptr(joined), ptr(deviation),
+        )  # fmt: skip
+        extra = {"deviation_m": deviation, "joined": joined, "left": left}
+        return MobilityState(user_xy_m=new_xy, user_group=grp, rp_xy_m=rp_new, extra=extra)
