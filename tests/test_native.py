@@ -314,6 +314,40 @@ def test_c_city_query_is_torchs_on_links(monkeypatch: pytest.MonkeyPatch) -> Non
     assert torch.equal(got, want)
 
 
+def test_c_pairs_query_is_torchs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every user to every UAV (``links_blocked``, the world's and the look-ahead's shape),
+    the links' rows made in C: torch's answers; with a UAV below a user (the general path
+    swaps ends) or a non-finite coordinate the C loop refuses, and the answers stay torch's."""
+    require_native_city()
+    from aeronet.native import city as native_city
+
+    city = paper_city()
+    w, q = grazing_links(city, 20000, seed=6)
+    users, uavs = w[:4400].reshape(200, 22, 3), q[:6600].reshape(200, 33, 3)
+    calls = []
+    real = native_city.blocked_pairs
+
+    def spy(*args):  # type: ignore[no-untyped-def]
+        out = real(*args)
+        calls.append(out is not None)
+        return out
+
+    monkeypatch.setattr(native_city, "blocked_pairs", spy)
+    want, got = both(lambda: city.links_blocked(users, uavs), monkeypatch)
+    assert calls == [False, True]
+    assert bool(want.any()) and not bool(want.all())
+    assert torch.equal(got, want)
+    low = uavs.clone()
+    low[7, 3, 2] = 0.5  # below the users at 1.5 m
+    nan = users.clone()
+    nan[9, 4, 0] = float("nan")
+    for u_, q_ in ((users, low), (nan, uavs)):
+        calls.clear()
+        want, got = both(lambda u_=u_, q_=q_: city.links_blocked(u_, q_), monkeypatch)
+        assert calls == [False, False]
+        assert torch.equal(got, want)
+
+
 @pytest.mark.parametrize("min_height_m", [-math.inf, 100.0])
 def test_c_city_query_is_torchs_on_segments(
     min_height_m: float, monkeypatch: pytest.MonkeyPatch

@@ -515,6 +515,10 @@ class CityGeometry:
         q = uav_xyz_m.to(self.dtype)
         ps = self._pieces(-math.inf)
         n_links = e * u * k
+        if ps is not None and n_links >= _INDEX_MIN_LINKS:  # the rows made in C, where it runs
+            native = native_city.blocked_pairs(ps, self._link_index(ps), w, q)
+            if native is not None:
+                return native
         if (
             ps is None
             or n_links < _INDEX_MIN_LINKS

@@ -45,6 +45,11 @@ def _declare(lib: ctypes.CDLL) -> None:
         _f32p, i64, _f32p, ctypes.c_void_p,
     ]  # fmt: skip
     lib.aeronet_slab_indexed.restype = ctypes.c_int
+    lib.aeronet_slab_pairs.argtypes = [
+        i64, i64, i64, ctypes.c_void_p, ctypes.c_void_p, f32, f32, f32, i64, i64, i64, f32, f32,
+        i64, _f32p, i64, _f32p, ctypes.c_void_p,
+    ]  # fmt: skip
+    lib.aeronet_slab_pairs.restype = ctypes.c_int
 
 
 def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
@@ -162,5 +167,29 @@ def blocked_indexed(
         n, 0 if with_top else 1, _ptr(a), _ptr(d), tab["ox"], tab["oy"], tab["inv_cell"],
         tab["nx"], tab["ny"], tab["sectors"], tab["z_ref"], tab["scale"], tab["cols"],
         _ptr(tab["table"]), ps.size, _ptr(tab["pieces"]), out.data_ptr(),
+    )  # fmt: skip
+    return None if rc else out
+
+
+def blocked_pairs(ps: Any, index: Any, w: torch.Tensor, q: torch.Tensor) -> torch.Tensor | None:
+    """``(E, U, K)`` bool answers of ``CityGeometry.links_blocked`` for users ``w (E, K, 3)``
+    and UAVs ``q (E, U, 3)``: the links' rows made in C, block by block, instead of torch's
+    ``(3, E U K)`` arrays; None where the C loop does not apply (as :func:`blocked_indexed`,
+    and where a UAV is below a user: the caller's general path swaps those ends)."""
+    if not ENABLED or w.device.type != "cpu" or w.dtype != torch.float32 or q.dtype != w.dtype:
+        return None
+    if ps.num_rect != ps.size or w.requires_grad or q.requires_grad:
+        return None
+    lib = kernel()
+    if lib is None:
+        return None
+    tab = _tables(ps, index, True)
+    w, q = w.contiguous(), q.contiguous()
+    e, u, k = q.shape[0], q.shape[1], w.shape[1]
+    out = torch.empty(e, u, k, dtype=torch.bool)
+    rc = lib.aeronet_slab_pairs(
+        e, u, k, w.data_ptr(), q.data_ptr(), tab["ox"], tab["oy"], tab["inv_cell"], tab["nx"],
+        tab["ny"], tab["sectors"], tab["z_ref"], tab["scale"], tab["cols"], _ptr(tab["table"]),
+        ps.size, _ptr(tab["pieces"]), out.data_ptr(),
     )  # fmt: skip
     return None if rc else out

@@ -84,11 +84,15 @@ static inline float atan2_approx(float y, float x) {
   return y < 0.0f ? -a : a;
 }
 
-int aeronet_slab_indexed(int64_t n, int kind, const float *at, const float *dt, float ox,
-                          float oy, float inv_cell, int64_t nx, int64_t ny, int64_t sectors,
-                          float z_ref, float sector_scale, int64_t cols, const float *table,
-                          int64_t num_p, const float *pieces, uint8_t *out) {
-  enum { BLOCK = 256 };
+enum { BLOCK = 256 };
+
+/* One block of m <= BLOCK links: at[c] + b, dt[c] + b are link b's component c (rows of the
+ * caller's arrays, or the block's own); answers to out[0 .. m). 0, or 1 for a non-finite
+ * coordinate (the caller answers the whole query with torch). */
+static int slab_block(int64_t m, int kind, const float *const *at, const float *const *dt,
+                      float ox, float oy, float inv_cell, int64_t nx, int64_t ny,
+                      int64_t sectors, float z_ref, float sector_scale, int64_t cols,
+                      const float *table, int64_t num_p, const float *pieces, uint8_t *out) {
   const int with_top = kind == 0;
   const int k = with_top ? 3 : 2;
   const float big = (float)1e20;
@@ -97,12 +101,12 @@ int aeronet_slab_indexed(int64_t n, int kind, const float *at, const float *dt, 
   const float fnx = (float)nx, fny = (float)ny, fsec = (float)(sectors - 1);
   float rr[6][BLOCK], value[BLOCK], pos[BLOCK], sfl[BLOCK];
   int32_t cellv[BLOCK], inb[BLOCK]; /* inb: bit 0 in the table's grid, bit 1 finite */
-  for (int64_t i0 = 0; i0 < n; i0 += BLOCK) {
-    const int64_t m = n - i0 < BLOCK ? n - i0 : BLOCK;
+  {
+    const int64_t i0 = 0;
     /* pass 1, branch-free over the block (vectorized): rows, cells, threshold values, the
      * sector position. Rounding here only adds candidates, as in torch. */
     for (int c = 0; c < k; ++c) {
-      const float *ac = at + c * n + i0, *dc = dt + c * n + i0;
+      const float *ac = at[c], *dc = dt[c];
       float *cc = rr[c], *ic = rr[k + c];
       for (int64_t b = 0; b < m; ++b) { /* torch: reciprocal, clamp_(-1e20, 1e20); -(a*inv) */
         float inv = 1.0f / dc[b];
@@ -113,8 +117,8 @@ int aeronet_slab_indexed(int64_t n, int kind, const float *at, const float *dt, 
       }
     }
     {
-      const float *a0 = at + i0, *a1 = at + n + i0, *d0 = dt + i0, *d1 = dt + n + i0;
-      const float *a2 = with_top ? at + 2 * n + i0 : a0, *d2 = with_top ? dt + 2 * n + i0 : d0;
+      const float *a0 = at[0], *a1 = at[1], *d0 = dt[0], *d1 = dt[1];
+      const float *a2 = with_top ? at[2] : a0, *d2 = with_top ? dt[2] : d0;
       int64_t b = 0;
       const __m256 vox = _mm256_set1_ps(ox), voy = _mm256_set1_ps(oy);
       const __m256 vinv = _mm256_set1_ps(inv_cell), vzero = _mm256_setzero_ps();
@@ -240,6 +244,53 @@ int aeronet_slab_indexed(int64_t n, int kind, const float *at, const float *dt, 
       }
       out[i0 + b] = (uint8_t)hit;
     }
+  }
+  return 0;
+}
+
+/* The query of n links given component-major (k, n) lower ends at and steps dt. */
+int aeronet_slab_indexed(int64_t n, int kind, const float *at, const float *dt, float ox,
+                          float oy, float inv_cell, int64_t nx, int64_t ny, int64_t sectors,
+                          float z_ref, float sector_scale, int64_t cols, const float *table,
+                          int64_t num_p, const float *pieces, uint8_t *out) {
+  for (int64_t i0 = 0; i0 < n; i0 += BLOCK) {
+    const int64_t m = n - i0 < BLOCK ? n - i0 : BLOCK;
+    const int64_t top = kind == 0 ? 2 * n : 0; /* segments have no third row */
+    const float *a[3] = {at + i0, at + n + i0, at + top + i0};
+    const float *d[3] = {dt + i0, dt + n + i0, dt + top + i0};
+    if (slab_block(m, kind, a, d, ox, oy, inv_cell, nx, ny, sectors, z_ref, sector_scale, cols,
+                   table, num_p, pieces, out + i0))
+      return 1;
+  }
+  return 0;
+}
+
+/* The LoS of every UAV-user pair (CityGeometry.links_blocked): users w (e, k, 3), UAVs
+ * q (e, u, 3); link (i, j, l) at (i * u + j) * k + l from w[i, l] along q[i, j] - w[i, l],
+ * the rows torch's links_blocked builds, made here block by block. 0, 1 for a non-finite
+ * coordinate, 2 where a UAV is below a user (the caller's general path swaps ends). */
+int aeronet_slab_pairs(int64_t e, int64_t u, int64_t k, const float *w, const float *q,
+                       float ox, float oy, float inv_cell, int64_t nx, int64_t ny,
+                       int64_t sectors, float z_ref, float sector_scale, int64_t cols,
+                       const float *table, int64_t num_p, const float *pieces, uint8_t *out) {
+  const int64_t n = e * u * k;
+  float a[3][BLOCK], d[3][BLOCK];
+  const float *ap[3] = {a[0], a[1], a[2]}, *dp[3] = {d[0], d[1], d[2]};
+  int64_t i = 0, j = 0, l = 0; /* the next link's environment, UAV, user */
+  for (int64_t i0 = 0; i0 < n; i0 += BLOCK) {
+    const int64_t m = n - i0 < BLOCK ? n - i0 : BLOCK;
+    for (int64_t b = 0; b < m; ++b) {
+      const float *wl = w + (i * k + l) * 3, *qj = q + (i * u + j) * 3;
+      if (qj[2] < wl[2]) return 2;
+      for (int c = 0; c < 3; ++c) a[c][b] = wl[c], d[c][b] = qj[c] - wl[c];
+      if (++l == k) {
+        l = 0;
+        if (++j == u) j = 0, ++i;
+      }
+    }
+    if (slab_block(m, 0, ap, dp, ox, oy, inv_cell, nx, ny, sectors, z_ref, sector_scale, cols,
+                   table, num_p, pieces, out + i0))
+      return 1;
   }
   return 0;
 }
