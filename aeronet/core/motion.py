@@ -343,7 +343,15 @@ def move(
         return torch.stack((length * torch.cos(theta), length * torch.sin(theta)), -1)
 
     if obs is not None:  # the same rule in C, where it runs (rectangle cities, float32, CPU)
-        done = native_motion.move(obs, area_m, a, s, active, retries, retry_steps)
+
+        def retry_draws() -> torch.Tensor:  # (E, M): retry_steps' draws, not yet indexed
+            if retry_uniform is not None:
+                return retry_uniform
+            return rng.uniform(stream, (num_movers,), xy_m.dtype)
+
+        done = native_motion.move(
+            obs, area_m, a, s, active, retries, retry_steps, retry_draws, shrink
+        )
         if done is not None:
             return done[0].view(num_envs, num_movers, 2), done[1].view(num_envs, num_movers)
     u = box.unfold(a + s)  # the unfolded end: at most one reflection

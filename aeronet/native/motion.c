@@ -6,9 +6,9 @@
  *   1. aeronet_move_first: the velocity update, the reflection (clamp to [-L, 2L], fold), the
  *      clearance raster's skip test and the exact test of the first try, legs of a reflected
  *      path included. Movers whose first try is blocked are listed (pend).
- *   2. aeronet_move_retry: the listed movers' retries (their displacements computed by torch,
- *      whose cos / sin are MKL's), culled by the raster, the rest tested exactly; the first
- *      free try wins, else the mover stays put.
+ *   2. aeronet_move_retry: the listed movers' retries (their headings and lengths from
+ *      aeronet_move_headings, cos and sin from torch, whose are MKL's), culled by the raster,
+ *      the rest tested exactly; the first free try wins, else the mover stays put.
  * The elementwise steps are torch's in its order, in float (-ffp-contract=off): clamp, |u|,
  * 2L - |u|, the cell index by truncation of x * (float)(1 / cell), the path length as libm's
  * hypotf (torch's, checked on first use), + (float)margin, (wall - a) / denom, a + t * d.
@@ -120,11 +120,12 @@ static int test_segments(const world_t *w, int64_t nseg, float *seg, int64_t cap
 
 /* Phase 1. a, s: (n, 2) positions and (masked) displacements; active: (n,) or NULL.
  * Writes new (n, 2) (pend movers: their position), blocked (n,) = 0, and pend (n_pend,)
- * flat indices of the movers whose first try is blocked. Returns 0, else nonzero (the caller
- * runs torch's move). */
-int aeronet_move_first(const world_t *w, int64_t n, const float *a, const float *s,
-                       const uint8_t *active, float *new_xy, uint8_t *blocked, int64_t *pend,
-                       int64_t *n_pend) {
+ * flat indices plus base of the movers whose first try is blocked (a caller that splits the
+ * movers passes each part's first index). Returns 0, else nonzero (the caller runs torch's
+ * move). */
+int aeronet_move_first(const world_t *w, int64_t n, int64_t base, const float *a,
+                       const float *s, const uint8_t *active, float *new_xy, uint8_t *blocked,
+                       int64_t *pend, int64_t *n_pend) {
   const float lx = w->lx, ly = w->ly, two_lx = 2.0f * lx, two_ly = 2.0f * ly;
   int64_t *near = malloc(sizeof(int64_t) * (size_t)(n > 0 ? n : 1));
   if (!near) return 2;
@@ -166,7 +167,7 @@ int aeronet_move_first(const world_t *w, int64_t n, const float *a, const float 
         const int64_t i = near[j];
         new_xy[2 * i] = a[2 * i], new_xy[2 * i + 1] = a[2 * i + 1];
         blocked[i] = 1;
-        pend[(*n_pend)++] = i;
+        pend[(*n_pend)++] = base + i;
       }
     }
     free(seg), free(owner), free(hit);
@@ -175,10 +176,34 @@ int aeronet_move_first(const world_t *w, int64_t n, const float *a, const float 
   return rc;
 }
 
-/* Phase 2. pend (m,) movers, steps (m, tries, 2) their retry displacements. Updates new and
- * blocked of those movers: the first free try's end, else they stay (blocked = 1). */
+/* Between the phases: the retry headings and lengths of the pend (m,) movers, as
+ * motion.move's retry_steps computes them: theta (m, tries) = (float)(2 pi) * frac(draw +
+ * r * (float)phi) with r = 0, 1, ... as float; length (m, tries) = hypot(s) * factor[r]
+ * (factor: torch's shrink ** (r + 1)). draw: the movers' uniforms at u[e * su0 + j * su1]
+ * for flat mover i = e * movers + j (a strided view of the caller's draw). torch then takes
+ * cos and sin of theta. */
+void aeronet_move_headings(int64_t m, int64_t tries, const int64_t *pend, const float *s,
+                           const float *u, int64_t movers, int64_t su0, int64_t su1,
+                           float phi, float two_pi, const float *factor, float *theta,
+                           float *length) {
+  for (int64_t j = 0; j < m; ++j) {
+    const int64_t i = pend[j];
+    const float draw = u[(i / movers) * su0 + (i % movers) * su1];
+    const float len = hypot_f(s[2 * i], s[2 * i + 1]);
+    for (int64_t r = 0; r < tries; ++r) {
+      const float x = draw + (float)r * phi;
+      theta[j * tries + r] = two_pi * (x - truncf(x));
+      length[j * tries + r] = len * factor[r];
+    }
+  }
+}
+
+/* Phase 2. pend (m,) movers with their retry steps: length * cos, length * sin (m, tries)
+ * (steps = NULL), or steps (m, tries, 2) given. Updates new and blocked of those movers: the
+ * first free try's end, else they stay (blocked = 1). */
 int aeronet_move_retry(const world_t *w, int64_t m, int64_t tries, const int64_t *pend,
-                       const float *steps, const float *a, float *new_xy, uint8_t *blocked) {
+                       const float *steps, const float *length, const float *cs,
+                       const float *sn, const float *a, float *new_xy, uint8_t *blocked) {
   if (m == 0 || tries == 0) return 0;
   const float lx = w->lx, ly = w->ly, two_lx = 2.0f * lx, two_ly = 2.0f * ly;
   const int64_t total = m * tries, cap = 3 * total;
@@ -195,8 +220,9 @@ int aeronet_move_retry(const world_t *w, int64_t m, int64_t tries, const int64_t
       const float cl = clearance_at(w, ax, ay);
       for (int64_t r = 0; r < tries; ++r) {
         const int64_t t = j * tries + r;
-        const float ux = clampf(ax + steps[2 * t], -lx, two_lx);
-        const float uy = clampf(ay + steps[2 * t + 1], -ly, two_ly);
+        const float sx = steps ? steps[2 * t] : length[t] * cs[t];
+        const float sy = steps ? steps[2 * t + 1] : length[t] * sn[t];
+        const float ux = clampf(ax + sx, -lx, two_lx), uy = clampf(ay + sy, -ly, two_ly);
         const float ex = foldf(ux, lx, two_lx), ey = foldf(uy, ly, two_ly);
         ends[2 * t] = ex, ends[2 * t + 1] = ey;
         if (cl <= hypot_f(ux - ax, uy - ay) + w->margin) /* not proven free: the exact test */

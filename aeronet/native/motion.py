@@ -20,13 +20,14 @@ movers with a non-finite coordinate, torch's rule runs. ``AERONET_NATIVE=0`` tur
 from __future__ import annotations
 
 import ctypes
+import math
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import torch
 
-from aeronet.native import build
+from aeronet.native import build, threads
 from aeronet.native import city as native_city
 
 _KERNEL = "motion"
@@ -36,6 +37,9 @@ _vp = ctypes.c_void_p
 
 #: Tests set this to False to run torch's rule.
 ENABLED = True
+#: The rule's retry constants as torch casts them (``aeronet.core.motion``'s ``_PHI``, 2 pi).
+_PHI32 = float(np.float32(0.6180339887498949))
+_TWO_PI32 = float(np.float32(2.0 * math.pi))
 
 
 class _World(ctypes.Structure):
@@ -65,10 +69,14 @@ def _declare(lib: ctypes.CDLL) -> None:
     i64, wp = ctypes.c_int64, ctypes.POINTER(_World)
     lib.aeronet_hypot.argtypes = [i64, _f32p, _f32p]
     lib.aeronet_hypot.restype = None
-    lib.aeronet_move_first.argtypes = [wp, i64, _vp, _vp, _vp, _vp, _vp, _vp, _vp]
+    lib.aeronet_move_first.argtypes = [wp, i64, i64, _vp, _vp, _vp, _vp, _vp, _vp, _vp]
     lib.aeronet_move_first.restype = ctypes.c_int
-    lib.aeronet_move_retry.argtypes = [wp, i64, i64, _vp, _vp, _vp, _vp, _vp]
+    lib.aeronet_move_retry.argtypes = [wp, i64, i64] + [_vp] * 8
     lib.aeronet_move_retry.restype = ctypes.c_int
+    f32 = ctypes.c_float
+    lib.aeronet_move_headings.argtypes = [i64, i64, _vp, _vp, _vp, i64, i64, i64, f32, f32]
+    lib.aeronet_move_headings.argtypes += [_vp, _vp, _vp]
+    lib.aeronet_move_headings.restype = None
 
 
 def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
@@ -138,6 +146,17 @@ def _world(obs: Any, area_m: tuple[float, float]) -> tuple[_World, list] | None:
     return obs.native["world"]
 
 
+def _factors(shrink: float, retries: int) -> torch.Tensor:
+    """``shrink ** (r + 1)`` for ``r < retries``, float32, as the rule's ``retry_steps``
+    computes it (torch's pow), cached."""
+    key = ("factors", float(shrink), int(retries))
+    hit = _STATE.get(key)
+    if hit is None:
+        r = torch.arange(retries, dtype=torch.float32)
+        hit = _STATE[key] = shrink ** (r + 1)
+    return hit  # type: ignore[return-value]
+
+
 def move(
     obs: Any,
     area_m: tuple[float, float],
@@ -146,11 +165,16 @@ def move(
     active: torch.Tensor | None,
     retries: int,
     retry_steps: Callable[[torch.Tensor], torch.Tensor],
+    retry_draws: Callable[[], torch.Tensor] | None = None,
+    shrink: float = 0.5,
 ) -> tuple[torch.Tensor, torch.Tensor] | None:
     """:func:`aeronet.core.motion.move`'s ``new (N, 2)`` and ``blocked (N,)`` for flat movers
-    ``a``, masked displacements ``s`` ``(N, 2)`` and ``active (N,)`` (or None), with
-    ``retry_steps(idx) -> (n, retries, 2)`` the rule's retry displacements; None where the C
-    loop does not apply (then the caller runs torch's rule)."""
+    ``a``, masked displacements ``s`` ``(N, 2)`` and ``active (N,)`` (or None); None where the
+    C loop does not apply (then the caller runs torch's rule).
+
+    The retries of the movers whose first try is blocked: with ``retry_draws() -> (E, M)``
+    (the rule's retry uniforms) their headings and lengths come from C and only ``cos`` and
+    ``sin`` from torch; else ``retry_steps(idx) -> (n, retries, 2)`` gives the steps."""
     if not ENABLED or a.device.type != "cpu" or a.dtype != torch.float32:
         return None
     if s.dtype != torch.float32 or a.requires_grad or s.requires_grad:
@@ -168,23 +192,55 @@ def move(
     new = torch.empty(n, 2, dtype=torch.float32)
     blocked = torch.empty(n, dtype=torch.bool)
     pend = torch.empty(max(n, 1), dtype=torch.int64)
-    n_pend = ctypes.c_int64(0)
-    rc = lib.aeronet_move_first(
-        world, n, a.data_ptr(), s.data_ptr(), None if act is None else act.data_ptr(),
-        new.data_ptr(), blocked.data_ptr(), pend.data_ptr(), ctypes.byref(n_pend),
-    )  # fmt: skip
-    if rc:
+    ap, sp, np_, bp, pp = (
+        a.data_ptr(),
+        s.data_ptr(),
+        new.data_ptr(),
+        blocked.data_ptr(),
+        pend.data_ptr(),
+    )
+    actp = None if act is None else act.data_ptr()
+
+    def first(lo: int, hi: int) -> tuple[int, int, int]:  # movers lo .. hi - 1: rc, lo, count
+        count = ctypes.c_int64(0)
+        rc = lib.aeronet_move_first(
+            world, hi - lo, lo, ap + 8 * lo, sp + 8 * lo, None if actp is None else actp + lo,
+            np_ + 8 * lo, bp + lo, pp + 8 * lo, ctypes.byref(count),
+        )  # fmt: skip
+        return rc, lo, count.value
+
+    done = threads.split(n, first)
+    if any(rc for rc, _, _ in done):
         return None
-    m = n_pend.value
-    if m and retries > 0:
-        idx = pend[:m]
+    if len(done) == 1:
+        m, idx = done[0][2], pend[: done[0][2]]
+    else:  # each part listed its own in its own stretch of the buffer, in order
+        idx = torch.cat([pend[lo : lo + count] for _, lo, count in done])
+        m = idx.shape[0]
+    if not m or retries <= 0:
+        return new, blocked
+    draws = None if retry_draws is None else retry_draws()
+    steps = length = cos = sin = None
+    if draws is not None and draws.dim() == 2 and draws.dtype == torch.float32:
+        theta = torch.empty(m, retries, dtype=torch.float32)
+        length = torch.empty(m, retries, dtype=torch.float32)
+        factors = _factors(shrink, retries)
+        lib.aeronet_move_headings(
+            m, retries, idx.data_ptr(), sp, draws.data_ptr(), draws.shape[1], draws.stride(0),
+            draws.stride(1), _PHI32, _TWO_PI32, factors.data_ptr(), theta.data_ptr(),
+            length.data_ptr(),
+        )  # fmt: skip
+        cos, sin = torch.cos(theta), torch.sin(theta)
+    else:
         steps = retry_steps(idx).contiguous()
         if steps.dtype != torch.float32 or not bool(torch.isfinite(steps).all()):
             return None
-        rc = lib.aeronet_move_retry(
-            world, m, steps.shape[1], idx.data_ptr(), steps.data_ptr(), a.data_ptr(),
-            new.data_ptr(), blocked.data_ptr(),
-        )  # fmt: skip
-        if rc:
-            return None
-    return new, blocked
+    rc = lib.aeronet_move_retry(
+        world, m, retries, idx.data_ptr(), _p(steps), _p(length), _p(cos), _p(sin), ap,
+        np_, bp,
+    )  # fmt: skip
+    return None if rc else (new, blocked)
+
+
+def _p(t: torch.Tensor | None) -> int | None:
+    return None if t is None else t.data_ptr()
