@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from aeronet.city.los_index import Z_REF_M
-from aeronet.native import build, threads
+from aeronet.native import build
 
 _KERNEL = "city_slab"
 _STATE: dict[str, object] = {}
@@ -187,19 +187,9 @@ def blocked_pairs(ps: Any, index: Any, w: torch.Tensor, q: torch.Tensor) -> torc
     w, q = w.contiguous(), q.contiguous()
     e, u, k = q.shape[0], q.shape[1], w.shape[1]
     out = torch.empty(e, u, k, dtype=torch.bool)
-    wp, qp, op, table, pieces = (
-        w.data_ptr(),
-        q.data_ptr(),
-        out.data_ptr(),
-        tab["table"],
-        tab["pieces"],
-    )
-
-    def run(lo: int, hi: int) -> int:  # environments lo .. hi - 1
-        return lib.aeronet_slab_pairs(
-            hi - lo, u, k, wp + lo * k * 12, qp + lo * u * 12, tab["ox"], tab["oy"],
-            tab["inv_cell"], tab["nx"], tab["ny"], tab["sectors"], tab["z_ref"], tab["scale"],
-            tab["cols"], _ptr(table), ps.size, _ptr(pieces), op + lo * u * k,
-        )  # fmt: skip
-
-    return None if any(threads.split(e, run, u * k)) else out
+    rc = lib.aeronet_slab_pairs(
+        e, u, k, w.data_ptr(), q.data_ptr(), tab["ox"], tab["oy"], tab["inv_cell"], tab["nx"],
+        tab["ny"], tab["sectors"], tab["z_ref"], tab["scale"], tab["cols"], _ptr(tab["table"]),
+        ps.size, _ptr(tab["pieces"]), out.data_ptr(),
+    )  # fmt: skip
+    return None if rc else out

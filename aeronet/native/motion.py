@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from aeronet.native import build, threads
+from aeronet.native import build
 from aeronet.native import city as native_city
 
 _KERNEL = "motion"
@@ -192,31 +192,16 @@ def move(
     new = torch.empty(n, 2, dtype=torch.float32)
     blocked = torch.empty(n, dtype=torch.bool)
     pend = torch.empty(max(n, 1), dtype=torch.int64)
-    ap, sp, np_, bp, pp = (
-        a.data_ptr(),
-        s.data_ptr(),
-        new.data_ptr(),
-        blocked.data_ptr(),
-        pend.data_ptr(),
-    )
-    actp = None if act is None else act.data_ptr()
-
-    def first(lo: int, hi: int) -> tuple[int, int, int]:  # movers lo .. hi - 1: rc, lo, count
-        count = ctypes.c_int64(0)
-        rc = lib.aeronet_move_first(
-            world, hi - lo, lo, ap + 8 * lo, sp + 8 * lo, None if actp is None else actp + lo,
-            np_ + 8 * lo, bp + lo, pp + 8 * lo, ctypes.byref(count),
-        )  # fmt: skip
-        return rc, lo, count.value
-
-    done = threads.split(n, first)
-    if any(rc for rc, _, _ in done):
+    ap, sp, np_, bp = a.data_ptr(), s.data_ptr(), new.data_ptr(), blocked.data_ptr()
+    count = ctypes.c_int64(0)
+    rc = lib.aeronet_move_first(
+        world, n, 0, ap, sp, None if act is None else act.data_ptr(), np_, bp, pend.data_ptr(),
+        ctypes.byref(count),
+    )  # fmt: skip
+    if rc:
         return None
-    if len(done) == 1:
-        m, idx = done[0][2], pend[: done[0][2]]
-    else:  # each part listed its own in its own stretch of the buffer, in order
-        idx = torch.cat([pend[lo : lo + count] for _, lo, count in done])
-        m = idx.shape[0]
+    m = count.value
+    idx = pend[:m]
     if not m or retries <= 0:
         return new, blocked
     draws = None if retry_draws is None else retry_draws()
