@@ -4,14 +4,18 @@
    hands over (E = 128, K = 22 and 50, UAVs flying random half steps), each timed with numpy
    and with C on the same inputs (min of 3), and checked equal bit for bit; and the look-ahead's
    LoS query (every user to every candidate UAV position) with torch's query and with C's.
-2. **Training**: the scenario's policy for ``--iterations``, alternating for ``--rounds``
+2. **The world step** (``bench_world.py``'s: mobility, LoS, channel; E = 1024 on
+   ``--world-threads`` threads) with the world's C loops (the city query, the motion rule, the
+   RPGM passes, the RNG's draws) off and on, interleaved in blocks of slots; the world states
+   checked equal after each pair of blocks.
+3. **Training**: the scenario's policy for ``--iterations``, alternating for ``--rounds``
    rounds in this process (the machine's speed drifts: compare within a round) with no C loop,
-   with Algorithm 1's and with Algorithm 1's and the city query's; collection and update seconds
-   from the training curve, end-to-end env-steps/s; then a check that every run trained the
-   same weights, bit for bit.
+   with Algorithm 1's and with all of them; collection and update seconds from the training
+   curve, end-to-end env-steps/s; then a check that every run trained the same weights, bit
+   for bit.
 
     python benchmarks/bench_native.py [--iterations 12] [--rounds 2] [--threads 1]
-        [--set key=value ...]
+        [--world-threads 2] [--skip-training] [--set key=value ...]
 
 Nothing else may run beside it.
 """
@@ -32,6 +36,9 @@ from aeronet.config import load_scenario
 from aeronet.core.simulator import Simulator
 from aeronet.native import alg1
 from aeronet.native import city as native_city
+from aeronet.native import motion as native_motion
+from aeronet.native import rng as native_rng
+from aeronet.native import rpgm as native_rpgm
 from aeronet.train import train_policy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -129,7 +136,47 @@ def per_call() -> None:
     )
 
 
-VARIANTS = (("numpy", False, False), ("C Alg. 1", True, False), ("C all", True, True))
+def world_loops(on: bool) -> None:
+    """The world step's C loops on or off (Algorithm 1's are :data:`qh._NATIVE`)."""
+    for mod in (native_city, native_motion, native_rpgm, native_rng):
+        mod.ENABLED = on
+
+
+def world_step_rates(threads: int, e: int = 1024, rounds: int = 6, slots: int = 100) -> None:
+    """World-steps/s with the world's C loops off and on, interleaved, the states compared."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_world import displacements, world_step
+
+    torch.set_num_threads(threads)
+    sc = load_scenario(ROOT / "scenarios" / "paper.yaml", ["allocation.allocator.name=equal"])
+    sims = {on: Simulator(sc, num_envs=e) for on in (False, True)}
+    disp = displacements(e, sims[True].num_uavs, sims[True].step_max_m)
+    rates: dict[bool, list[float]] = {False: [], True: []}
+    for r in range(rounds + 1):
+        for on, sim in sims.items():
+            world_loops(on)
+            t0 = time.perf_counter()
+            for i in range(slots):
+                world_step(sim, disp[(r * slots + i) % len(disp)])
+            if r:  # the first round warms up (indices built, caches filled)
+                rates[on].append(slots * e / (time.perf_counter() - t0))
+        world_loops(True)
+        a, b = sims[False], sims[True]
+        same = torch.equal(a.mob.user_xy_m, b.mob.user_xy_m) and torch.equal(a.uav_xy_m, b.uav_xy_m)
+        if not same:
+            raise SystemExit("the world's C loops changed the world state")
+    off, on = (float(np.median(rates[x])) for x in (False, True))
+    print(
+        f"\nworld step, E = {e}, {threads} thread(s), median of {rounds} blocks of {slots} "
+        f"slots: torch / numpy {off:,.0f} world-steps/s, C {on:,.0f}, {on / off:.2f}x "
+        "(the same world states)"
+    )
+    torch.set_num_threads(1)
+
+
+VARIANTS = (("none", False, False), ("C Alg. 1", True, False), ("C all", True, True))
 
 
 def training(scenario, iterations: int, rounds: int) -> None:  # type: ignore[no-untyped-def]
@@ -143,8 +190,9 @@ def training(scenario, iterations: int, rounds: int) -> None:  # type: ignore[no
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(rounds):
             base = None
-            for name, alg1_on, city_on in VARIANTS:
-                qh._NATIVE, native_city.ENABLED = alg1_on, city_on
+            for name, alg1_on, world_on in VARIANTS:
+                qh._NATIVE = alg1_on
+                world_loops(world_on)
                 out = Path(tmp) / f"r{r}-{name}"
                 res = train_policy(
                     scenario, out, iterations=iterations, resume=False, tensorboard=False
@@ -157,7 +205,8 @@ def training(scenario, iterations: int, rounds: int) -> None:  # type: ignore[no
                     f"{r + 1:>5} {name:<9} {c:>9.1f} {u:>8.1f} {steps / (c + u):>11,.0f} {ratio:>8}"
                 )
                 checkpoints.append(torch.load(res.checkpoint, weights_only=False))
-        qh._NATIVE, native_city.ENABLED = True, True
+        qh._NATIVE = True
+        world_loops(True)
     first = checkpoints[0]
     same = all(
         torch.equal(first[net][n], other[net][n])
@@ -175,18 +224,24 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=12)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--world-threads", type=int, default=2)
+    ap.add_argument("--skip-training", action="store_true")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     print(
         f"torch {torch.__version__}, {args.threads} thread(s); Algorithm 1's C loops: "
-        f"{alg1.status()}; the city's C query: {native_city.status()}"
+        f"{alg1.status()}; the city's C query: {native_city.status()}; the motion rule: "
+        f"{native_motion.status()}; RPGM: {native_rpgm.status()}; RNG: {native_rng.status()}"
     )
     if alg1.tail_kernel() is None or native_city.kernel() is None:
         raise SystemExit("nothing to compare: the C loops are off here")
     per_call()
-    scenario = load_scenario(ROOT / "scenarios" / "paper.yaml", args.set)
-    training(scenario, args.iterations, args.rounds)
+    world_step_rates(args.world_threads)
+    torch.set_num_threads(args.threads)
+    if not args.skip_training:
+        scenario = load_scenario(ROOT / "scenarios" / "paper.yaml", args.set)
+        training(scenario, args.iterations, args.rounds)
 
 
 if __name__ == "__main__":
