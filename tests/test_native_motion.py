@@ -258,6 +258,12 @@ def test_c_draws_are_numpys(dtype: torch.dtype, monkeypatch: pytest.MonkeyPatch)
                 got_u, got_b = r.uniform("s", shape, dtype, index), r.bits("s", shape, index)
                 assert got_u.dtype == want_u.dtype == dtype
                 assert torch.equal(got_u, want_u) and torch.equal(got_b, want_b)
+            monkeypatch.setattr(native_rng, "ENABLED", False)
+            want_f = r.uniform_fields24("f", shape)
+            monkeypatch.setattr(native_rng, "ENABLED", True)
+            got_f = r.uniform_fields24("f", shape)
+            assert all(torch.equal(a, b) for a, b in zip(got_f, want_f))
+            assert got_f[0].shape == (r.num_envs, *shape)
     monkeypatch.setattr(rng_mod, "NUMPY_ON_CPU", False)  # and torch's own path agrees
     want_u = rng.uniform("s", (27, 3), dtype)
     monkeypatch.setattr(rng_mod, "NUMPY_ON_CPU", True)

@@ -87,10 +87,7 @@ class RicianRayleighChannel:
                 rng.uniform(self.stream, shape, dtype, 0),
                 rng.uniform(self.stream, shape, dtype, 1),
             )
-        h = rng.bits(self.stream, shape)
-        scale = 2.0**-24
-        u1 = ((h >> 40) & 0xFFFFFF).to(torch.float32).add_(0.5).mul_(scale)
-        u2 = ((h >> 16) & 0xFFFFFF).to(torch.float32).add_(0.5).mul_(scale)
+        u1, u2 = rng.uniform_fields24(self.stream, shape)
         return u1.to(dtype), u2.to(dtype)
 
     def fading_power(self, los: torch.Tensor, rng: BatchedRNG, dtype: torch.dtype) -> torch.Tensor:

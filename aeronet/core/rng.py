@@ -222,6 +222,25 @@ class BatchedRNG:
         mant = h.to(torch.float64 if dtype == torch.float64 else torch.float32)
         return mant.add_(0.5).mul_(2.0**-bits).to(dtype)
 
+    def uniform_fields24(
+        self, stream: str, shape: tuple[int, ...]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Two float32 uniforms in (0, 1) per element, ``(E, *shape)`` each, from the two
+        disjoint 24-bit fields (bits 40-63 and 16-39) of one hash of ``stream``: half the
+        hashing of two draws, and 24 bits is all a float32 uniform holds."""
+        if self.device.type == "cpu" and NUMPY_ON_CPU:
+            sid = _draw_id(stream, 0) & _MASK64
+            fast = native_rng.fields24(self.key, self.counter, sid, math.prod(shape))
+            if fast is not None:
+                return fast[0].reshape((self.num_envs, *shape)), fast[1].reshape(
+                    (self.num_envs, *shape)
+                )
+        h = self.bits(stream, shape)
+        scale = 2.0**-24
+        u1 = ((h >> 40) & 0xFFFFFF).to(torch.float32).add_(0.5).mul_(scale)
+        u2 = ((h >> 16) & 0xFFFFFF).to(torch.float32).add_(0.5).mul_(scale)
+        return u1, u2
+
     def normal(
         self,
         stream: str,

@@ -65,3 +65,19 @@ void aeronet_rng_uniform_f64(int64_t e, int64_t n, const uint64_t *key, const ui
     }
   }
 }
+
+/* out1, out2 (e, n) float32 uniforms from one hash's two disjoint 24-bit fields (bits 40-63
+ * and 16-39), as the fading draw takes them. */
+void aeronet_rng_fields24(int64_t e, int64_t n, const uint64_t *key, const uint64_t *counter,
+                          uint64_t sid, float *out1, float *out2) {
+  const float scale = 1.0f / 16777216.0f;
+  for (int64_t i = 0; i < e; ++i) {
+    const uint64_t b = base_of(key[i], counter[i], sid);
+    float *o1 = out1 + i * n, *o2 = out2 + i * n;
+    for (int64_t j = 0; j < n; ++j) {
+      const uint64_t h = mix(b + ((uint64_t)j * GOLDEN + GOLDEN));
+      o1[j] = ((float)(h >> 40) + 0.5f) * scale;
+      o2[j] = ((float)((h >> 16) & 0xFFFFFFu) + 0.5f) * scale;
+    }
+  }
+}

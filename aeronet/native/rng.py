@@ -32,6 +32,8 @@ def _declare(lib: ctypes.CDLL) -> None:
         fn = getattr(lib, name)
         fn.argtypes = [i64, i64, _vp, _vp, u64, _vp]
         fn.restype = None
+    lib.aeronet_rng_fields24.argtypes = [i64, i64, _vp, _vp, u64, _vp, _vp]
+    lib.aeronet_rng_fields24.restype = None
 
 
 _MASK = (1 << 64) - 1
@@ -82,6 +84,17 @@ def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
             fn(e, n, key.ctypes.data, counter.ctypes.data, sid, out.ctypes.data)
             if not np.array_equal(out, ref):
                 return f"the C {ftype.__name__} uniforms differ from numpy's rounding"
+        fields = [np.empty(want.shape, dtype=np.float32) for _ in range(2)]
+        lib.aeronet_rng_fields24(
+            e, n, key.ctypes.data, counter.ctypes.data, sid, fields[0].ctypes.data,
+            fields[1].ctypes.data,
+        )  # fmt: skip
+        for shift, got_f in ((40, fields[0]), (16, fields[1])):
+            ref = ((want >> np.uint64(shift)) & np.uint64(0xFFFFFF)).astype(np.float32)
+            ref += 0.5
+            ref *= 2.0**-24
+            if not np.array_equal(got_f, ref):
+                return "the C 24-bit field uniforms differ from numpy's rounding"
     return None
 
 
@@ -144,3 +157,19 @@ def uniform(
     fn = lib.aeronet_rng_uniform_f64 if wide else lib.aeronet_rng_uniform_f32
     fn(e, n, key.data_ptr(), counter.data_ptr(), sid, out.data_ptr())
     return out
+
+
+def fields24(
+    key: torch.Tensor, counter: torch.Tensor, sid: int, n: int
+) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """Two ``(E, n)`` float32 uniforms from each hash's 24-bit fields at bits 40-63 and 16-39
+    (:meth:`BatchedRNG.uniform_fields24`), or None (torch's path then runs)."""
+    lib = kernel() if ENABLED and _plain(key, counter) else None
+    if lib is None:
+        return None
+    e = key.shape[0]
+    u1, u2 = torch.empty(e, n, dtype=torch.float32), torch.empty(e, n, dtype=torch.float32)
+    lib.aeronet_rng_fields24(
+        e, n, key.data_ptr(), counter.data_ptr(), sid, u1.data_ptr(), u2.data_ptr()
+    )
+    return u1, u2
