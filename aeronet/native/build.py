@@ -66,6 +66,26 @@ def load_for_cpu(name: str, state: dict) -> ctypes.CDLL | None:
     return lib
 
 
+def load_checked(
+    name: str,
+    state: dict,
+    declare: Callable[[ctypes.CDLL], None],
+    probe: Callable[[ctypes.CDLL], str | None],
+) -> ctypes.CDLL | None:
+    """:func:`load_for_cpu`, then ``declare(lib)`` (argument types) and ``probe(lib)``: None
+    if the kernel computes as its reference does, else why not (then None is returned and the
+    reason goes to ``state["reason"]``)."""
+    lib = load_for_cpu(name, state)
+    if lib is None:
+        return None
+    declare(lib)
+    bad = probe(lib)
+    if bad is not None:
+        state["reason"] = bad
+        return None
+    return lib
+
+
 def once(state: dict, loader: Callable[[], ctypes.CDLL | None]) -> ctypes.CDLL | None:
     """``loader()``'s library, kept in ``state["lib"]`` (one load and check per process), or
     None with ``state["reason"]``; None without calling it when turned off."""

@@ -101,15 +101,7 @@ def _load() -> ctypes.CDLL | None:
     if native_city.kernel() is None:  # the segment query it links must hold too
         _STATE["reason"] = f"the city query is {native_city.status()}"
         return None
-    lib = build.load_for_cpu(_KERNEL, _STATE)
-    if lib is None:
-        return None
-    _declare(lib)
-    bad = _probe_mismatch(lib)
-    if bad is not None:
-        _STATE["reason"] = bad
-        return None
-    return lib
+    return build.load_checked(_KERNEL, _STATE, _declare, _probe_mismatch)
 
 
 def kernel() -> ctypes.CDLL | None:

@@ -99,15 +99,7 @@ def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
 
 
 def _load() -> ctypes.CDLL | None:
-    lib = build.load_for_cpu(_KERNEL, _STATE)
-    if lib is None:
-        return None
-    _declare(lib)
-    bad = _probe_mismatch(lib)
-    if bad is not None:
-        _STATE["reason"] = bad
-        return None
-    return lib
+    return build.load_checked(_KERNEL, _STATE, _declare, _probe_mismatch)
 
 
 def kernel() -> ctypes.CDLL | None:
