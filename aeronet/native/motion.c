@@ -120,9 +120,9 @@ static int test_segments(const world_t *w, int64_t nseg, float *seg, int64_t cap
 
 /* Phase 1. a, s: (n, 2) positions and (masked) displacements; active: (n,) or NULL.
  * Writes new (n, 2) (pend movers: their position), blocked (n,) = 0, and pend (n_pend,)
- * flat indices plus base of the movers whose first try is blocked (a caller that splits the
- * movers passes each part's first index). Returns 0, else nonzero (the caller runs torch's
- * move). */
+ * flat indices plus base of the movers whose first try is blocked (base: the first mover's
+ * index, for a caller that passes a part of its movers). Returns 0, else nonzero (the caller
+ * runs torch's move). */
 int aeronet_move_first(const world_t *w, int64_t n, int64_t base, const float *a,
                        const float *s, const uint8_t *active, float *new_xy, uint8_t *blocked,
                        int64_t *pend, int64_t *n_pend) {

@@ -6,8 +6,9 @@ environment) and the UAVs; in torch the rule is a few dozen vector operations ov
 and as many again over the few near a building, a third of a world step. The C loop makes
 one pass over the movers (reflection, the clearance raster's skip test, the first try's
 exact test through ``city_slab.c``'s indexed segment query, linked into the same library)
-and a second over the movers whose first try was blocked. Their retry displacements stay
-torch's own (``cos`` and ``sin`` are MKL's on torch's CPU wheels, not an exported kernel).
+and a second over the movers whose first try was blocked: their retry headings and lengths
+in C, ``cos`` and ``sin`` of the headings from torch (MKL's on torch's CPU wheels, not an
+exported kernel).
 
 The answers are torch's: the same float steps in its order (``-ffp-contract=off``), libm's
 ``hypotf`` where torch takes the hypot of strided columns (checked on first use against
