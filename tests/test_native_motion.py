@@ -228,12 +228,14 @@ def test_the_probes_refuse_other_arithmetic() -> None:
     assert "hashes" in native_rng._probe_mismatch(SimpleNamespace(aeronet_rng_bits=bits_zero))
 
 
-def test_turned_off_the_rule_and_the_draws_are_torchs_and_numpys(
+def test_turned_off_the_world_loops_are_torchs_and_numpys(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """``AERONET_NATIVE=0``: neither loads, and both say so."""
+    """``AERONET_NATIVE=0``: none of them loads, and each says so."""
+    from aeronet.native import rpgm
+
     monkeypatch.setenv("AERONET_NATIVE", "0")
-    for mod in (native_motion, native_rng):
+    for mod in (native_motion, native_rng, rpgm):
         monkeypatch.setattr(mod, "_STATE", {})
         assert mod.kernel() is None
         assert "turned off" in mod.status()
