@@ -31,7 +31,10 @@ movers whose whole path stays farther from every building than its length; the r
 exactly by :meth:`CityGeometry.segment_blocked` on compacted index sets. When few movers are
 near a building, their first try and all retries go into one exact query (fewer calls); else
 retries are tested for the rejected movers only. Both give the same result (the first free
-try in order), and skipping is exact, so results are identical to testing everything.
+try in order), and skipping is exact, so results are identical to testing everything. On the
+CPU, for float32 movers in a city of rectangles, the same rule runs as one C loop per phase
+(:mod:`aeronet.native.motion`), with the same answers; this module's torch code runs
+elsewhere.
 """
 
 from __future__ import annotations

@@ -29,6 +29,10 @@ resampled deviation if any); the membership rule draws its own coins.
 
 The deviation of a member is its *actual* offset from its RP (``extra["deviation_m"]``), so a
 member held back by a building simply carries a larger offset.
+
+On the CPU (float32, the built-in membership rules) the slot's elementwise passes run in C
+(:mod:`aeronet.native.rpgm`, :meth:`HybridRpgm._step_native`) around the same torch calls for
+``cos``, ``sin``, ``sqrt`` and the move, with the same values; the torch code runs elsewhere.
 """
 
 from __future__ import annotations
