@@ -1,5 +1,7 @@
-"""The motion rule and the RNG in C (:mod:`aeronet.native.motion`, :mod:`aeronet.native.rng`):
-torch's and numpy's bits, and out of the way where they cannot run."""
+"""The world step's C loops: the motion rule (:mod:`aeronet.native.motion`), the hybrid RPGM
+passes (:mod:`aeronet.native.rpgm`) and the RNG (:mod:`aeronet.native.rng`): torch's and
+numpy's bits, and out of the way where they cannot run. (The city query's, the pairs
+included: ``tests/test_native.py``.)"""
 
 from __future__ import annotations
 
@@ -77,8 +79,7 @@ def grazing_movers(city: CityGeometry, area_m, e: int, m: int, seed: int):  # ty
     xy[edge, 0] = g.choice([0.0, 0.3, lx - 0.3, lx], edge.size)
     step[edge, 0] = np.where(xy[edge, 0] < lx / 2, -1.0, 1.0) * g.uniform(0.1, 6.0, edge.size)
     xy = np.clip(xy, 0, [lx, ly])
-    as32 = lambda a: torch.as_tensor(a, dtype=torch.float32).reshape(e, m, 2)  # noqa: E731
-    return as32(xy), as32(step)
+    return tuple(torch.as_tensor(x, dtype=torch.float32).reshape(e, m, 2) for x in (xy, step))
 
 
 def _assert_same(want, got, xy=None, step=None, area_m=None) -> None:  # type: ignore[no-untyped-def]
