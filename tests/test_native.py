@@ -411,6 +411,7 @@ def test_no_c_city_query_without_avx2(monkeypatch: pytest.MonkeyPatch) -> None:
     CPU may lack it, and the city query stays torch's (a cached library is never called)."""
     from aeronet.native import city
 
+    monkeypatch.delenv("AERONET_NATIVE", raising=False)  # (a run with them off asks this too)
     monkeypatch.setattr(city, "_STATE", {})
     monkeypatch.setattr(build, "_LOADED", {})
     monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "DEFAULT")

@@ -32,7 +32,7 @@ def require_native_motion() -> None:
 
 
 def require_native_rng() -> None:
-    require_native(native_rng.kernel() is not None, native_rng.status(), "the C draws")
+    require_native(native_rng.kernel() is not None, native_rng.status(), "the C RNG")
 
 
 def torch_and_c(fn, monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
@@ -336,7 +336,7 @@ def test_c_rpgm_steps_are_torchs(case: str, scatter: bool) -> None:
     the cases join, leave and cap members' steps."""
     from aeronet.native import rpgm
 
-    require_native(rpgm.kernel() is not None, rpgm.status(), "the C RPGM passes")
+    require_native(rpgm.kernel() is not None, rpgm.status(), "the C RPGM step")
     want, got = _mobility_slots(RPGM_CASES[case], scatter)
     for a, b in zip(want, got):
         assert [x.dtype for x in _fields(a)] == [x.dtype for x in _fields(b)]
@@ -356,7 +356,7 @@ def test_a_plugins_membership_rule_keeps_torchs_step() -> None:
     from aeronet.native import rpgm
     from tests.conftest import ROOT
 
-    require_native(rpgm.kernel() is not None, rpgm.status(), "the C RPGM passes")
+    require_native(rpgm.kernel() is not None, rpgm.status(), "the C RPGM step")
     sim = Simulator(load_scenario(ROOT / "scenarios" / "paper.yaml"), 4, seed=1)
     assert sim.mobility._step_native(sim.mob, sim.rng) is not None
     rule = sim.mobility.membership
