@@ -286,6 +286,21 @@ def both(fn, monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
     return want, fn()
 
 
+def answered_calls(monkeypatch: pytest.MonkeyPatch, module: object, name: str) -> list[bool]:
+    """Wraps ``module.name`` (a C entry point): the list fills with, per call, whether the C
+    loop answered (not None)."""
+    calls: list[bool] = []
+    real = getattr(module, name)
+
+    def spy(*args):  # type: ignore[no-untyped-def]
+        out = real(*args)
+        calls.append(out is not None)
+        return out
+
+    monkeypatch.setattr(module, name, spy)
+    return calls
+
+
 def test_c_city_query_is_torchs_on_links(monkeypatch: pytest.MonkeyPatch) -> None:
     """LoS of links over the paper city, through the candidate index (in and outside its
     grid, low and high UAVs, users on walls and corners, links through corners, UAVs right
@@ -295,15 +310,7 @@ def test_c_city_query_is_torchs_on_links(monkeypatch: pytest.MonkeyPatch) -> Non
 
     city = paper_city()
     w, q = grazing_links(city, 20000, seed=1)
-    calls = []
-    real = native_city.blocked_indexed
-
-    def spy(*args):  # type: ignore[no-untyped-def]
-        out = real(*args)
-        calls.append(out is not None)
-        return out
-
-    monkeypatch.setattr(native_city, "blocked_indexed", spy)
+    calls = answered_calls(monkeypatch, native_city, "blocked_indexed")
     want, got = both(lambda: city.link_blocked(w[None], q[None]), monkeypatch)
     assert calls == [False, True]  # torch's run asked too, and was refused (ENABLED False)
     assert bool(want.any()) and not bool(want.all())
@@ -324,15 +331,7 @@ def test_c_pairs_query_is_torchs(monkeypatch: pytest.MonkeyPatch) -> None:
     city = paper_city()
     w, q = grazing_links(city, 20000, seed=6)
     users, uavs = w[:4400].reshape(200, 22, 3), q[:6600].reshape(200, 33, 3)
-    calls = []
-    real = native_city.blocked_pairs
-
-    def spy(*args):  # type: ignore[no-untyped-def]
-        out = real(*args)
-        calls.append(out is not None)
-        return out
-
-    monkeypatch.setattr(native_city, "blocked_pairs", spy)
+    calls = answered_calls(monkeypatch, native_city, "blocked_pairs")
     want, got = both(lambda: city.links_blocked(users, uavs), monkeypatch)
     assert calls == [False, True]
     assert bool(want.any()) and not bool(want.all())

@@ -136,6 +136,17 @@ def _tables(ps: Any, index: Any, with_top: bool) -> dict[str, Any]:
     return tab
 
 
+def _usable(ps: Any, *tensors: torch.Tensor) -> ctypes.CDLL | None:
+    """The kernel, where the C loop applies to a query of ``tensors`` on ``ps``: turned on,
+    float32 CPU tensors without grad, every piece a rectangle; else None."""
+    if not ENABLED or ps.num_rect != ps.size:
+        return None
+    for t in tensors:
+        if t.device.type != "cpu" or t.dtype != torch.float32 or t.requires_grad:
+            return None
+    return kernel()
+
+
 def blocked_indexed(
     ps: Any, index: Any, at: torch.Tensor, dt: torch.Tensor, with_top: bool
 ) -> torch.Tensor | None:
@@ -143,11 +154,7 @@ def blocked_indexed(
     ends ``at`` and steps ``dt`` ``(k, N)``, or None where the C loop does not apply (then the
     caller runs torch's query): not float32 on the CPU, a piece that is not a rectangle, or a
     NaN / infinite coordinate in the query."""
-    if not ENABLED or at.device.type != "cpu" or at.dtype != torch.float32:
-        return None
-    if ps.num_rect != ps.size or at.requires_grad or dt.requires_grad:
-        return None
-    lib = kernel()
+    lib = _usable(ps, at, dt)
     if lib is None:
         return None
     tab = _tables(ps, index, with_top)
@@ -168,11 +175,7 @@ def blocked_pairs(ps: Any, index: Any, w: torch.Tensor, q: torch.Tensor) -> torc
     and UAVs ``q (E, U, 3)``: the links' rows made in C, block by block, instead of torch's
     ``(3, E U K)`` arrays; None where the C loop does not apply (as :func:`blocked_indexed`,
     and where a UAV is below a user: the caller's general path swaps those ends)."""
-    if not ENABLED or w.device.type != "cpu" or w.dtype != torch.float32 or q.dtype != w.dtype:
-        return None
-    if ps.num_rect != ps.size or w.requires_grad or q.requires_grad:
-        return None
-    lib = kernel()
+    lib = _usable(ps, w, q)
     if lib is None:
         return None
     tab = _tables(ps, index, True)

@@ -120,12 +120,11 @@ static int test_segments(const world_t *w, int64_t nseg, float *seg, int64_t cap
 
 /* Phase 1. a, s: (n, 2) positions and (masked) displacements; active: (n,) or NULL.
  * Writes new (n, 2) (pend movers: their position), blocked (n,) = 0, and pend (n_pend,)
- * flat indices plus base of the movers whose first try is blocked (base: the first mover's
- * index, for a caller that passes a part of its movers). Returns 0, else nonzero (the caller
+ * flat indices of the movers whose first try is blocked. Returns 0, else nonzero (the caller
  * runs torch's move). */
-int aeronet_move_first(const world_t *w, int64_t n, int64_t base, const float *a,
-                       const float *s, const uint8_t *active, float *new_xy, uint8_t *blocked,
-                       int64_t *pend, int64_t *n_pend) {
+int aeronet_move_first(const world_t *w, int64_t n, const float *a, const float *s,
+                       const uint8_t *active, float *new_xy, uint8_t *blocked, int64_t *pend,
+                       int64_t *n_pend) {
   const float lx = w->lx, ly = w->ly, two_lx = 2.0f * lx, two_ly = 2.0f * ly;
   int64_t *near = malloc(sizeof(int64_t) * (size_t)(n > 0 ? n : 1));
   if (!near) return 2;
@@ -167,7 +166,7 @@ int aeronet_move_first(const world_t *w, int64_t n, int64_t base, const float *a
         const int64_t i = near[j];
         new_xy[2 * i] = a[2 * i], new_xy[2 * i + 1] = a[2 * i + 1];
         blocked[i] = 1;
-        pend[(*n_pend)++] = base + i;
+        pend[(*n_pend)++] = i;
       }
     }
     free(seg), free(owner), free(hit);

@@ -70,7 +70,7 @@ def _declare(lib: ctypes.CDLL) -> None:
     i64, wp = ctypes.c_int64, ctypes.POINTER(_World)
     lib.aeronet_hypot.argtypes = [i64, _f32p, _f32p]
     lib.aeronet_hypot.restype = None
-    lib.aeronet_move_first.argtypes = [wp, i64, i64, _vp, _vp, _vp, _vp, _vp, _vp, _vp]
+    lib.aeronet_move_first.argtypes = [wp, i64, _vp, _vp, _vp, _vp, _vp, _vp, _vp]
     lib.aeronet_move_first.restype = ctypes.c_int
     lib.aeronet_move_retry.argtypes = [wp, i64, i64] + [_vp] * 8
     lib.aeronet_move_retry.restype = ctypes.c_int
@@ -188,7 +188,7 @@ def move(
     ap, sp, np_, bp = a.data_ptr(), s.data_ptr(), new.data_ptr(), blocked.data_ptr()
     count = ctypes.c_int64(0)
     rc = lib.aeronet_move_first(
-        world, n, 0, ap, sp, None if act is None else act.data_ptr(), np_, bp, pend.data_ptr(),
+        world, n, ap, sp, None if act is None else act.data_ptr(), np_, bp, pend.data_ptr(),
         ctypes.byref(count),
     )  # fmt: skip
     if rc:
