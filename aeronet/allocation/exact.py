@@ -63,6 +63,7 @@ from aeronet.allocation.common import (
     rate,
 )
 from aeronet.interfaces import Allocation, Budget, BuildContext, PluginParams
+from aeronet.native import exact as native_exact
 
 _BIG = 1e250
 _LN_H3 = math.log(float(h(torch.tensor(3.0, dtype=torch.float64))))  # price guess: SNR 3
@@ -452,6 +453,12 @@ class ExactAllocator:
         if prob.a.shape[1] == 0:  # no users at all
             z = prob.a
             return finish(prob, z, z, z, z, torch.ones(z.shape[0], dtype=torch.bool))
+        if prob.a.device.type == "cpu" and native_exact.kernel() is not None:
+            # The same bits, row by row in C (aeronet/native/exact.py).
+            b, p, slack, r, level = native_exact.solve(
+                prob, self.params.newton_iters, self.params.search_iters
+            )
+            return finish(prob, b, p, slack, r, level < 2)
         sol = solve(prob, self.params.newton_iters, self.params.search_iters)
         u = sol.s.unsort
         return finish(prob, u(sol.b), u(sol.p), u(sol.slack), u(sol.rate), sol.level < 2)

@@ -31,7 +31,11 @@ _HERE = Path(__file__).resolve().parent
 _FLAGS = ("-O2", "-shared", "-fPIC", "-mavx2", "-mfma", "-ffp-contract=off", "-fno-fast-math")
 _LOADED: dict[str, ctypes.CDLL | None] = {}
 #: The other C files a kernel's library links (``motion`` calls ``city_slab``'s query).
-_LINKS: dict[str, tuple[str, ...]] = {"motion": ("city_slab",)}
+_LINKS: dict[str, tuple[str, ...]] = {
+    "motion": ("city_slab",),
+    "alg1_tail": ("torch_sum",),
+    "exact": ("torch_sum",),
+}
 #: Why the last :func:`load` returned None, per kernel (for :func:`status`).
 REASONS: dict[str, str] = {}
 

@@ -1,0 +1,165 @@
+"""The ``exact`` allocator's solve in C (``exact.c``): the torch reference's bits, row by row.
+
+:func:`aeronet.allocation.exact.solve` makes ~1,000 small torch operations per call (its price
+searches: a bracket, ten Illinois steps and three exact evaluations, each a dozen operations on
+``(N, K)`` tensors); at E = 256 that is ~25 ms of a 28 ms env step, nearly all of it per-op
+overhead. The C loop runs the same operations on one row at a time.
+
+Bits: the transcendentals are the kernels torch itself calls on its AVX2 CPU wheels (MKL's
+``vdExp`` / ``vdLn`` / ``vdLog2``, exported in their Fortran form ``VDEXP_`` ..., and Sleef's
+``log1pd4_u10avx2`` / ``expm1d4_u10avx2``; ``asinh`` is glibc's, as torch's is), handed in by
+address; the rest is IEEE double arithmetic in the reference's order, with torch's
+conventions (see ``exact.c``). The loader compares the primitives and then whole solves
+with torch's before the kernel is used; on AVX-512 torch (8-lane sums), without the
+symbols or a compiler, or with ``AERONET_NATIVE=0``, :func:`kernel` is None and the
+allocator keeps torch's solve. :func:`status` says which runs.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+import torch
+
+from aeronet.native import build
+
+_KERNEL = "exact"
+_STATE: dict[str, object] = {}
+_vp = ctypes.c_void_p
+#: torch's kernels for exp, ln, log2, log1p, expm1 (float64, AVX2 CPU wheels), in that order.
+_SYMBOLS = ("VDEXP_", "VDLN_", "VDLOG2_", "Sleef_log1pd4_u10avx2", "Sleef_expm1d4_u10avx2")
+_TORCH_FNS = (torch.exp, torch.log, torch.log2, torch.log1p, torch.expm1, torch.asinh)
+
+#: Tests set this to False to solve with torch.
+ENABLED = True
+
+
+def _declare(lib: ctypes.CDLL) -> None:
+    i64, f64, i32 = ctypes.c_int64, ctypes.c_double, ctypes.c_int
+    lib.aeronet_exact_set.argtypes = [_vp] * 5
+    lib.aeronet_exact_set.restype = None
+    lib.aeronet_exact_probe.argtypes = [i32, i64, _vp, _vp]
+    lib.aeronet_exact_probe.restype = None
+    lib.aeronet_exact_solve.argtypes = [
+        i64, i64, _vp, _vp, _vp, f64, f64, f64, f64, i32, i32,
+        _vp, i64, f64, _vp, i64, f64, _vp, _vp, _vp, _vp, _vp,
+    ]  # fmt: skip
+    lib.aeronet_exact_solve.restype = i32
+
+
+def _tables() -> tuple[np.ndarray, float, np.ndarray, float]:
+    """The allocator's two interpolation tables, flattened for C (kept alive in the state)."""
+    from aeronet.allocation import common
+
+    if "tables" not in _STATE:
+        *g_cols, g_step = common._tables("gamma", torch.device("cpu"))
+        *c_cols, c_step = common._tables("costs", torch.device("cpu"))
+        g = np.ascontiguousarray(torch.cat(g_cols).numpy(), dtype=np.float64)
+        c = np.ascontiguousarray(torch.cat(c_cols).numpy(), dtype=np.float64)
+        _STATE["tables"] = (g, float(g_step), c, float(c_step))
+    return _STATE["tables"]  # type: ignore[return-value]
+
+
+def _probe_problems() -> list[tuple[torch.Tensor, torch.Tensor, object]]:
+    """Problems that reach every stage: met, resource slack, infeasible, fronthaul-bound,
+    hopeless users, empty rows and single users (normalised gains)."""
+    from aeronet.interfaces import Budget
+
+    g = torch.Generator().manual_seed(20261222)
+    out = []
+    for k, scale, cap_mbps in ((22, 1.0, 40.0), (22, 1e-3, 40.0), (7, 1e2, 9.0), (1, 1.0, 40.0),
+                               (3, 1e-1, 2.5), (23, 3e-2, 40.0)):  # fmt: skip
+        gain = 10.0 ** (torch.rand(48, k, generator=g, dtype=torch.float64) * 6.0 - 3.0) * scale
+        gain[0, :] = 0.0
+        gain[1, 0] = 1e-12
+        gain[2, :] = gain[2, :1]  # ties
+        active = torch.rand(48, k, generator=g) < 0.85
+        active[3, :] = False
+        budget = Budget(20e6, 1.0, 1e6, cap_mbps * 1e6)  # bandwidth, power, R_min, C_f
+        out.append((gain * 1e9, active, budget))
+    return out
+
+
+def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
+    """What differs between the kernel and torch's solve on a probe set, or None."""
+    from aeronet.allocation import common, exact
+
+    if torch.backends.cpu.get_cpu_capability() != "AVX2":
+        capability = torch.backends.cpu.get_cpu_capability()
+        return f"torch's CPU kernels are {capability}; the C solve replays AVX2's"
+    addrs = [build.torch_symbol(s) for s in _SYMBOLS]
+    if any(a is None for a in addrs):
+        missing = [s for s, a in zip(_SYMBOLS, addrs) if a is None]
+        return f"torch's library exports no {', '.join(missing)}"
+    lib.aeronet_exact_set(*addrs)
+    g = np.random.default_rng(20261222)
+    x = np.concatenate(
+        [g.normal(0.0, 30.0, 4099), 10.0 ** g.uniform(-300, 300, 4099), g.uniform(-1, 1, 999),
+         [0.0, -0.0, 1e-300, 5e-324, 700.0, 710.0, 800.0, -745.0, -800.0, np.inf, -np.inf]]
+    )  # fmt: skip
+    for which, fn in enumerate(_TORCH_FNS):
+        xs = np.abs(x) if which in (1, 2, 3) else x
+        with np.errstate(all="ignore"):
+            want = fn(torch.from_numpy(xs)).numpy()
+        got = np.empty_like(xs)
+        lib.aeronet_exact_probe(which, xs.size, xs.ctypes.data, got.ctypes.data)
+        same = (got == want) | (np.isnan(got) & np.isnan(want))
+        if not same.all():
+            return f"{fn.__name__} differs from torch's on {int((~same).sum())} of {xs.size} probes"
+    for gain, active, budget in _probe_problems():
+        prob = common.normalize(gain, active, budget)
+        ref = exact.solve(prob)
+        u = ref.s.unsort
+        want = [u(ref.b), u(ref.p), u(ref.slack), u(ref.rate)]
+        got = solve(prob, 8, 10, lib)
+        for name, w, c in zip(("bandwidth", "power", "slack", "rate"), want, got[:4]):
+            if not torch.equal(w, c):
+                return f"the C solve's {name} differs from torch's on {int((w != c).sum())} entries"
+        if not torch.equal(ref.level, got[4]):
+            return "the C solve's stages differ from torch's"
+    return None
+
+
+def _load() -> ctypes.CDLL | None:
+    return build.load_checked(_KERNEL, _STATE, _declare, _probe_mismatch)
+
+
+def kernel() -> ctypes.CDLL | None:
+    """The checked kernel library (built, loaded and checked once per process), or None."""
+    if not ENABLED:
+        return None
+    return build.once(_STATE, _load)
+
+
+def status() -> str:
+    """``"on"``, or why torch's solve runs."""
+    if not ENABLED:
+        return "off: turned off by the caller"
+    return "on" if kernel() is not None else f"off: {_STATE.get('reason', 'unknown')}"
+
+
+def solve(prob, newton_iters: int, search_iters: int, lib: ctypes.CDLL | None = None):
+    """:func:`aeronet.allocation.exact.solve` on a CPU problem, in the original user order:
+    ``(b, p, slack, rate)`` as ``(N, K)`` float64 tensors and ``level (N,)`` int64 (0 QoS met,
+    1 resource slack, 2 infeasible), the same bits as the reference's unsorted outputs."""
+    lib = lib if lib is not None else kernel()
+    assert lib is not None, "the C solve is not available (see aeronet.native.exact.status())"
+    from aeronet.allocation.exact import _LN_H3
+
+    m, k = prob.a.shape
+    a = np.ascontiguousarray(prob.a.numpy(), dtype=np.float64)
+    actf = np.ascontiguousarray(prob.actf.numpy(), dtype=np.float64)
+    n = np.ascontiguousarray(prob.n_act.numpy(), dtype=np.float64)
+    g_tab, g_step, c_tab, c_step = _tables()
+    outs = [np.empty((m, k), dtype=np.float64) for _ in range(4)]
+    level = np.empty(m, dtype=np.int64)
+    rc = lib.aeronet_exact_solve(
+        m, k, a.ctypes.data, actf.ctypes.data, n.ctypes.data, float(prob.rate_min),
+        float(prob.slack_max), float(prob.cap), _LN_H3, int(newton_iters), int(search_iters),
+        g_tab.ctypes.data, g_tab.size // 2, g_step, c_tab.ctypes.data, c_tab.size // 4, c_step,
+        *(o.ctypes.data for o in outs), level.ctypes.data,
+    )  # fmt: skip
+    if rc != 0:
+        raise MemoryError(f"the C exact solve could not allocate scratch for {k} users")
+    return (*(torch.from_numpy(o) for o in outs), torch.from_numpy(level))

@@ -1,0 +1,59 @@
+/* torch.sum of a contiguous double row, addition for addition as torch's CPU kernel adds
+ * (SumKernel.cpp: cascade_sum on a contiguous double row, 4-lane vectors:
+ * vectorized_inner_sum, row_sum, multi_row_sum). Linked into the kernels that replay torch's
+ * row sums (alg1_tail, exact); their loaders check it against torch.sum.
+ */
+#include <stdint.h>
+#include <string.h>
+
+static int64_t ceil_log2(int64_t x) {
+  int64_t r = 0;
+  while (((int64_t)1 << r) < x) ++r;
+  return r;
+}
+
+/* torch.sum of a contiguous double row of n entries (n >= 0). */
+double aeronet_torch_row_sum(const double *x, int64_t n) {
+  if (n < 4) { /* scalar_inner_sum / scalar_outer_sum: row_sum with 4 scalar partials */
+    double p0 = 0.0;
+    for (int64_t i = 0; i < n; ++i) p0 += x[i];
+    p0 += 0.0; p0 += 0.0; p0 += 0.0;
+    return 0.0 + p0;
+  }
+  const int64_t vec_size = n / 4, size_ilp = vec_size / 4;
+  int64_t level_power = ceil_log2(size_ilp) / 4;
+  if (level_power < 4) level_power = 4;
+  const int64_t level_step = (int64_t)1 << level_power, level_mask = level_step - 1;
+  double acc[4][4][4];  /* [level][row of the ilp][lane] */
+  memset(acc, 0, sizeof(acc));
+  int64_t i = 0;
+  for (; i + level_step <= size_ilp;) {
+    for (int64_t j = 0; j < level_step; ++j, ++i)
+      for (int k = 0; k < 4; ++k)
+        for (int l = 0; l < 4; ++l) acc[0][k][l] += x[(i * 4 + k) * 4 + l];
+    for (int j = 1; j < 4; ++j) {
+      for (int k = 0; k < 4; ++k)
+        for (int l = 0; l < 4; ++l) {
+          acc[j][k][l] += acc[j - 1][k][l];
+          acc[j - 1][k][l] = 0.0;
+        }
+      if ((i & (level_mask << (j * level_power))) != 0) break;
+    }
+  }
+  for (; i < size_ilp; ++i)
+    for (int k = 0; k < 4; ++k)
+      for (int l = 0; l < 4; ++l) acc[0][k][l] += x[(i * 4 + k) * 4 + l];
+  for (int j = 1; j < 4; ++j)
+    for (int k = 0; k < 4; ++k)
+      for (int l = 0; l < 4; ++l) acc[0][k][l] += acc[j][k][l];
+  double *part = acc[0][0];
+  for (int64_t v = size_ilp * 4; v < vec_size; ++v)
+    for (int l = 0; l < 4; ++l) part[l] += x[v * 4 + l];
+  for (int k = 1; k < 4; ++k)
+    for (int l = 0; l < 4; ++l) part[l] += acc[0][k][l];
+  double final_acc = 0.0;
+  for (int64_t k = vec_size * 4; k < n; ++k) final_acc += x[k];
+  for (int l = 0; l < 4; ++l) final_acc += part[l];
+  return 0.0 + final_acc;
+}
+
