@@ -29,6 +29,9 @@ import torch
 _HERE = Path(__file__).resolve().parent
 #: IEEE double arithmetic in the source's order: no contraction into FMA, no fast-math.
 _FLAGS = ("-O2", "-shared", "-fPIC", "-mavx2", "-mfma", "-ffp-contract=off", "-fno-fast-math")
+#: Kernels built with more flags: the C solve's elementwise loops vectorise at -O3 (lane-wise
+#: IEEE operations: the same bits; GCC reassociates no reduction without -ffast-math).
+_EXTRA_FLAGS: dict[str, tuple[str, ...]] = {"exact": ("-O3",)}
 _LOADED: dict[str, ctypes.CDLL | None] = {}
 #: The other C files a kernel's library links (``motion`` calls ``city_slab``'s query).
 _LINKS: dict[str, tuple[str, ...]] = {
@@ -127,8 +130,9 @@ def load(name: str) -> ctypes.CDLL | None:
 def _build_and_load(name: str, cc: str) -> ctypes.CDLL | None:
     files = [_HERE / f"{part}.c" for part in (name, *_LINKS.get(name, ()))]
     sources = [f.read_bytes() for f in files]
+    flags = (*_FLAGS, *_EXTRA_FLAGS.get(name, ()))
     tag = hashlib.sha256(
-        b"\0".join([*sources, " ".join(_FLAGS).encode(), cc.encode(), torch.__version__.encode()])
+        b"\0".join([*sources, " ".join(flags).encode(), cc.encode(), torch.__version__.encode()])
     ).hexdigest()[:16]
     target = cache_dir() / f"{name}-{tag}.so"
     if not target.exists():
@@ -136,7 +140,7 @@ def _build_and_load(name: str, cc: str) -> ctypes.CDLL | None:
             target.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
             os.close(fd)
-            cmd = [cc, *_FLAGS, "-o", tmp, *map(str, files), "-lm"]
+            cmd = [cc, *flags, "-o", tmp, *map(str, files), "-lm"]
             try:
                 done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
                 if done.returncode != 0:

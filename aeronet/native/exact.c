@@ -56,6 +56,32 @@ static inline double tmax(double a, double b) { return (a != a || b != b) ? NAN 
 static inline double tmin(double a, double b) { return (a != a || b != b) ? NAN : (a < b ? a : b); }
 static inline double rdiv(double s, double t) { return (1.0 / t) * s; } /* scalar / tensor */
 
+/* The same conventions on 4 lanes: MAXPD / MINPD return their second operand when either is
+ * NaN or both are equal, which is what cmin / cmax return. */
+static inline __m256d vcmin(__m256d x, double lo) { return _mm256_max_pd(_mm256_set1_pd(lo), x); }
+static inline __m256d vcmax(__m256d x, double hi) { return _mm256_min_pd(_mm256_set1_pd(hi), x); }
+static inline __m256d vset(double x) { return _mm256_set1_pd(x); }
+
+/* The costs table's lerp on 4 lanes at i = floor(pos) (a NaN lane reads record 0 and gives
+ * NaN): one 32-byte record per lane, transposed, then the two fmas. */
+static inline void vlerp_costs(const double *tab, __m256d pos, __m256d *bw, __m256d *pa) {
+  __m256d i = _mm256_floor_pd(pos);
+  __m256d w = _mm256_sub_pd(pos, i);
+  __m256d nan = _mm256_cmp_pd(pos, pos, _CMP_UNORD_Q);
+  int32_t idx[4];
+  _mm_storeu_si128((__m128i *)idx, _mm256_cvttpd_epi32(_mm256_andnot_pd(nan, i)));
+  __m256d r0 = _mm256_loadu_pd(tab + 4 * (int64_t)idx[0]);
+  __m256d r1 = _mm256_loadu_pd(tab + 4 * (int64_t)idx[1]);
+  __m256d r2 = _mm256_loadu_pd(tab + 4 * (int64_t)idx[2]);
+  __m256d r3 = _mm256_loadu_pd(tab + 4 * (int64_t)idx[3]);
+  __m256d t0 = _mm256_unpacklo_pd(r0, r1), t1 = _mm256_unpackhi_pd(r0, r1);
+  __m256d t2 = _mm256_unpacklo_pd(r2, r3), t3 = _mm256_unpackhi_pd(r2, r3);
+  *bw = _mm256_fmadd_pd(_mm256_permute2f128_pd(t1, t3, 0x20), w,
+                        _mm256_permute2f128_pd(t0, t2, 0x20));
+  *pa = _mm256_fmadd_pd(_mm256_permute2f128_pd(t1, t3, 0x31), w,
+                        _mm256_permute2f128_pd(t0, t2, 0x31));
+}
+
 /* ---- transcendentals: torch's own kernels ------------------------------------------------ */
 static void exp_n(const double *x, double *out, int64_t n) { int m = (int)n; v_exp(&m, x, out); }
 static double exp1(double x) { double r; int m = 1; v_exp(&m, &x, &r); return r; }
@@ -79,9 +105,12 @@ typedef struct {
   int64_t K;
   double t, smax, cap, ln_h3;
   int newton_iters, search_iters;
-  const double *g_f, *g_df; /* ln hinv(e^v) table and its forward differences */
+  /* The tables, one record per entry so that a lookup touches one cache line (the costs
+   * table is 5 MB): (ln hinv(e^v), its forward difference) and (bandwidth per bit, its
+   * difference, a * power per bit, its difference). */
+  const double *g_tab;
   double g_step, g_top;
-  const double *c_bw, *c_dbw, *c_pa, *c_dpa; /* per-bit costs tables */
+  const double *c_tab;
   double c_step, c_top;
 } Ctx;
 
@@ -98,8 +127,9 @@ typedef struct {
   double low, n_r;
 } Row;
 
-/* _lerp: f[i] + df[i] w (one fma), at pos = clamp((v - V0) / step, 0, top) */
-static inline double lerp(const double *f, const double *df, double step, double top, double v,
+/* _lerp: f[i] + df[i] w (one fma), at pos = clamp((v - V0) / step, 0, top); f and df are the
+ * first two entries of record i (stride doubles each). */
+static inline double lerp(const double *tab, int64_t stride, double step, double top, double v,
                           int64_t *idx, double *wout) {
   double pos = clamp2((v - V0) / step, 0.0, top);
   if (pos != pos) { /* torch would fail on the index; give NaN, never read out of range */
@@ -112,7 +142,7 @@ static inline double lerp(const double *f, const double *df, double step, double
   int64_t j = (int64_t)i;
   *idx = j;
   *wout = w;
-  return fma(df[j], w, f[j]);
+  return fma(tab[j * stride + 1], w, tab[j * stride]);
 }
 
 static inline double h_from_log(double g, double lg) {
@@ -129,11 +159,20 @@ static void costs_log(Row *r, const double *v, const double *y, int accurate, do
   const Ctx *cx = r->cx;
   const int64_t K = r->K;
   if (!accurate) {
-    for (int64_t k = 0; k < K; ++k) {
+    int64_t k = 0;
+    for (; k + 4 <= K; k += 4) {
+      __m256d pos = _mm256_div_pd(_mm256_sub_pd(_mm256_loadu_pd(v + k), vset(V0)), vset(cx->c_step));
+      pos = vcmax(vcmin(pos, 0.0), cx->c_top);
+      __m256d bwv, pa;
+      vlerp_costs(cx->c_tab, pos, &bwv, &pa);
+      _mm256_storeu_pd(bw + k, bwv);
+      _mm256_storeu_pd(pw + k, vcmax(_mm256_mul_pd(pa, _mm256_loadu_pd(r->inv_a + k)), 1e250));
+    }
+    for (; k < K; ++k) {
       int64_t j;
       double w;
-      bw[k] = lerp(cx->c_bw, cx->c_dbw, cx->c_step, cx->c_top, v[k], &j, &w);
-      double pa = fma(cx->c_dpa[j], w, cx->c_pa[j]);
+      bw[k] = lerp(cx->c_tab, 4, cx->c_step, cx->c_top, v[k], &j, &w);
+      double pa = fma(cx->c_tab[4 * j + 3], w, cx->c_tab[4 * j + 2]);
       pw[k] = cmax(pa * r->inv_a[k], 1e250);
     }
     return;
@@ -143,7 +182,7 @@ static void costs_log(Row *r, const double *v, const double *y, int accurate, do
   for (int64_t k = 0; k < K; ++k) {
     int64_t j;
     double w;
-    tmp[k] = lerp(cx->g_f, cx->g_df, cx->g_step, cx->g_top, v[k], &j, &w);
+    tmp[k] = lerp(cx->g_tab, 2, cx->g_step, cx->g_top, v[k], &j, &w);
   }
   exp_n(tmp, g, K);
   vec4_n(v_log1p, g, lg, K);
@@ -358,7 +397,9 @@ static int max_rate_stage(Row *r, const double *targets, double *b, double *p, d
   const int64_t K = r->K;
   double *v = r->v, *y = r->t1, *tmp = r->t2;
   double a0 = cmin(r->a[0], TINY);
-  for (int64_t k = 0; k < K; ++k) tq[k] = targets[k] * (k == 0 ? 0.0 : r->actf[k]);
+  double *others = r->t4; /* actf with user 0 left out; costs_log's accurate pass reuses t4 */
+  for (int64_t k = 0; k < K; ++k) others[k] = k == 0 ? 0.0 : r->actf[k];
+  for (int64_t k = 0; k < K; ++k) tq[k] = targets[k] * others[k];
   double x = ln1(a0);
   double lo = -BIG, hi = BIG, u = 0.0, b_rem = 0.0, p_rem = 0.0;
   for (int it = 0; it <= cx->newton_iters; ++it) {
@@ -380,15 +421,35 @@ static int max_rate_stage(Row *r, const double *targets, double *b, double *p, d
     b_rem = 1.0 - rsum(b, K);
     p_rem = 1.0 - rsum(p, K);
     if (last) break;
-    double coef = (g0 * l0) / h0;
-    double *db_t = tmp, *dp_t = r->t3;
-    for (int64_t k = 0; k < K; ++k) {
-      double others = k == 0 ? 0.0 : r->actf[k];
-      double lg = cmin(rdiv(LN2, bw[k]), TINY);
-      double gamma = (pw[k] * r->a[k]) / bw[k];
-      double dgamma = (coef * ((1.0 + gamma) - gamma / lg)) * others;
-      db_t[k] = (b[k] / (lg * (1.0 + gamma))) * dgamma;
-      dp_t[k] = ((b[k] / cmin(r->a[k], TINY)) * (1.0 - gamma / (lg * (1.0 + gamma)))) * dgamma;
+    const double coef = (g0 * l0) / h0;
+    double *restrict db_t = tmp, *restrict dp_t = r->t3;
+    const double *restrict bw_ = bw, *restrict pw_ = pw, *restrict a_ = r->a, *restrict b_ = b,
+                           *restrict oth = others;
+    int64_t k = 0;
+    const __m256d one = vset(1.0), vcoef = vset(coef);
+    for (; k + 4 <= K; k += 4) {
+      const __m256d bwv = _mm256_loadu_pd(bw_ + k), av = _mm256_loadu_pd(a_ + k),
+                    bv = _mm256_loadu_pd(b_ + k);
+      const __m256d lg = vcmin(_mm256_mul_pd(_mm256_div_pd(one, bwv), vset(LN2)), TINY);
+      const __m256d gamma = _mm256_div_pd(_mm256_mul_pd(_mm256_loadu_pd(pw_ + k), av), bwv);
+      const __m256d g1 = _mm256_add_pd(one, gamma);
+      const __m256d dgamma = _mm256_mul_pd(
+          _mm256_mul_pd(vcoef, _mm256_sub_pd(g1, _mm256_div_pd(gamma, lg))),
+          _mm256_loadu_pd(oth + k));
+      const __m256d lg1 = _mm256_mul_pd(lg, g1);
+      _mm256_storeu_pd(db_t + k, _mm256_mul_pd(_mm256_div_pd(bv, lg1), dgamma));
+      _mm256_storeu_pd(
+          dp_t + k,
+          _mm256_mul_pd(_mm256_mul_pd(_mm256_div_pd(bv, vcmin(av, TINY)),
+                                      _mm256_sub_pd(one, _mm256_div_pd(gamma, lg1))),
+                        dgamma));
+    }
+    for (; k < K; ++k) {
+      const double lg = cmin((1.0 / bw_[k]) * LN2, TINY); /* (LN2 / bw): reciprocal * LN2 */
+      const double gamma = (pw_[k] * a_[k]) / bw_[k];
+      const double dgamma = (coef * ((1.0 + gamma) - gamma / lg)) * oth[k];
+      db_t[k] = (b_[k] / (lg * (1.0 + gamma))) * dgamma;
+      dp_t[k] = ((b_[k] / cmin(a_[k], TINY)) * (1.0 - gamma / (lg * (1.0 + gamma)))) * dgamma;
     }
     double db = -rsum(db_t, K);
     double dp = rsum(dp_t, K);
@@ -562,8 +623,7 @@ int aeronet_exact_solve(int64_t m, int64_t k, const double *a_in, const double *
                         double *b_out, double *p_out, double *s_out, double *r_out,
                         int64_t *level_out) {
   Ctx cx = {k, t, smax, cap, ln_h3, newton_iters, search_iters,
-            g_tab, g_tab + n_g, g_step, (double)(n_g - 2),
-            c_tab, c_tab + n_c, c_tab + 2 * n_c, c_tab + 3 * n_c, c_step, (double)(n_c - 2)};
+            g_tab, g_step, (double)(n_g - 2), c_tab, c_step, (double)(n_c - 2)};
   const int64_t nbuf = 6 + 4 + 6 + 13;
   double *buf = (double *)malloc((size_t)(nbuf * k + 4) * sizeof(double));
   int64_t *order = (int64_t *)malloc((size_t)(k + 1) * sizeof(int64_t));

@@ -48,6 +48,15 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.aeronet_exact_solve.restype = i32
 
 
+def _aligned(x: np.ndarray) -> np.ndarray:
+    """A C-contiguous float64 copy of ``x`` whose data starts on a 64-byte boundary."""
+    buf = np.empty(x.size + 8, dtype=np.float64)
+    start = (-buf.ctypes.data % 64) // 8
+    out = buf[start : start + x.size].reshape(x.shape)
+    out[...] = x
+    return out
+
+
 def _tables() -> tuple[np.ndarray, float, np.ndarray, float]:
     """The allocator's two interpolation tables, flattened for C (kept alive in the state)."""
     from aeronet.allocation import common
@@ -55,8 +64,8 @@ def _tables() -> tuple[np.ndarray, float, np.ndarray, float]:
     if "tables" not in _STATE:
         *g_cols, g_step = common._tables("gamma", torch.device("cpu"))
         *c_cols, c_step = common._tables("costs", torch.device("cpu"))
-        g = np.ascontiguousarray(torch.cat(g_cols).numpy(), dtype=np.float64)
-        c = np.ascontiguousarray(torch.cat(c_cols).numpy(), dtype=np.float64)
+        # One record per entry (a lookup reads one cache line), 64-byte aligned.
+        g, c = (_aligned(torch.stack(cols, 1).numpy()) for cols in (g_cols, c_cols))
         _STATE["tables"] = (g, float(g_step), c, float(c_step))
     return _STATE["tables"]  # type: ignore[return-value]
 
@@ -157,7 +166,7 @@ def solve(prob, newton_iters: int, search_iters: int, lib: ctypes.CDLL | None = 
     rc = lib.aeronet_exact_solve(
         m, k, a.ctypes.data, actf.ctypes.data, n.ctypes.data, float(prob.rate_min),
         float(prob.slack_max), float(prob.cap), _LN_H3, int(newton_iters), int(search_iters),
-        g_tab.ctypes.data, g_tab.size // 2, g_step, c_tab.ctypes.data, c_tab.size // 4, c_step,
+        g_tab.ctypes.data, g_tab.shape[0], g_step, c_tab.ctypes.data, c_tab.shape[0], c_step,
         *(o.ctypes.data for o in outs), level.ctypes.data,
     )  # fmt: skip
     if rc != 0:

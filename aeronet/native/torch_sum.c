@@ -3,6 +3,7 @@
  * vectorized_inner_sum, row_sum, multi_row_sum). Linked into the kernels that replay torch's
  * row sums (alg1_tail, exact); their loaders check it against torch.sum.
  */
+#include <immintrin.h>
 #include <stdint.h>
 #include <string.h>
 
@@ -12,8 +13,35 @@ static int64_t ceil_log2(int64_t x) {
   return r;
 }
 
+/* Rows of 4 <= n < 256 entries (size_ilp < 16 <= level_step): the cascade's level loop never
+ * runs and its upper levels stay +0.0. The partials start at +0.0, so none is ever -0.0, and
+ * adding those +0.0 levels changes nothing: the same additions as the general path below,
+ * lane by lane in vector registers. */
+static double small_row_sum(const double *x, int64_t n) {
+  const int64_t vec_size = n / 4, size_ilp = vec_size / 4;
+  __m256d acc0 = _mm256_setzero_pd(), acc1 = acc0, acc2 = acc0, acc3 = acc0;
+  for (int64_t i = 0; i < size_ilp; ++i) {
+    const double *b = x + i * 16;
+    acc0 = _mm256_add_pd(acc0, _mm256_loadu_pd(b));
+    acc1 = _mm256_add_pd(acc1, _mm256_loadu_pd(b + 4));
+    acc2 = _mm256_add_pd(acc2, _mm256_loadu_pd(b + 8));
+    acc3 = _mm256_add_pd(acc3, _mm256_loadu_pd(b + 12));
+  }
+  for (int64_t v = size_ilp * 4; v < vec_size; ++v)
+    acc0 = _mm256_add_pd(acc0, _mm256_loadu_pd(x + v * 4));
+  acc0 = _mm256_add_pd(acc0, acc1);
+  acc0 = _mm256_add_pd(acc0, acc2);
+  acc0 = _mm256_add_pd(acc0, acc3);
+  double part[4], final_acc = 0.0;
+  _mm256_storeu_pd(part, acc0);
+  for (int64_t k = vec_size * 4; k < n; ++k) final_acc += x[k];
+  for (int l = 0; l < 4; ++l) final_acc += part[l];
+  return final_acc;
+}
+
 /* torch.sum of a contiguous double row of n entries (n >= 0). */
 double aeronet_torch_row_sum(const double *x, int64_t n) {
+  if (n >= 4 && n < 256) return small_row_sum(x, n);
   if (n < 4) { /* scalar_inner_sum / scalar_outer_sum: row_sum with 4 scalar partials */
     double p0 = 0.0;
     for (int64_t i = 0; i < n; ++i) p0 += x[i];
