@@ -1,0 +1,226 @@
+"""The ``exact`` allocator's C solve (:mod:`aeronet.native.exact`): torch's solve, bit for bit,
+on every stage and on odd inputs; refused where its replayed kernels are not torch's."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from aeronet.allocation import common
+from aeronet.allocation import exact as ex
+from aeronet.allocation.exact import ExactAllocator
+from aeronet.interfaces import Budget
+from aeronet.native import build
+from aeronet.native import exact as native_exact
+from tests.test_allocation_tail import problems, require_native
+
+FIELDS = ("bandwidth_hz", "power_w", "slack_bps", "rate_bps", "feasible")
+
+
+def require_c_solve() -> None:
+    require_native(native_exact.kernel() is not None, native_exact.status(), "the C exact solve")
+
+
+def reference(prob: common.Problem, newton: int = 8, search: int = 10) -> list[torch.Tensor]:
+    sol = ex.solve(prob, newton, search)
+    u = sol.s.unsort
+    return [u(sol.b), u(sol.p), u(sol.slack), u(sol.rate), sol.level]
+
+
+def same_bits(got: list[torch.Tensor], want: list[torch.Tensor]) -> None:
+    for name, g, w in zip(("b", "p", "slack", "rate", "level"), got, want):
+        assert g.dtype == w.dtype and g.shape == w.shape, name
+        if g.is_floating_point():  # the bits themselves (a -0.0 for a 0.0 would show here)
+            assert torch.equal(g.view(torch.int64), w.view(torch.int64)), name
+        else:
+            assert torch.equal(g, w), name
+
+
+def cases() -> list[tuple[str, torch.Tensor, torch.Tensor, Budget]]:
+    """Cells that reach every stage: QoS met, least slack, infeasible (max-min), fronthaul
+    trims, hopeless users, ties, empty cells, one user, and user counts that are not
+    multiples of the kernels' 4 lanes."""
+    out = []
+    for k, seed in ((22, 1), (1, 2), (2, 3), (5, 4), (23, 5), (50, 6), (64, 7), (67, 8)):
+        a, act = problems(160, max(k, 2), seed)
+        a, act = a[:, :k].contiguous(), act[:, :k].contiguous()
+        for cap_bps in (500e6, k * 1.05e6, k * 0.7e6):  # loose, near K R_min, below it
+            out.append((f"k{k}-cap{cap_bps:.3g}", a, act, Budget(20e6, 2.0, 1e6, cap_bps)))
+    a, act = problems(64, 22, 9)
+    a[0] = 0.0  # no gain at all
+    a[1, :] = a[1, :1]  # all tied
+    a[2, 3] = float("inf")  # sanitised to the largest gain
+    a[3, 4] = float("nan")  # sanitised to 0
+    a[4, :] = 1e-30  # hopeless users
+    out.append(("odd-values", a, act, Budget(20e6, 2.0, 1e6, 40e6)))
+    return out
+
+
+@pytest.mark.parametrize("name,a,act,budget", cases(), ids=[c[0] for c in cases()])
+def test_c_solve_is_torchs_solve(name: str, a, act, budget: Budget) -> None:
+    require_c_solve()
+    prob = common.normalize(a, act, budget)
+    want = reference(prob)
+    same_bits(list(native_exact.solve(prob, 8, 10)), want)
+
+
+def test_every_stage_is_compared() -> None:
+    """The cases above reach all three levels, with and without the fronthaul trim (so the
+    comparison is not of QoS-met cells alone)."""
+    levels = torch.zeros(3, dtype=torch.int64)
+    trimmed = 0
+    for _, a, act, budget in cases():
+        prob = common.normalize(a, act, budget)
+        sol = ex.solve(prob)
+        levels += torch.bincount(sol.level, minlength=3)
+        trimmed += int((sol.rate.sum(1) >= prob.cap * (1 - 1e-9)).sum())
+    assert (levels > 50).all(), levels
+    assert trimmed > 50
+
+
+@pytest.mark.parametrize("newton,search", [(1, 4), (3, 7), (20, 40)])
+def test_c_solve_follows_the_iteration_counts(newton: int, search: int) -> None:
+    require_c_solve()
+    a, act = problems(200, 22, 11)
+    prob = common.normalize(a, act, Budget(20e6, 2.0, 1e6, 30e6))
+    same_bits(list(native_exact.solve(prob, newton, search)), reference(prob, newton, search))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_the_allocator_gives_the_same_allocation_with_and_without_c(
+    dtype: torch.dtype, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    require_c_solve()
+    a, act = problems(300, 22, 12)
+    budget = Budget(20e6, 2.0, 1e6, 30e6)
+    params = ExactAllocator.Params(newton_iters=6, search_iters=12)
+    calls = {"n": 0}
+    real = native_exact.solve
+
+    def spy(*args, **kw):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        return real(*args, **kw)
+
+    monkeypatch.setattr(native_exact, "solve", spy)
+    got = ExactAllocator(params).allocate(a.to(dtype), act, budget)
+    assert calls["n"] == 1
+    monkeypatch.setattr(native_exact, "ENABLED", False)
+    want = ExactAllocator(params).allocate(a.to(dtype), act, budget)
+    assert calls["n"] == 1  # torch's solve this time
+    for field in FIELDS:
+        assert torch.equal(getattr(got, field), getattr(want, field)), field
+
+
+def test_the_simulator_runs_the_same_with_the_c_solve(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Whole slots with ``exact``, at instantaneous CSI (many infeasible cells) and with the
+    look-ahead observation: the same observations and rewards either way."""
+    require_c_solve()
+    from aeronet.config import load_scenario
+    from aeronet.core.simulator import Simulator
+    from tests.conftest import ROOT
+
+    def run(on: bool, overrides: list[str]) -> list[torch.Tensor]:
+        monkeypatch.setattr(native_exact, "ENABLED", on)
+        cfg = load_scenario(ROOT / "scenarios" / "paper.yaml", overrides)
+        sim = Simulator(cfg, 6, seed=3)
+        gen = torch.Generator().manual_seed(0)
+        out = []
+        for _ in range(4):
+            d = (torch.rand(6, sim.num_uavs, 2, generator=gen) * 2 - 1) * sim.step_max_m
+            r = sim.step(d)
+            rec = sim.record
+            out += [r.reward.clone(), sim.observations().clone(), rec.feasible.clone()]
+            out += [getattr(rec, f).clone() for f in ("bandwidth_hz", "power_w", "rate_bps")]
+        return out
+
+    for csi in ("instantaneous", "mean"):
+        ov = ["allocation.allocator.name=exact", f"channel.csi={csi}"]
+        got, want = run(True, ov), run(False, ov)
+        assert len(got) == len(want) > 8
+        assert all(torch.equal(x, y) for x, y in zip(got, want))
+
+
+def test_the_check_refuses_other_kernels(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The first-use check compares the kernel's transcendentals with torch's (MKL's log10 for
+    its log2, Sleef's expm1 for its log1p: refused, and named), then whole solves (a reference
+    one ulp off in one entry: refused); with torch's own kernels it passes."""
+    require_c_solve()
+    lib = native_exact.kernel()
+    syms = native_exact._SYMBOLS
+    try:
+        for i, other, name in ((2, "VDLOG10_", "log2"), (3, "Sleef_expm1d4_u10avx2", "log1p")):
+            monkeypatch.setattr(native_exact, "_SYMBOLS", (*syms[:i], other, *syms[i + 1 :]))
+            assert (native_exact._probe_mismatch(lib) or "").startswith(f"{name} differs")
+        monkeypatch.setattr(native_exact, "_SYMBOLS", syms)
+        real = ex.solve
+
+        def off_by_an_ulp(prob, *args):  # type: ignore[no-untyped-def]
+            sol = real(prob, *args)
+            sol.rate[0, 0] = torch.nextafter(sol.rate[0, 0], torch.tensor(1.0, dtype=torch.float64))
+            return sol
+
+        monkeypatch.setattr(ex, "solve", off_by_an_ulp)
+        assert native_exact._probe_mismatch(lib) == (
+            "the C solve's rate differs from torch's on 1 entries"
+        )
+        monkeypatch.setattr(ex, "solve", real)
+    finally:
+        lib.aeronet_exact_set(*(build.torch_symbol(s) for s in syms))
+    assert native_exact._probe_mismatch(lib) is None
+
+
+@pytest.fixture
+def fresh(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
+    monkeypatch.setattr(build, "_LOADED", {})
+    monkeypatch.setattr(build, "REASONS", {})
+    monkeypatch.setattr(native_exact, "_STATE", {})
+    monkeypatch.setenv("AERONET_NATIVE_DIR", str(tmp_path / "native"))
+    return tmp_path / "native"
+
+
+def test_fallbacks_keep_torchs_solve(fresh: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Turned off, on AVX-512 torch (8-lane sums and kernels), without the symbols or a
+    compiler: torch's solve runs, the status says why, the allocation is the same."""
+    a, act = problems(120, 22, 13)
+    budget = Budget(20e6, 2.0, 1e6, 30e6)
+    monkeypatch.setattr(native_exact, "ENABLED", False)
+    want = ExactAllocator().allocate(a, act, budget)
+    monkeypatch.setattr(native_exact, "ENABLED", True)
+
+    def check(reason: str) -> None:
+        assert native_exact.kernel() is None
+        assert reason in native_exact.status()
+        got = ExactAllocator().allocate(a, act, budget)
+        for field in FIELDS:
+            assert torch.equal(getattr(got, field), getattr(want, field)), field
+        build._LOADED.clear()
+        native_exact._STATE.clear()
+
+    monkeypatch.setenv("AERONET_NATIVE", "0")
+    check("AERONET_NATIVE=0")
+    monkeypatch.delenv("AERONET_NATIVE")
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    if build.has_avx2():
+        check("no C compiler")
+    monkeypatch.delenv("CC")
+    if torch.backends.cpu.get_cpu_capability() == "AVX2" and build._compiler() is not None:
+        monkeypatch.setattr(native_exact, "_SYMBOLS", ("VDEXP_", "NO_SUCH_KERNEL_", "VDLOG2_"))
+        check("exports no NO_SUCH_KERNEL_")
+        monkeypatch.undo()
+        monkeypatch.setattr(build, "_LOADED", {})
+        monkeypatch.setattr(native_exact, "_STATE", {})
+        monkeypatch.setenv("AERONET_NATIVE_DIR", str(fresh))
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX512")
+    check("AVX512")
+
+
+def test_the_tables_are_aligned_records() -> None:
+    """One record per table entry, 64-byte aligned: the C lookups read one cache line."""
+    g, _, c, _ = native_exact._tables()
+    assert g.shape[1] == 2 and c.shape[1] == 4
+    assert g.ctypes.data % 64 == 0 and c.ctypes.data % 64 == 0
+    *cols, _ = common._tables("costs", torch.device("cpu"))
+    assert np.array_equal(c[:, 2], cols[2].numpy())
