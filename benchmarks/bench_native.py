@@ -1,6 +1,8 @@
 """The C loops (``aeronet.native``) against numpy's and torch's, side by side in one run.
 
-1. **Per call**: the transfer tails and slack passes that the look-ahead of ``paper.yaml``
+1. **Per call**: the ``exact`` allocator's solve on the cells of ``bench_env.py``'s eq. (13)
+   slots (E = 256, K = 22, UAVs flying random steps, mean and instantaneous CSI), torch's and
+   C's on the same inputs (min of 3), checked equal bit for bit; the transfer tails and slack passes that the look-ahead of ``paper.yaml``
    hands over (E = 128, K = 22 and 50, UAVs flying random half steps), each timed with numpy
    and with C on the same inputs (min of 3), and checked equal bit for bit; and the look-ahead's
    LoS query (every user to every candidate UAV position) with torch's query and with C's.
@@ -32,10 +34,13 @@ import numpy as np
 import torch
 
 import aeronet.allocation.qos_heuristic as qh
+from aeronet.allocation import common
+from aeronet.allocation import exact as ex
 from aeronet.config import load_scenario
 from aeronet.core.simulator import Simulator
 from aeronet.native import alg1
 from aeronet.native import city as native_city
+from aeronet.native import exact as native_exact
 from aeronet.native import motion as native_motion
 from aeronet.native import rng as native_rng
 from aeronet.native import rpgm as native_rpgm
@@ -69,6 +74,57 @@ def captured_inputs(k: int, e: int = 128, slots: int = 30) -> tuple[list, list]:
     finally:
         qh._NATIVE, qh._transfer_tail, qh._slack_passes_numpy = True, tail_fn, pass_fn
     return tails, passes
+
+
+def exact_inputs(csi: str, e: int = 256, slots: int = 40) -> list[common.Problem]:
+    """The normalised problems ``exact`` gets in ``slots`` slots of ``bench_env.py``'s eq. (13)
+    setting (UAVs flying full random steps)."""
+    probs = []
+    real = ex.ExactAllocator.allocate
+
+    def spy(self, gain, active, budget):  # type: ignore[no-untyped-def]
+        probs.append(common.normalize(gain, active, budget))
+        return real(self, gain, active, budget)
+
+    overrides = [
+        "allocation.allocator.name=exact", f"channel.csi={csi}",
+        "observation.lookahead.enabled=false", "action.mode=displacement",
+    ]  # fmt: skip
+    sim = Simulator(load_scenario(ROOT / "scenarios" / "paper.yaml", overrides), e)
+    gen = torch.Generator().manual_seed(0)
+    ex.ExactAllocator.allocate = spy  # type: ignore[method-assign]
+    try:
+        for _ in range(slots):
+            sim.step((torch.rand(e, sim.num_uavs, 2, generator=gen) * 2 - 1) * sim.step_max_m)
+    finally:
+        ex.ExactAllocator.allocate = real  # type: ignore[method-assign]
+    return probs
+
+
+def exact_per_call() -> None:
+    print(
+        "exact's solve per call, bench_env.py's eq. (13) cells (E = 256, 40 slots), ms (min of 3):"
+    )
+    print(f"{'csi':<14} {'QoS met / slack / infeasible':>28} {'torch':>8} {'C':>8} {'speed-up':>8}")
+    for csi in ("mean", "instantaneous"):
+        probs = exact_inputs(csi)
+        t_ref = t_c = 0.0
+        levels = torch.zeros(3, dtype=torch.int64)
+        for prob in probs:
+            a, sol = best_of(ex.solve, (prob,))
+            b, got = best_of(native_exact.solve, (prob, 8, 10))
+            t_ref, t_c = t_ref + a, t_c + b
+            u = sol.s.unsort
+            want = [u(sol.b), u(sol.p), u(sol.slack), u(sol.rate), sol.level]
+            assert all(torch.equal(x, y) for x, y in zip(want, got)), "the C solve differs"
+            levels += torch.bincount(sol.level, minlength=3)
+        share = " / ".join(f"{x / levels.sum() * 100:.0f} %" for x in levels.tolist())
+        n = len(probs)
+        print(
+            f"{csi:<14} {share:>28} {t_ref / n * 1e3:>8.2f} {t_c / n * 1e3:>8.2f} "
+            f"{t_ref / max(t_c, 1e-12):>7.1f}x"
+        )
+    print("(every call: the same bits)")
 
 
 def best_of(fn, args, n: int = 3) -> tuple[float, object]:  # type: ignore[no-untyped-def]
@@ -232,10 +288,15 @@ def main() -> None:
     print(
         f"torch {torch.__version__}, {args.threads} thread(s); Algorithm 1's C loops: "
         f"{alg1.status()}; the city's C query: {native_city.status()}; the motion rule: "
-        f"{native_motion.status()}; RPGM: {native_rpgm.status()}; RNG: {native_rng.status()}"
+        f"{native_motion.status()}; RPGM: {native_rpgm.status()}; RNG: {native_rng.status()}; "
+        f"exact's solve: {native_exact.status()}"
     )
     if alg1.tail_kernel() is None or native_city.kernel() is None:
         raise SystemExit("nothing to compare: the C loops are off here")
+    if native_exact.kernel() is not None:
+        exact_per_call()
+    else:
+        print(f"exact's C solve: {native_exact.status()}")
     per_call()
     world_step_rates(args.world_threads)
     torch.set_num_threads(args.threads)
