@@ -212,7 +212,10 @@ static void price_costs(Row *r, double u, int accurate, double *c) {
     for (int64_t k = 0; k < K; ++k) y[k] = r->a[k] * e;
   }
   costs_log(r, v, y, accurate, c, c + K);
-  for (int64_t k = 0; k < 2 * K; ++k) c[k] = c[k] * r->mask[k % K];
+  for (int64_t k = 0; k < K; ++k) {
+    c[k] = c[k] * r->mask[k];
+    c[K + k] = c[K + k] * r->mask[k];
+  }
 }
 
 static inline double rate1(double b, double p, double a) {
@@ -541,8 +544,10 @@ static int solve_row(Row *r, double *b, double *p, double *slack, double *rt, do
   int doomed = any_hopeless || (sigma_f > (smax * n) * (1.0 + 1e-12)) || (floor_p > 1.0);
   chain_slack(r, sigma_f, slack);
   for (int64_t k = 0; k < K; ++k) targets[k] = (t - slack[k]) * r->actf[k];
-  double u;
-  int ok = max_rate_stage(r, targets, b, p, &u, tq, bw, pw);
+  double u = 0.0;
+  /* A row doomed from the start gets the max-min stage, which overwrites stage 2's b, p and
+   * starts from its own price: the reference's stage 2 there is discarded, so skip it. */
+  int ok = doomed ? 0 : max_rate_stage(r, targets, b, p, &u, tq, bw, pw);
   ok = ok && !doomed;
   int level = 0;
   const int need = !ok && !doomed;
