@@ -112,7 +112,7 @@ def exact_per_call() -> None:
         levels = torch.zeros(3, dtype=torch.int64)
         for prob in probs:
             a, sol = best_of(ex.solve, (prob,))
-            b, got = best_of(native_exact.solve, (prob, 8, 10))
+            b, got = best_of(native_exact.solve, (prob, 8, 10, ex._LN_H3))
             t_ref, t_c = t_ref + a, t_c + b
             u = sol.s.unsort
             want = [u(sol.b), u(sol.p), u(sol.slack), u(sol.rate), sol.level]
@@ -289,14 +289,14 @@ def main() -> None:
         f"torch {torch.__version__}, {args.threads} thread(s); Algorithm 1's C loops: "
         f"{alg1.status()}; the city's C query: {native_city.status()}; the motion rule: "
         f"{native_motion.status()}; RPGM: {native_rpgm.status()}; RNG: {native_rng.status()}; "
-        f"exact's solve: {native_exact.status()}"
+        f"exact's solve: {ex.native_status()}"
     )
     if alg1.tail_kernel() is None or native_city.kernel() is None:
         raise SystemExit("nothing to compare: the C loops are off here")
-    if native_exact.kernel() is not None:
+    if ex.native_kernel() is not None:
         exact_per_call()
     else:
-        print(f"exact's C solve: {native_exact.status()}")
+        print(f"exact's C solve: {ex.native_status()}")
     per_call()
     world_step_rates(args.world_threads)
     torch.set_num_threads(args.threads)

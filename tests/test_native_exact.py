@@ -21,7 +21,7 @@ FIELDS = ("bandwidth_hz", "power_w", "slack_bps", "rate_bps", "feasible")
 
 
 def require_c_solve() -> None:
-    require_native(native_exact.kernel() is not None, native_exact.status(), "the C exact solve")
+    require_native(ex.native_kernel() is not None, ex.native_status(), "the C exact solve")
 
 
 def reference(prob: common.Problem, newton: int = 8, search: int = 10) -> list[torch.Tensor]:
@@ -64,7 +64,7 @@ def test_c_solve_is_torchs_solve(name: str, a, act, budget: Budget) -> None:
     require_c_solve()
     prob = common.normalize(a, act, budget)
     want = reference(prob)
-    same_bits(list(native_exact.solve(prob, 8, 10)), want)
+    same_bits(list(native_exact.solve(prob, 8, 10, ex._LN_H3)), want)
 
 
 def test_every_stage_is_compared() -> None:
@@ -86,7 +86,9 @@ def test_c_solve_follows_the_iteration_counts(newton: int, search: int) -> None:
     require_c_solve()
     a, act = problems(200, 22, 11)
     prob = common.normalize(a, act, Budget(20e6, 2.0, 1e6, 30e6))
-    same_bits(list(native_exact.solve(prob, newton, search)), reference(prob, newton, search))
+    same_bits(
+        list(native_exact.solve(prob, newton, search, ex._LN_H3)), reference(prob, newton, search)
+    )
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -144,9 +146,9 @@ def test_the_simulator_runs_the_same_with_the_c_solve(monkeypatch: pytest.Monkey
 
 
 def test_the_check_refuses_other_kernels(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The first-use check compares the kernel's transcendentals with torch's (MKL's log10 for
+    """The first-use checks compare the kernel's transcendentals with torch's (MKL's log10 for
     its log2, Sleef's expm1 for its log1p: refused, and named), then whole solves (a reference
-    one ulp off in one entry: refused); with torch's own kernels it passes."""
+    one ulp off in one entry: refused); with torch's own kernels both pass."""
     require_c_solve()
     lib = native_exact.kernel()
     syms = native_exact._SYMBOLS
@@ -155,6 +157,7 @@ def test_the_check_refuses_other_kernels(monkeypatch: pytest.MonkeyPatch) -> Non
             monkeypatch.setattr(native_exact, "_SYMBOLS", (*syms[:i], other, *syms[i + 1 :]))
             assert (native_exact._probe_mismatch(lib) or "").startswith(f"{name} differs")
         monkeypatch.setattr(native_exact, "_SYMBOLS", syms)
+        assert native_exact._probe_mismatch(lib) is None  # (it hands torch's kernels back)
         real = ex.solve
 
         def off_by_an_ulp(prob, *args):  # type: ignore[no-untyped-def]
@@ -163,13 +166,11 @@ def test_the_check_refuses_other_kernels(monkeypatch: pytest.MonkeyPatch) -> Non
             return sol
 
         monkeypatch.setattr(ex, "solve", off_by_an_ulp)
-        assert native_exact._probe_mismatch(lib) == (
-            "the C solve's rate differs from torch's on 1 entries"
-        )
+        assert ex._solve_mismatch(lib) == "the C solve's rate differs from torch's on 1 entries"
         monkeypatch.setattr(ex, "solve", real)
     finally:
         lib.aeronet_exact_set(*(build.torch_symbol(s) for s in syms))
-    assert native_exact._probe_mismatch(lib) is None
+    assert native_exact._probe_mismatch(lib) is None and ex._solve_mismatch(lib) is None
 
 
 @pytest.fixture
@@ -191,8 +192,8 @@ def test_fallbacks_keep_torchs_solve(fresh: Path, monkeypatch: pytest.MonkeyPatc
     monkeypatch.setattr(native_exact, "ENABLED", True)
 
     def check(reason: str) -> None:
-        assert native_exact.kernel() is None
-        assert reason in native_exact.status()
+        assert ex.native_kernel() is None
+        assert reason in ex.native_status()
         got = ExactAllocator().allocate(a, act, budget)
         for field in FIELDS:
             assert torch.equal(getattr(got, field), getattr(want, field)), field
@@ -209,6 +210,12 @@ def test_fallbacks_keep_torchs_solve(fresh: Path, monkeypatch: pytest.MonkeyPatc
     if torch.backends.cpu.get_cpu_capability() == "AVX2" and build._compiler() is not None:
         monkeypatch.setattr(native_exact, "_SYMBOLS", ("VDEXP_", "NO_SUCH_KERNEL_", "VDLOG2_"))
         check("exports no NO_SUCH_KERNEL_")
+        monkeypatch.undo()
+        monkeypatch.setattr(build, "_LOADED", {})
+        monkeypatch.setattr(native_exact, "_STATE", {})
+        monkeypatch.setenv("AERONET_NATIVE_DIR", str(fresh))
+        monkeypatch.setattr(ex, "_solve_mismatch", lambda lib: "the C solve's rate differs")
+        check("the C solve's rate differs")
         monkeypatch.undo()
         monkeypatch.setattr(build, "_LOADED", {})
         monkeypatch.setattr(native_exact, "_STATE", {})

@@ -432,6 +432,40 @@ def solve(prob: Problem, newton_iters: int = 8, search_iters: int = 10) -> Exact
     return ExactSolution(s, b, p, slack, r, targets, level)
 
 
+def _solve_mismatch(lib: object) -> str | None:
+    """Where the C solve's outputs differ from :func:`solve`'s on the kernel's probe cells
+    (every stage reached), or None."""
+    for gain, active, budget in native_exact.probe_problems():
+        prob = normalize(gain, active, budget)
+        ref = solve(prob)
+        u = ref.s.unsort
+        got = native_exact.solve(prob, 8, 10, _LN_H3, lib)  # type: ignore[arg-type]
+        for name, want, c in zip(
+            ("bandwidth", "power", "slack", "rate"),
+            (u(ref.b), u(ref.p), u(ref.slack), u(ref.rate)),
+            got,
+        ):
+            if not torch.equal(want, c):
+                return (
+                    f"the C solve's {name} differs from torch's on {int((want != c).sum())} entries"
+                )
+        if not torch.equal(ref.level, got[4]):
+            return "the C solve's stages differ from torch's"
+    return None
+
+
+def native_kernel() -> object | None:
+    """The C solve's library once its primitives and whole solves matched torch's (checked
+    once per process), else None: then :func:`solve` runs."""
+    return native_exact.checked_kernel(_solve_mismatch)
+
+
+def native_status() -> str:
+    """``"on"`` (the allocator solves in C), or why torch's :func:`solve` runs."""
+    native_kernel()
+    return native_exact.status()
+
+
 class ExactAllocator:
     """The lexicographic optimum of P2 (least slack, then the largest sum rate); see the module
     docstring for the algorithm and its tolerance."""
@@ -453,10 +487,10 @@ class ExactAllocator:
         if prob.a.shape[1] == 0:  # no users at all
             z = prob.a
             return finish(prob, z, z, z, z, torch.ones(z.shape[0], dtype=torch.bool))
-        if prob.a.device.type == "cpu" and native_exact.kernel() is not None:
+        if prob.a.device.type == "cpu" and native_kernel() is not None:
             # The same bits, row by row in C (aeronet/native/exact.py).
             b, p, slack, r, level = native_exact.solve(
-                prob, self.params.newton_iters, self.params.search_iters
+                prob, self.params.newton_iters, self.params.search_iters, _LN_H3
             )
             return finish(prob, b, p, slack, r, level < 2)
         sol = solve(prob, self.params.newton_iters, self.params.search_iters)

@@ -682,6 +682,9 @@ int aeronet_exact_solve(int64_t m, int64_t k, const double *a_in, const double *
   return 0;
 }
 
+/* For the loader's check: the row sum the kernel uses. */
+double aeronet_exact_row_sum(const double *x, int64_t n) { return rsum(x, n); }
+
 /* For the loader's check: the transcendentals as the kernel calls them. which: 0 exp, 1 ln,
  * 2 log2, 3 log1p, 4 expm1, 5 asinh. */
 void aeronet_exact_probe(int which, int64_t n, const double *x, double *out) {

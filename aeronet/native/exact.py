@@ -18,10 +18,13 @@ allocator keeps torch's solve. :func:`status` says which runs.
 from __future__ import annotations
 
 import ctypes
+from collections.abc import Callable
 
 import numpy as np
 import torch
 
+from aeronet.allocation.common import Problem
+from aeronet.interfaces import Budget
 from aeronet.native import build
 
 _KERNEL = "exact"
@@ -46,6 +49,8 @@ def _declare(lib: ctypes.CDLL) -> None:
         _vp, i64, f64, _vp, i64, f64, _vp, _vp, _vp, _vp, _vp,
     ]  # fmt: skip
     lib.aeronet_exact_solve.restype = i32
+    lib.aeronet_exact_row_sum.argtypes = [_vp, i64]
+    lib.aeronet_exact_row_sum.restype = f64
 
 
 def _aligned(x: np.ndarray) -> np.ndarray:
@@ -59,7 +64,7 @@ def _aligned(x: np.ndarray) -> np.ndarray:
 
 def _tables() -> tuple[np.ndarray, float, np.ndarray, float]:
     """The allocator's two interpolation tables, flattened for C (kept alive in the state)."""
-    from aeronet.allocation import common
+    from aeronet.allocation import common  # (lazy: the tables are built on first use)
 
     if "tables" not in _STATE:
         *g_cols, g_step = common._tables("gamma", torch.device("cpu"))
@@ -70,11 +75,9 @@ def _tables() -> tuple[np.ndarray, float, np.ndarray, float]:
     return _STATE["tables"]  # type: ignore[return-value]
 
 
-def _probe_problems() -> list[tuple[torch.Tensor, torch.Tensor, object]]:
-    """Problems that reach every stage: met, resource slack, infeasible, fronthaul-bound,
-    hopeless users, empty rows and single users (normalised gains)."""
-    from aeronet.interfaces import Budget
-
+def probe_problems() -> list[tuple[torch.Tensor, torch.Tensor, Budget]]:
+    """Cells that reach every stage of the solve: QoS met, resource slack, infeasible,
+    fronthaul-bound, hopeless users, empty cells, ties and single users (gains in Hz/W)."""
     g = torch.Generator().manual_seed(20261222)
     out = []
     for k, scale, cap_mbps in ((22, 1.0, 40.0), (22, 1e-3, 40.0), (7, 1e2, 9.0), (1, 1.0, 40.0),
@@ -91,9 +94,9 @@ def _probe_problems() -> list[tuple[torch.Tensor, torch.Tensor, object]]:
 
 
 def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
-    """What differs between the kernel and torch's solve on a probe set, or None."""
-    from aeronet.allocation import common, exact
-
+    """What differs between the kernel's primitives (transcendentals, row sums) and torch's on
+    a probe set, or None. Whole solves are compared by the allocator
+    (:func:`aeronet.allocation.exact.native_kernel`), which owns the reference."""
     if torch.backends.cpu.get_cpu_capability() != "AVX2":
         capability = torch.backends.cpu.get_cpu_capability()
         return f"torch's CPU kernels are {capability}; the C solve replays AVX2's"
@@ -116,17 +119,11 @@ def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
         same = (got == want) | (np.isnan(got) & np.isnan(want))
         if not same.all():
             return f"{fn.__name__} differs from torch's on {int((~same).sum())} of {xs.size} probes"
-    for gain, active, budget in _probe_problems():
-        prob = common.normalize(gain, active, budget)
-        ref = exact.solve(prob)
-        u = ref.s.unsort
-        want = [u(ref.b), u(ref.p), u(ref.slack), u(ref.rate)]
-        got = solve(prob, 8, 10, lib)
-        for name, w, c in zip(("bandwidth", "power", "slack", "rate"), want, got[:4]):
-            if not torch.equal(w, c):
-                return f"the C solve's {name} differs from torch's on {int((w != c).sum())} entries"
-        if not torch.equal(ref.level, got[4]):
-            return "the C solve's stages differ from torch's"
+    for n in (1, 3, 4, 5, 21, 22, 23, 64, 255, 256, 300):
+        rows = g.uniform(0.0, 1.0, (9, n)) * 10.0 ** g.uniform(-6, 2, (9, 1))
+        got = np.array([lib.aeronet_exact_row_sum(r.ctypes.data, n) for r in rows])
+        if not np.array_equal(got, torch.from_numpy(rows).sum(1).numpy()):
+            return f"the row sum of {n} entries differs from torch's"
     return None
 
 
@@ -135,10 +132,25 @@ def _load() -> ctypes.CDLL | None:
 
 
 def kernel() -> ctypes.CDLL | None:
-    """The checked kernel library (built, loaded and checked once per process), or None."""
+    """The kernel library (built, loaded and its primitives checked once per process), or
+    None. Its whole solves are checked by :func:`checked_kernel`."""
     if not ENABLED:
         return None
     return build.once(_STATE, _load)
+
+
+def checked_kernel(compare: Callable[[ctypes.CDLL], str | None]) -> ctypes.CDLL | None:
+    """:func:`kernel` once ``compare(lib)`` (the allocator's comparison of whole solves with
+    its torch reference, run once per process) found no difference, else None; a difference
+    turns the kernel off with the reason in :func:`status`."""
+    lib = kernel()
+    if lib is not None and not _STATE.get("solves_checked"):
+        bad = compare(lib)
+        if bad is not None:
+            _STATE["lib"], _STATE["reason"] = None, bad
+            return None
+        _STATE["solves_checked"] = True
+    return lib
 
 
 def status() -> str:
@@ -148,14 +160,19 @@ def status() -> str:
     return "on" if kernel() is not None else f"off: {_STATE.get('reason', 'unknown')}"
 
 
-def solve(prob, newton_iters: int, search_iters: int, lib: ctypes.CDLL | None = None):
-    """:func:`aeronet.allocation.exact.solve` on a CPU problem, in the original user order:
+def solve(
+    prob: Problem,
+    newton_iters: int,
+    search_iters: int,
+    ln_h3: float,
+    lib: ctypes.CDLL | None = None,
+) -> tuple[torch.Tensor, ...]:
+    """:func:`aeronet.allocation.exact.solve` on a CPU problem (``ln_h3``: its price guess
+    constant ``_LN_H3``), in the original user order:
     ``(b, p, slack, rate)`` as ``(N, K)`` float64 tensors and ``level (N,)`` int64 (0 QoS met,
     1 resource slack, 2 infeasible), the same bits as the reference's unsorted outputs."""
     lib = lib if lib is not None else kernel()
     assert lib is not None, "the C solve is not available (see aeronet.native.exact.status())"
-    from aeronet.allocation.exact import _LN_H3
-
     m, k = prob.a.shape
     a = np.ascontiguousarray(prob.a.numpy(), dtype=np.float64)
     actf = np.ascontiguousarray(prob.actf.numpy(), dtype=np.float64)
@@ -165,7 +182,7 @@ def solve(prob, newton_iters: int, search_iters: int, lib: ctypes.CDLL | None = 
     level = np.empty(m, dtype=np.int64)
     rc = lib.aeronet_exact_solve(
         m, k, a.ctypes.data, actf.ctypes.data, n.ctypes.data, float(prob.rate_min),
-        float(prob.slack_max), float(prob.cap), _LN_H3, int(newton_iters), int(search_iters),
+        float(prob.slack_max), float(prob.cap), float(ln_h3), int(newton_iters), int(search_iters),
         g_tab.ctypes.data, g_tab.shape[0], g_step, c_tab.ctypes.data, c_tab.shape[0], c_step,
         *(o.ctypes.data for o in outs), level.ctypes.data,
     )  # fmt: skip
