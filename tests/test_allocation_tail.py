@@ -3,6 +3,9 @@ the same as the torch loops."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from types import ModuleType
+
 import pytest
 import torch
 
@@ -10,6 +13,7 @@ import aeronet.allocation.qos_heuristic as qh
 from aeronet.allocation.qos_heuristic import QoSHeuristic
 from aeronet.interfaces import Budget
 from aeronet.native import alg1 as native_alg1
+from aeronet.native import build
 
 #: Reasons a C kernel is off that are failures where a compiler and AVX2 are there.
 BROKEN = ("build failed", "could not load", "differs", "not one fused")
@@ -23,6 +27,17 @@ def require_native(available: bool, status: str, what: str) -> None:
     if any(word in status for word in BROKEN):
         pytest.fail(f"{what} should run here and does not: {status}")
     pytest.skip(f"{what} is {status}")
+
+
+def fresh_native(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, *kernels: ModuleType) -> Path:
+    """No C kernel loaded, nor any of ``kernels``' (their ``_STATE``) checked, in this process,
+    and an empty native cache (returned): the next use builds, loads and checks afresh."""
+    monkeypatch.setattr(build, "_LOADED", {})
+    monkeypatch.setattr(build, "REASONS", {})
+    for kernel in kernels:
+        monkeypatch.setattr(kernel, "_STATE", {})
+    monkeypatch.setenv("AERONET_NATIVE_DIR", str(tmp_path / "native"))
+    return tmp_path / "native"
 
 
 def require_native_tail() -> None:

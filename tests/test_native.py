@@ -14,17 +14,18 @@ import aeronet.allocation.qos_heuristic as qh
 from aeronet.allocation.qos_heuristic import QoSHeuristic
 from aeronet.interfaces import Budget
 from aeronet.native import alg1, build
-from tests.test_allocation_tail import problems, require_native, require_native_tail
+from tests.test_allocation_tail import (
+    fresh_native,
+    problems,
+    require_native,
+    require_native_tail,
+)
 
 
 @pytest.fixture
 def fresh(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
     """No kernel loaded or checked yet in this process, and an empty native cache."""
-    monkeypatch.setattr(build, "_LOADED", {})
-    monkeypatch.setattr(build, "REASONS", {})
-    monkeypatch.setattr(alg1, "_STATE", {})
-    monkeypatch.setenv("AERONET_NATIVE_DIR", str(tmp_path / "native"))
-    return tmp_path / "native"
+    return fresh_native(monkeypatch, tmp_path, alg1)
 
 
 def allocate(native: bool, monkeypatch: pytest.MonkeyPatch) -> object:

@@ -15,7 +15,7 @@ from aeronet.allocation.exact import ExactAllocator
 from aeronet.interfaces import Budget
 from aeronet.native import build
 from aeronet.native import exact as native_exact
-from tests.test_allocation_tail import problems, require_native
+from tests.test_allocation_tail import fresh_native, problems, require_native
 
 FIELDS = ("bandwidth_hz", "power_w", "slack_bps", "rate_bps", "feasible")
 
@@ -175,11 +175,7 @@ def test_the_check_refuses_other_kernels(monkeypatch: pytest.MonkeyPatch) -> Non
 
 @pytest.fixture
 def fresh(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
-    monkeypatch.setattr(build, "_LOADED", {})
-    monkeypatch.setattr(build, "REASONS", {})
-    monkeypatch.setattr(native_exact, "_STATE", {})
-    monkeypatch.setenv("AERONET_NATIVE_DIR", str(tmp_path / "native"))
-    return tmp_path / "native"
+    return fresh_native(monkeypatch, tmp_path, native_exact)
 
 
 def test_fallbacks_keep_torchs_solve(fresh: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -211,15 +207,11 @@ def test_fallbacks_keep_torchs_solve(fresh: Path, monkeypatch: pytest.MonkeyPatc
         monkeypatch.setattr(native_exact, "_SYMBOLS", ("VDEXP_", "NO_SUCH_KERNEL_", "VDLOG2_"))
         check("exports no NO_SUCH_KERNEL_")
         monkeypatch.undo()
-        monkeypatch.setattr(build, "_LOADED", {})
-        monkeypatch.setattr(native_exact, "_STATE", {})
-        monkeypatch.setenv("AERONET_NATIVE_DIR", str(fresh))
+        fresh_native(monkeypatch, fresh.parent, native_exact)
         monkeypatch.setattr(ex, "_solve_mismatch", lambda lib: "the C solve's rate differs")
         check("the C solve's rate differs")
         monkeypatch.undo()
-        monkeypatch.setattr(build, "_LOADED", {})
-        monkeypatch.setattr(native_exact, "_STATE", {})
-        monkeypatch.setenv("AERONET_NATIVE_DIR", str(fresh))
+        fresh_native(monkeypatch, fresh.parent, native_exact)
     monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX512")
     check("AVX512")
 
@@ -231,3 +223,19 @@ def test_the_tables_are_aligned_records() -> None:
     assert g.ctypes.data % 64 == 0 and c.ctypes.data % 64 == 0
     *cols, _ = common._tables("costs", torch.device("cpu"))
     assert np.array_equal(c[:, 2], cols[2].numpy())
+
+
+def test_strided_and_empty_inputs_solve_as_torch(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A transposed (non-contiguous) gain, a broadcast activity mask and a call with no
+    cells give torch's answers."""
+    require_c_solve()
+    a, act = problems(90, 22, 14)
+    budget = Budget(20e6, 2.0, 1e6, 30e6)
+    cases = [(a.t().contiguous().t(), act[:1].expand(90, 22)), (a[:0], act[:0])]
+    for gain, active in cases:
+        got = ExactAllocator().allocate(gain, active, budget)
+        monkeypatch.setattr(native_exact, "ENABLED", False)
+        want = ExactAllocator().allocate(gain, active, budget)
+        monkeypatch.setattr(native_exact, "ENABLED", True)
+        for field in FIELDS:
+            assert torch.equal(getattr(got, field), getattr(want, field)), field
