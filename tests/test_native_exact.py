@@ -204,14 +204,13 @@ def test_fallbacks_keep_torchs_solve(fresh: Path, monkeypatch: pytest.MonkeyPatc
         check("no C compiler")
     monkeypatch.delenv("CC")
     if torch.backends.cpu.get_cpu_capability() == "AVX2" and build._compiler() is not None:
+        symbols, compare = native_exact._SYMBOLS, ex._solve_mismatch
         monkeypatch.setattr(native_exact, "_SYMBOLS", ("VDEXP_", "NO_SUCH_KERNEL_", "VDLOG2_"))
         check("exports no NO_SUCH_KERNEL_")
-        monkeypatch.undo()
-        fresh_native(monkeypatch, fresh.parent, native_exact)
+        monkeypatch.setattr(native_exact, "_SYMBOLS", symbols)
         monkeypatch.setattr(ex, "_solve_mismatch", lambda lib: "the C solve's rate differs")
         check("the C solve's rate differs")
-        monkeypatch.undo()
-        fresh_native(monkeypatch, fresh.parent, native_exact)
+        monkeypatch.setattr(ex, "_solve_mismatch", compare)
     monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX512")
     check("AVX512")
 
