@@ -619,8 +619,9 @@ static int solve_row(Row *r, double *b, double *p, double *slack, double *rt, do
 
 /* solve() for m rows of k users (normalised float64, original user order): b, p, slack and
  * the delivered rate in the original order, and each row's level (0 QoS met, 1 resource
- * slack, 2 infeasible). Tables: gamma (ln g, diff; n_g entries, step g_step) and costs (bw,
- * dbw, pa, dpa; n_c entries, step c_step). Returns 0, or 1 if scratch could not be had. */
+ * slack, 2 infeasible). Tables, one record per entry: gamma (ln g, diff; n_g records, step
+ * g_step) and costs (bw, dbw, pa, dpa; n_c records, step c_step). Returns 0, or 1 if scratch
+ * could not be had. */
 int aeronet_exact_solve(int64_t m, int64_t k, const double *a_in, const double *actf_in,
                         const double *n_in, double t, double smax, double cap, double ln_h3,
                         int newton_iters, int search_iters, const double *g_tab, int64_t n_g,

@@ -9,10 +9,11 @@ Bits: the transcendentals are the kernels torch itself calls on its AVX2 CPU whe
 ``vdExp`` / ``vdLn`` / ``vdLog2``, exported in their Fortran form ``VDEXP_`` ..., and Sleef's
 ``log1pd4_u10avx2`` / ``expm1d4_u10avx2``; ``asinh`` is glibc's, as torch's is), handed in by
 address; the rest is IEEE double arithmetic in the reference's order, with torch's
-conventions (see ``exact.c``). The loader compares the primitives and then whole solves
-with torch's before the kernel is used; on AVX-512 torch (8-lane sums), without the
-symbols or a compiler, or with ``AERONET_NATIVE=0``, :func:`kernel` is None and the
-allocator keeps torch's solve. :func:`status` says which runs.
+conventions (see ``exact.c``). The loader compares the primitives with torch's, and the
+allocator (:func:`aeronet.allocation.exact.native_kernel`, which owns the reference) whole
+solves, before the kernel is used; on AVX-512 torch (8-lane sums), without the symbols or a
+compiler, or with ``AERONET_NATIVE=0``, there is no kernel and the allocator keeps torch's
+solve. :func:`aeronet.allocation.exact.native_status` says which runs.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from aeronet.allocation import common
 from aeronet.allocation.common import Problem
 from aeronet.interfaces import Budget
 from aeronet.native import build
@@ -63,9 +65,9 @@ def _aligned(x: np.ndarray) -> np.ndarray:
 
 
 def _tables() -> tuple[np.ndarray, float, np.ndarray, float]:
-    """The allocator's two interpolation tables, flattened for C (kept alive in the state)."""
-    from aeronet.allocation import common  # (lazy: the tables are built on first use)
-
+    """The allocator's two interpolation tables as C reads them, one record per entry:
+    ``(ln g, its difference)`` and ``(bandwidth per bit, difference, a * power per bit,
+    difference)`` (kept alive in the state)."""
     if "tables" not in _STATE:
         *g_cols, g_step = common._tables("gamma", torch.device("cpu"))
         *c_cols, c_step = common._tables("costs", torch.device("cpu"))
@@ -154,7 +156,8 @@ def checked_kernel(compare: Callable[[ctypes.CDLL], str | None]) -> ctypes.CDLL 
 
 
 def status() -> str:
-    """``"on"``, or why torch's solve runs."""
+    """``"on"`` (the primitives matched; the allocator's solve check may still refuse it), or
+    why not."""
     if not ENABLED:
         return "off: turned off by the caller"
     return "on" if kernel() is not None else f"off: {_STATE.get('reason', 'unknown')}"
