@@ -41,14 +41,16 @@ def same_bits(got: list[torch.Tensor], want: list[torch.Tensor]) -> None:
 
 def cases() -> list[tuple[str, torch.Tensor, torch.Tensor, Budget]]:
     """Cells that reach every stage: QoS met, least slack, infeasible (max-min), fronthaul
-    trims, hopeless users, ties, empty cells, one user, and user counts that are not
-    multiples of the kernels' 4 lanes."""
+    trims, hopeless users, ties, empty cells, one user, user counts that are not multiples
+    of the kernels' 4 lanes, and a row count whose arrays end in a partial vector block."""
     out = []
     for k, seed in ((22, 1), (1, 2), (2, 3), (5, 4), (23, 5), (50, 6), (64, 7), (67, 8)):
         a, act = problems(160, max(k, 2), seed)
         a, act = a[:, :k].contiguous(), act[:, :k].contiguous()
         for cap_bps in (500e6, k * 1.05e6, k * 0.7e6):  # loose, near K R_min, below it
             out.append((f"k{k}-cap{cap_bps:.3g}", a, act, Budget(20e6, 2.0, 1e6, cap_bps)))
+    a, act = problems(37, 22, 15)  # 814 entries: torch's arrays end in a partial vector block
+    out.append(("rows37", a, act, Budget(20e6, 2.0, 1e6, 23e6)))
     a, act = problems(64, 22, 9)
     a[0] = 0.0  # no gain at all
     a[1, :] = a[1, :1]  # all tied

@@ -121,6 +121,12 @@ def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
         same = (got == want) | (np.isnan(got) & np.isnan(want))
         if not same.all():
             return f"{fn.__name__} differs from torch's on {int((~same).sum())} of {xs.size} probes"
+        # The kernel gives an entry the same value wherever it sits; so must torch (a scalar
+        # loop for the last partial vector block would make a row's tail differ).
+        for n in range(1, 10):
+            part = torch.from_numpy(xs[n : 2 * n].copy())
+            if not np.array_equal(fn(part).numpy(), want[n : 2 * n], equal_nan=True):
+                return f"torch's {fn.__name__} of {n} entries differs from its vector blocks"
     for n in (1, 3, 4, 5, 21, 22, 23, 64, 255, 256, 300):
         rows = g.uniform(0.0, 1.0, (9, n)) * 10.0 ** g.uniform(-6, 2, (9, 1))
         got = np.array([lib.aeronet_exact_row_sum(r.ctypes.data, n) for r in rows])
