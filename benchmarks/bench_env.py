@@ -135,10 +135,11 @@ def main() -> None:
                         sim.observations()
                 print(f"--- {alloc}, csi {csi}: top operators over 10 slots")
                 print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
-    print(f"{'allocator':<15}{'csi':<15}{'env-steps/s':>12}{'target':>9}{'x target':>9}")
+    width = max(15, *(len(a) + 1 for a in args.allocators))  # ("proportional_fair" is 17)
+    print(f"{'allocator':<{width}}{'csi':<15}{'env-steps/s':>12}{'target':>9}{'x target':>9}")
     for alloc, csi, rate, _ in rows:
         tgt = TARGET[csi]
-        print(f"{alloc:<15}{csi:<15}{rate:>12,.0f}{tgt:>9,}{rate / tgt:>9.2f}")
+        print(f"{alloc:<{width}}{csi:<15}{rate:>12,.0f}{tgt:>9,}{rate / tgt:>9.2f}")
     names = list(rows[0][3])
     print("\nwhere one slot's time goes [ms per batched slot, median of 20]:")
     print(f"{'stage':<24}" + "".join(f"{a[:8] + '/' + c[:4]:>15}" for a, c, _, _ in rows))
