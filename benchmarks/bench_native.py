@@ -115,7 +115,7 @@ def exact_per_call() -> None:
             b, got = best_of(native_exact.solve, (prob, 8, 10, ex._LN_H3))
             t_ref, t_c = t_ref + a, t_c + b
             u = sol.s.unsort
-            want = [u(sol.b), u(sol.p), u(sol.slack), u(sol.rate), sol.level]
+            want = [u(sol.b), u(sol.p), u(sol.slack), u(sol.rate), u(sol.targets), sol.level]
             assert all(torch.equal(x, y) for x, y in zip(want, got)), "the C solve differs"
             levels += torch.bincount(sol.level, minlength=3)
         share = " / ".join(f"{x / levels.sum() * 100:.0f} %" for x in levels.tolist())

@@ -27,11 +27,11 @@ def require_c_solve() -> None:
 def reference(prob: common.Problem, newton: int = 8, search: int = 10) -> list[torch.Tensor]:
     sol = ex.solve(prob, newton, search)
     u = sol.s.unsort
-    return [u(sol.b), u(sol.p), u(sol.slack), u(sol.rate), sol.level]
+    return [u(sol.b), u(sol.p), u(sol.slack), u(sol.rate), u(sol.targets), sol.level]
 
 
 def same_bits(got: list[torch.Tensor], want: list[torch.Tensor]) -> None:
-    for name, g, w in zip(("b", "p", "slack", "rate", "level"), got, want):
+    for name, g, w in zip(("b", "p", "slack", "rate", "targets", "level"), got, want):
         assert g.dtype == w.dtype and g.shape == w.shape, name
         if g.is_floating_point():  # the bits themselves (a -0.0 for a 0.0 would show here)
             assert torch.equal(g.view(torch.int64), w.view(torch.int64)), name
@@ -237,6 +237,30 @@ def test_strided_and_empty_inputs_solve_as_torch(monkeypatch: pytest.MonkeyPatch
         got = ExactAllocator().allocate(gain, active, budget)
         monkeypatch.setattr(native_exact, "ENABLED", False)
         want = ExactAllocator().allocate(gain, active, budget)
+        monkeypatch.setattr(native_exact, "ENABLED", True)
+        for field in FIELDS:
+            assert torch.equal(getattr(got, field), getattr(want, field)), field
+
+
+def test_solve_fast_is_solve_and_serves_proportional_fair(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``solve_fast`` (the C solve, in sorted coordinates) is ``solve``, every field; and
+    ``proportional_fair``, which starts from it, allocates the same with and without C."""
+    require_c_solve()
+    from aeronet.allocation.proportional_fair import ProportionalFair
+
+    a, act = problems(150, 22, 16)
+    for cap_bps in (500e6, 23e6):
+        budget = Budget(20e6, 2.0, 1e6, cap_bps)
+        prob = common.normalize(a, act, budget)
+        fast, ref = ex.solve_fast(prob, 8, 10), ex.solve(prob, 8, 10)
+        assert torch.equal(fast.s.order, ref.s.order)
+        for field in ("b", "p", "slack", "rate", "targets", "level"):
+            assert torch.equal(getattr(fast, field), getattr(ref, field)), field
+        got = ProportionalFair().allocate(a, act, budget)
+        monkeypatch.setattr(native_exact, "ENABLED", False)
+        want = ProportionalFair().allocate(a, act, budget)
         monkeypatch.setattr(native_exact, "ENABLED", True)
         for field in FIELDS:
             assert torch.equal(getattr(got, field), getattr(want, field)), field

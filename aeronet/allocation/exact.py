@@ -441,15 +441,15 @@ def _solve_mismatch(lib: object) -> str | None:
         u = ref.s.unsort
         got = native_exact.solve(prob, 8, 10, _LN_H3, lib)  # type: ignore[arg-type]
         for name, want, c in zip(
-            ("bandwidth", "power", "slack", "rate"),
-            (u(ref.b), u(ref.p), u(ref.slack), u(ref.rate)),
+            ("bandwidth", "power", "slack", "rate", "targets"),
+            (u(ref.b), u(ref.p), u(ref.slack), u(ref.rate), u(ref.targets)),
             got,
         ):
             if not torch.equal(want, c):
                 return (
                     f"the C solve's {name} differs from torch's on {int((want != c).sum())} entries"
                 )
-        if not torch.equal(ref.level, got[4]):
+        if not torch.equal(ref.level, got[5]):
             return "the C solve's stages differ from torch's"
     return None
 
@@ -458,6 +458,17 @@ def native_kernel() -> object | None:
     """The C solve's library once its primitives and whole solves matched torch's (checked
     once per process), else None: then :func:`solve` runs."""
     return native_exact.checked_kernel(_solve_mismatch)
+
+
+def solve_fast(prob: Problem, newton_iters: int = 8, search_iters: int = 10) -> ExactSolution:
+    """:func:`solve`'s solution, the same bits, from the C solve where it runs (a CPU problem,
+    :func:`native_kernel`), else from :func:`solve` itself."""
+    if prob.a.device.type != "cpu" or native_kernel() is None:
+        return solve(prob, newton_iters, search_iters)
+    s = sort_problem(prob)  # the C solve's own order: the same stable sort
+    *fields, level = native_exact.solve(prob, newton_iters, search_iters, _LN_H3)
+    b, p, slack, r, targets = (x.gather(1, s.order) for x in fields)
+    return ExactSolution(s, b, p, slack, r, targets, level)
 
 
 def native_status() -> str:
@@ -489,7 +500,7 @@ class ExactAllocator:
             return finish(prob, z, z, z, z, torch.ones(z.shape[0], dtype=torch.bool))
         if prob.a.device.type == "cpu" and native_kernel() is not None:
             # The same bits, row by row in C (aeronet/native/exact.py).
-            b, p, slack, r, level = native_exact.solve(
+            b, p, slack, r, _, level = native_exact.solve(
                 prob, self.params.newton_iters, self.params.search_iters, _LN_H3
             )
             return finish(prob, b, p, slack, r, level < 2)

@@ -35,7 +35,7 @@ import torch
 from pydantic import Field
 
 from aeronet.allocation.common import TINY, cap_rates, finish, normalize, rate
-from aeronet.allocation.exact import price_costs, root_search, solve
+from aeronet.allocation.exact import price_costs, root_search, solve_fast
 from aeronet.interfaces import Allocation, Budget, BuildContext, PluginParams
 
 
@@ -100,7 +100,7 @@ class ProportionalFair:
         if prob.a.shape[1] == 0:  # no users at all
             z = prob.a
             return finish(prob, z, z, z, z, torch.ones(z.shape[0], dtype=torch.bool))
-        sol = solve(prob, search_iters=self.params.search_iters)
+        sol = solve_fast(prob, search_iters=self.params.search_iters)  # (in C where it runs)
         s, t, cap, iters = sol.s, prob.rate_min, prob.cap, self.params.search_iters
         b, p = sol.b, sol.p
         # Rows whose QoS fits with room to spare (no slack of any kind, two or more users).

@@ -617,9 +617,9 @@ static int solve_row(Row *r, double *b, double *p, double *slack, double *rt, do
   return level;
 }
 
-/* solve() for m rows of k users (normalised float64, original user order): b, p, slack and
- * the delivered rate in the original order, and each row's level (0 QoS met, 1 resource
- * slack, 2 infeasible). Tables, one record per entry: gamma (ln g, diff; n_g records, step
+/* solve() for m rows of k users (normalised float64, original user order): b, p, slack, the
+ * delivered rate and the QoS targets in the original order, and each row's level (0 QoS met,
+ * 1 resource slack, 2 infeasible). Tables, one record per entry: gamma (ln g, diff; n_g records, step
  * g_step) and costs (bw, dbw, pa, dpa; n_c records, step c_step). Returns 0, or 1 if scratch
  * could not be had. */
 int aeronet_exact_solve(int64_t m, int64_t k, const double *a_in, const double *actf_in,
@@ -627,7 +627,7 @@ int aeronet_exact_solve(int64_t m, int64_t k, const double *a_in, const double *
                         int newton_iters, int search_iters, const double *g_tab, int64_t n_g,
                         double g_step, const double *c_tab, int64_t n_c, double c_step,
                         double *b_out, double *p_out, double *s_out, double *r_out,
-                        int64_t *level_out) {
+                        double *t_out, int64_t *level_out) {
   Ctx cx = {k, t, smax, cap, ln_h3, newton_iters, search_iters,
             g_tab, g_step, (double)(n_g - 2), c_tab, c_step, (double)(n_c - 2)};
   const int64_t nbuf = 6 + 4 + 6 + 13;
@@ -670,12 +670,14 @@ int aeronet_exact_solve(int64_t m, int64_t k, const double *a_in, const double *
     r.n = n_in[i];
     r.mask = actf;
     level_out[i] = solve_row(&r, b, p, sl, rt, ws);
-    double *bo = b_out + i * k, *po = p_out + i * k, *so = s_out + i * k, *ro = r_out + i * k;
+    double *bo = b_out + i * k, *po = p_out + i * k, *so = s_out + i * k, *ro = r_out + i * k,
+           *to = t_out + i * k;
     for (int64_t j = 0; j < k; ++j) {
       bo[order[j]] = b[j];
       po[order[j]] = p[j];
       so[order[j]] = sl[j];
       ro[order[j]] = rt[j];
+      to[order[j]] = ws[j]; /* solve_row leaves the targets at the start of its scratch */
     }
   }
   free(buf);

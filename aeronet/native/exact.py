@@ -48,7 +48,7 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.aeronet_exact_probe.restype = None
     lib.aeronet_exact_solve.argtypes = [
         i64, i64, _vp, _vp, _vp, f64, f64, f64, f64, i32, i32,
-        _vp, i64, f64, _vp, i64, f64, _vp, _vp, _vp, _vp, _vp,
+        _vp, i64, f64, _vp, i64, f64, _vp, _vp, _vp, _vp, _vp, _vp,
     ]  # fmt: skip
     lib.aeronet_exact_solve.restype = i32
     lib.aeronet_exact_row_sum.argtypes = [_vp, i64]
@@ -177,9 +177,9 @@ def solve(
     lib: ctypes.CDLL | None = None,
 ) -> tuple[torch.Tensor, ...]:
     """:func:`aeronet.allocation.exact.solve` on a CPU problem (``ln_h3``: its price guess
-    constant ``_LN_H3``), in the original user order:
-    ``(b, p, slack, rate)`` as ``(N, K)`` float64 tensors and ``level (N,)`` int64 (0 QoS met,
-    1 resource slack, 2 infeasible), the same bits as the reference's unsorted outputs."""
+    constant ``_LN_H3``), in the original user order: ``(b, p, slack, rate, targets)`` as
+    ``(N, K)`` float64 tensors and ``level (N,)`` int64 (0 QoS met, 1 resource slack, 2
+    infeasible), the same bits as the reference's outputs unsorted."""
     lib = lib if lib is not None else kernel()
     assert lib is not None, "the C solve is not available (see aeronet.native.exact.status())"
     m, k = prob.a.shape
@@ -187,7 +187,7 @@ def solve(
     actf = np.ascontiguousarray(prob.actf.numpy(), dtype=np.float64)
     n = np.ascontiguousarray(prob.n_act.numpy(), dtype=np.float64)
     g_tab, g_step, c_tab, c_step = _tables()
-    outs = [np.empty((m, k), dtype=np.float64) for _ in range(4)]
+    outs = [np.empty((m, k), dtype=np.float64) for _ in range(5)]
     level = np.empty(m, dtype=np.int64)
     rc = lib.aeronet_exact_solve(
         m, k, a.ctypes.data, actf.ctypes.data, n.ctypes.data, float(prob.rate_min),
