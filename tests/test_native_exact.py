@@ -39,6 +39,16 @@ def same_bits(got: list[torch.Tensor], want: list[torch.Tensor]) -> None:
             assert torch.equal(g, w), name
 
 
+def same_with_and_without_c(allocate, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
+    """``allocate()`` gives the same allocation with the C solve and with torch's."""
+    got = allocate()
+    monkeypatch.setattr(native_exact, "ENABLED", False)
+    want = allocate()
+    monkeypatch.setattr(native_exact, "ENABLED", True)
+    for field in FIELDS:
+        assert torch.equal(getattr(got, field), getattr(want, field)), field
+
+
 def cases() -> list[tuple[str, torch.Tensor, torch.Tensor, Budget]]:
     """Cells that reach every stage: QoS met, least slack, infeasible (max-min), fronthaul
     trims, hopeless users, ties, empty cells, one user, user counts that are not multiples
@@ -234,12 +244,9 @@ def test_strided_and_empty_inputs_solve_as_torch(monkeypatch: pytest.MonkeyPatch
     budget = Budget(20e6, 2.0, 1e6, 30e6)
     cases = [(a.t().contiguous().t(), act[:1].expand(90, 22)), (a[:0], act[:0])]
     for gain, active in cases:
-        got = ExactAllocator().allocate(gain, active, budget)
-        monkeypatch.setattr(native_exact, "ENABLED", False)
-        want = ExactAllocator().allocate(gain, active, budget)
-        monkeypatch.setattr(native_exact, "ENABLED", True)
-        for field in FIELDS:
-            assert torch.equal(getattr(got, field), getattr(want, field)), field
+        same_with_and_without_c(
+            lambda g=gain, x=active: ExactAllocator().allocate(g, x, budget), monkeypatch
+        )
 
 
 def test_solve_fast_is_solve_and_serves_proportional_fair(
@@ -258,9 +265,6 @@ def test_solve_fast_is_solve_and_serves_proportional_fair(
         assert torch.equal(fast.s.order, ref.s.order)
         for field in ("b", "p", "slack", "rate", "targets", "level"):
             assert torch.equal(getattr(fast, field), getattr(ref, field)), field
-        got = ProportionalFair().allocate(a, act, budget)
-        monkeypatch.setattr(native_exact, "ENABLED", False)
-        want = ProportionalFair().allocate(a, act, budget)
-        monkeypatch.setattr(native_exact, "ENABLED", True)
-        for field in FIELDS:
-            assert torch.equal(getattr(got, field), getattr(want, field)), field
+        same_with_and_without_c(
+            lambda b=budget: ProportionalFair().allocate(a, act, b), monkeypatch
+        )
