@@ -460,10 +460,15 @@ def native_kernel() -> object | None:
     return native_exact.checked_kernel(_solve_mismatch)
 
 
+def _c_solves(prob: Problem) -> bool:
+    """Whether the C solve takes ``prob``: a CPU problem and a checked kernel."""
+    return prob.a.device.type == "cpu" and native_kernel() is not None
+
+
 def solve_fast(prob: Problem, newton_iters: int = 8, search_iters: int = 10) -> ExactSolution:
-    """:func:`solve`'s solution, the same bits, from the C solve where it runs (a CPU problem,
-    :func:`native_kernel`), else from :func:`solve` itself."""
-    if prob.a.device.type != "cpu" or native_kernel() is None:
+    """:func:`solve`'s solution, the same bits, from the C solve where it runs
+    (:func:`_c_solves`), else from :func:`solve` itself."""
+    if not _c_solves(prob):
         return solve(prob, newton_iters, search_iters)
     s = sort_problem(prob)  # the C solve's own order: the same stable sort
     *fields, level = native_exact.solve(prob, newton_iters, search_iters, _LN_H3)
@@ -498,8 +503,7 @@ class ExactAllocator:
         if prob.a.shape[1] == 0:  # no users at all
             z = prob.a
             return finish(prob, z, z, z, z, torch.ones(z.shape[0], dtype=torch.bool))
-        if prob.a.device.type == "cpu" and native_kernel() is not None:
-            # The same bits, row by row in C (aeronet/native/exact.py).
+        if _c_solves(prob):  # the same bits, row by row in C (aeronet/native/exact.py)
             b, p, slack, r, _, level = native_exact.solve(
                 prob, self.params.newton_iters, self.params.search_iters, _LN_H3
             )

@@ -20,25 +20,14 @@ static vec4_fn exp2_v4 = 0;
 
 void aeronet_set_exp2(void *fn) { exp2_v4 = (vec4_fn)fn; }
 
-/* out[i] = 2^x[i], through the vector kernel for every entry (the last block padded). */
-static void exp2_n(const double *x, double *out, int64_t n) {
-  int64_t i = 0;
-  for (; i + 4 <= n; i += 4) _mm256_storeu_pd(out + i, exp2_v4(_mm256_loadu_pd(x + i)));
-  if (i < n) {
-    double in[4] = {0.0, 0.0, 0.0, 0.0}, res[4];
-    for (int64_t j = i; j < n; ++j) in[j - i] = x[j];
-    _mm256_storeu_pd(res, exp2_v4(_mm256_loadu_pd(in)));
-    for (int64_t j = i; j < n; ++j) out[j] = res[j - i];
-  }
-}
-
-double aeronet_torch_row_sum(const double *x, int64_t n); /* torch_sum.c */
+/* torch_replay.c: torch's row sum, its check entry (aeronet_row_sums), and a 4-lane kernel
+ * applied to every entry, the last block padded. */
+double aeronet_torch_row_sum(const double *x, int64_t n);
+void aeronet_vec4_apply(vec4_fn f, const double *x, double *out, int64_t n);
 #define torch_row_sum aeronet_torch_row_sum
 
-/* For the loader's check: torch_row_sum of each of m rows of n entries. */
-void aeronet_row_sums(int64_t m, int64_t n, const double *x, double *out) {
-  for (int64_t r = 0; r < m; ++r) out[r] = torch_row_sum(x + r * n, n);
-}
+/* out[i] = 2^x[i], through the vector kernel for every entry (the last block padded). */
+static void exp2_n(const double *x, double *out, int64_t n) { aeronet_vec4_apply(exp2_v4, x, out, n); }
 
 /* For the loader's check: exp2_n over n entries. */
 void aeronet_exp2(int64_t n, const double *x, double *out) { exp2_n(x, out, n); }

@@ -36,8 +36,8 @@ _LOADED: dict[str, ctypes.CDLL | None] = {}
 #: The other C files a kernel's library links (``motion`` calls ``city_slab``'s query).
 _LINKS: dict[str, tuple[str, ...]] = {
     "motion": ("city_slab",),
-    "alg1_tail": ("torch_sum",),
-    "exact": ("torch_sum",),
+    "alg1_tail": ("torch_replay",),
+    "exact": ("torch_replay",),
 }
 #: Why the last :func:`load` returned None, per kernel (for :func:`status`).
 REASONS: dict[str, str] = {}

@@ -12,7 +12,7 @@
  * minimum / maximum propagate NaN. The transcendentals are the very kernels torch calls on
  * its AVX2 CPU wheels, handed in by the loader: MKL's vdExp / vdLn / vdLog2 (exported in their
  * Fortran form) and Sleef's log1pd4_u10avx2 / expm1d4_u10avx2; asinh is glibc's, as torch's.
- * Row sums replay torch's CPU sum kernel (torch_sum.c). The loader checks all of this against
+ * Row sums replay torch's CPU sum kernel (torch_replay.c). The loader checks all of this against
  * torch before it uses the kernel.
  */
 #include <immintrin.h>
@@ -21,11 +21,14 @@
 #include <stdlib.h>
 #include <string.h>
 
-double aeronet_torch_row_sum(const double *x, int64_t n); /* torch_sum.c */
-#define rsum aeronet_torch_row_sum
-
 typedef void (*vml_fn)(const int *, const double *, double *);
 typedef __m256d (*vec4_fn)(__m256d);
+
+/* torch_replay.c: torch's row sum and a 4-lane kernel applied to every entry (padded). */
+double aeronet_torch_row_sum(const double *x, int64_t n);
+void aeronet_vec4_apply(vec4_fn f, const double *x, double *out, int64_t n);
+#define rsum aeronet_torch_row_sum
+#define vec4_n aeronet_vec4_apply
 static vml_fn v_exp = 0, v_ln = 0, v_log2 = 0;
 static vec4_fn v_log1p = 0, v_expm1 = 0;
 
@@ -88,16 +91,6 @@ static double exp1(double x) { double r; int m = 1; v_exp(&m, &x, &r); return r;
 static double ln1(double x) { double r; int m = 1; v_ln(&m, &x, &r); return r; }
 static void ln_n(const double *x, double *out, int64_t n) { int m = (int)n; v_ln(&m, x, out); }
 static void log2_n(const double *x, double *out, int64_t n) { int m = (int)n; v_log2(&m, x, out); }
-static void vec4_n(vec4_fn f, const double *x, double *out, int64_t n) {
-  int64_t i = 0;
-  for (; i + 4 <= n; i += 4) _mm256_storeu_pd(out + i, f(_mm256_loadu_pd(x + i)));
-  if (i < n) {
-    double in[4] = {0.0, 0.0, 0.0, 0.0}, res[4];
-    for (int64_t j = i; j < n; ++j) in[j - i] = x[j];
-    _mm256_storeu_pd(res, f(_mm256_loadu_pd(in)));
-    for (int64_t j = i; j < n; ++j) out[j] = res[j - i];
-  }
-}
 static double log1p1(double x) { double r; vec4_n(v_log1p, &x, &r, 1); return r; }
 
 /* ---- the problem of one row, in gain-sorted coordinates ---------------------------------- */
@@ -684,9 +677,6 @@ int aeronet_exact_solve(int64_t m, int64_t k, const double *a_in, const double *
   free(order);
   return 0;
 }
-
-/* For the loader's check: the row sum the kernel uses. */
-double aeronet_exact_row_sum(const double *x, int64_t n) { return rsum(x, n); }
 
 /* For the loader's check: the transcendentals as the kernel calls them. which: 0 exp, 1 ln,
  * 2 log2, 3 log1p, 4 expm1, 5 asinh. */

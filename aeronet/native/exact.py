@@ -51,8 +51,8 @@ def _declare(lib: ctypes.CDLL) -> None:
         _vp, i64, f64, _vp, i64, f64, _vp, _vp, _vp, _vp, _vp, _vp,
     ]  # fmt: skip
     lib.aeronet_exact_solve.restype = i32
-    lib.aeronet_exact_row_sum.argtypes = [_vp, i64]
-    lib.aeronet_exact_row_sum.restype = f64
+    lib.aeronet_row_sums.argtypes = [i64, i64, _vp, _vp]
+    lib.aeronet_row_sums.restype = None
 
 
 def _aligned(x: np.ndarray) -> np.ndarray:
@@ -129,7 +129,8 @@ def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
                 return f"torch's {fn.__name__} of {n} entries differs from its vector blocks"
     for n in (1, 3, 4, 5, 21, 22, 23, 64, 255, 256, 300):
         rows = g.uniform(0.0, 1.0, (9, n)) * 10.0 ** g.uniform(-6, 2, (9, 1))
-        got = np.array([lib.aeronet_exact_row_sum(r.ctypes.data, n) for r in rows])
+        got = np.empty(rows.shape[0])
+        lib.aeronet_row_sums(rows.shape[0], n, rows.ctypes.data, got.ctypes.data)
         if not np.array_equal(got, torch.from_numpy(rows).sum(1).numpy()):
             return f"the row sum of {n} entries differs from torch's"
     return None

@@ -1,11 +1,18 @@
-/* torch.sum of a contiguous double row, addition for addition as torch's CPU kernel adds
- * (SumKernel.cpp: cascade_sum on a contiguous double row, 4-lane vectors:
- * vectorized_inner_sum, row_sum, multi_row_sum). Linked into the kernels that replay torch's
- * row sums (alg1_tail, exact); their loaders check it against torch.sum.
+/* What the kernels replay of torch's CPU kernels, shared by alg1_tail and exact:
+ * - torch.sum of a contiguous double row, addition for addition (SumKernel.cpp: cascade_sum
+ *   on a contiguous double row, 4-lane vectors: vectorized_inner_sum, row_sum,
+ *   multi_row_sum), and its loader-check entry;
+ * - a 4-lane vector kernel (torch's own Sleef function, by address) applied to every entry,
+ *   the last block padded, as torch applies these (an entry's value does not depend on where
+ *   it sits).
+ * Their loaders check both against torch.
  */
 #include <immintrin.h>
 #include <stdint.h>
 #include <string.h>
+
+/* (no header: the build hashes only .c files, so each user declares these two itself) */
+typedef __m256d (*aeronet_vec4_fn)(__m256d);
 
 static int64_t ceil_log2(int64_t x) {
   int64_t r = 0;
@@ -85,3 +92,20 @@ double aeronet_torch_row_sum(const double *x, int64_t n) {
   return 0.0 + final_acc;
 }
 
+
+/* For the loaders' checks: aeronet_torch_row_sum of each of m rows of n entries. */
+void aeronet_row_sums(int64_t m, int64_t n, const double *x, double *out) {
+  for (int64_t r = 0; r < m; ++r) out[r] = aeronet_torch_row_sum(x + r * n, n);
+}
+
+/* out[i] = f(x[i]) through the 4-lane kernel f for every entry, the last block padded. */
+void aeronet_vec4_apply(aeronet_vec4_fn f, const double *x, double *out, int64_t n) {
+  int64_t i = 0;
+  for (; i + 4 <= n; i += 4) _mm256_storeu_pd(out + i, f(_mm256_loadu_pd(x + i)));
+  if (i < n) {
+    double in[4] = {0.0, 0.0, 0.0, 0.0}, res[4];
+    for (int64_t j = i; j < n; ++j) in[j - i] = x[j];
+    _mm256_storeu_pd(res, f(_mm256_loadu_pd(in)));
+    for (int64_t j = i; j < n; ++j) out[j] = res[j - i];
+  }
+}
