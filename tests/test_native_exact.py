@@ -3,6 +3,8 @@ on every stage and on odd inputs; refused where its replayed kernels are not tor
 
 from __future__ import annotations
 
+import functools
+import math
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +51,43 @@ def same_with_and_without_c(allocate, monkeypatch: pytest.MonkeyPatch) -> None: 
         assert torch.equal(getattr(got, field), getattr(want, field)), field
 
 
+#: Budget of the stage-2 edge cell (fronthaul loose).
+EDGE_BUDGET = Budget(20e6, 2.0, 1e6, 500e6)
+#: A fronthaul cap 1e-10 short of ten users at 0.9 R_min: tau = C_f / (0.9 R_min) is then
+#: 9.999999999, below the 1e-12 rounding allowance of the max-min count (which keeps 9 users).
+CAP_SHORT_OF_TEN_BPS = 9e6 * (1 - 1e-10)
+
+
+def user0_margin(a: torch.Tensor, act: torch.Tensor, budget: Budget) -> torch.Tensor:
+    """``(N,)`` stage 2's relative margin of the strongest user: its rate from the remainder
+    over its target, minus 1 (torch's solve accepts stage 2 where it is >= -1e-12)."""
+    prob = common.normalize(a, act, budget)
+    s = ex.sort_problem(prob)
+    sigma_f = (s.n * prob.rate_min - prob.cap).clamp_min(0.0)
+    slack = ex.chain_slack(sigma_f, prob.slack_max, s.n, s.pos, s.actf)
+    targets = (prob.rate_min - slack) * s.actf
+    b, p, _, _ = ex.max_rate_stage(s, targets, 8)
+    return ex.rate(b[:, 0], p[:, 0], s.a[:, 0].clamp_min(ex.TINY)) / targets[:, 0] - 1.0
+
+
+@functools.cache
+def stage2_edge() -> tuple[torch.Tensor, torch.Tensor]:
+    """A cell scaled (bisection on its gains) to where the remainder just meets the strongest
+    user's target, then 1e-13 relative below and above it: the margins are ~-5e-12 (refused
+    by the 1e-12 allowance, accepted by a looser one) and ~+5e-12."""
+    a, act = problems(4, 22, 21)
+    a, act = a[:1], act[:1]
+    lo, hi = math.log(0.01), math.log(0.1)  # margin < 0 at lo, > 0 at hi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if float(user0_margin(a * math.exp(mid), act, EDGE_BUDGET)) < 0:
+            lo = mid
+        else:
+            hi = mid
+    scale = torch.tensor([[1 - 1e-13], [1 + 1e-13]], dtype=a.dtype) * math.exp(hi)
+    return a * scale, act.expand(2, -1).contiguous()
+
+
 def cases() -> list[tuple[str, torch.Tensor, torch.Tensor, Budget]]:
     """Cells that reach every stage: QoS met, least slack, infeasible (max-min), fronthaul
     trims, hopeless users, ties, empty cells, one user, user counts that are not multiples
@@ -68,7 +107,29 @@ def cases() -> list[tuple[str, torch.Tensor, torch.Tensor, Budget]]:
     a[3, 4] = float("nan")  # sanitised to 0
     a[4, :] = 1e-30  # hopeless users
     out.append(("odd-values", a, act, Budget(20e6, 2.0, 1e6, 40e6)))
+    # The two rounding allowances, each with a cell just inside and just outside it.
+    a, act = stage2_edge()
+    out.append(("stage2-edge", a, act, EDGE_BUDGET))
+    a, act = problems(16, 22, 21)
+    out.append(
+        ("maxmin-count-edge", a, act.fill_(True), Budget(20e6, 2.0, 1e6, CAP_SHORT_OF_TEN_BPS))
+    )
     return out
+
+
+def test_the_edge_cells_sit_at_the_rounding_allowances() -> None:
+    """The edge cells above are where the C solve's two 1e-12 allowances decide: stage 2 is
+    refused 5e-12 short of the strongest user's target and accepted 5e-12 over it, and the
+    max-min count keeps 9 users where tau is 1e-10 short of 10."""
+    a, act = stage2_edge()
+    margin = user0_margin(a, act, EDGE_BUDGET)
+    assert -1e-11 < float(margin[0]) < -1e-12 and 1e-12 < float(margin[1]) < 1e-11, margin
+    assert ex.solve(common.normalize(a, act, EDGE_BUDGET)).level.tolist() == [1, 0]
+    a, act = problems(16, 22, 21)
+    prob = common.normalize(a, act.fill_(True), Budget(20e6, 2.0, 1e6, CAP_SHORT_OF_TEN_BPS))
+    sol = ex.solve(prob)
+    low = prob.rate_min - prob.slack_max
+    assert (sol.level == 2).all() and ((sol.targets == low).sum(1) == 9).all()
 
 
 @pytest.mark.parametrize("name,a,act,budget", cases(), ids=[c[0] for c in cases()])
