@@ -222,11 +222,11 @@ def test_the_probes_refuse_other_arithmetic() -> None:
 
     assert "hypot" in native_motion._probe_mismatch(SimpleNamespace(aeronet_hypot=hypot_zero))
 
-    def bits_zero(e, n, key, counter, sid, out) -> None:  # type: ignore[no-untyped-def]
+    def bits_zero(parts, kind, e, n, key, counter, sid, out, out2) -> None:  # type: ignore[no-untyped-def]
         ptr = ctypes.cast(out, ctypes.POINTER(ctypes.c_uint64))
         np.ctypeslib.as_array(ptr, (e * n,))[:] = 0
 
-    assert "hashes" in native_rng._probe_mismatch(SimpleNamespace(aeronet_rng_bits=bits_zero))
+    assert "hashes" in native_rng._probe_mismatch(SimpleNamespace(aeronet_rng_draw=bits_zero))
 
 
 def test_turned_off_the_world_loops_are_torchs_and_numpys(

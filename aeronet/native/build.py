@@ -33,11 +33,15 @@ _FLAGS = ("-O2", "-shared", "-fPIC", "-mavx2", "-mfma", "-ffp-contract=off", "-f
 #: IEEE operations: the same bits; GCC reassociates no reduction without -ffast-math).
 _EXTRA_FLAGS: dict[str, tuple[str, ...]] = {"exact": ("-O3",)}
 _LOADED: dict[str, ctypes.CDLL | None] = {}
+#: The OpenMP runtime's entry points, once found (:func:`omp_functions`).
+_OMP: dict[str, object] = {}
 #: The other C files a kernel's library links (``motion`` calls ``city_slab``'s query).
 _LINKS: dict[str, tuple[str, ...]] = {
-    "motion": ("city_slab",),
+    "city_slab": ("omp_rows",),
+    "motion": ("city_slab", "omp_rows"),
     "alg1_tail": ("torch_replay",),
-    "exact": ("torch_replay",),
+    "exact": ("torch_replay", "omp_rows"),
+    "rng": ("omp_rows",),
 }
 #: Why the last :func:`load` returned None, per kernel (for :func:`status`).
 REASONS: dict[str, str] = {}
@@ -154,10 +158,38 @@ def _build_and_load(name: str, cc: str) -> ctypes.CDLL | None:
             REASONS[name] = f"the build failed: {exc}"
             return None
     try:
-        return ctypes.CDLL(str(target))
+        lib = ctypes.CDLL(str(target))
     except OSError as exc:
         REASONS[name] = f"could not load {target}: {exc}"
         return None
+    if "omp_rows" in _LINKS.get(name, ()):
+        lib.aeronet_set_omp.argtypes = [ctypes.c_void_p] * 3
+        lib.aeronet_set_omp.restype = None
+        lib.aeronet_set_omp(*omp_functions())
+    return lib
+
+
+def omp_functions() -> tuple[int | None, int | None, int | None]:
+    """The addresses of ``GOMP_parallel``, ``omp_get_thread_num`` and ``omp_get_num_threads``
+    in the OpenMP runtime torch loaded (its own ``libgomp``, or a runtime that exports the GNU
+    entry points), or Nones: then ``omp_rows.c`` runs every call in one piece."""
+    if "functions" not in _OMP:
+        found: tuple[int | None, int | None, int | None] = (None, None, None)
+        try:
+            with open("/proc/self/maps") as maps:
+                paths = {line.split()[-1] for line in maps if "omp" in line.rsplit("/", 1)[-1]}
+        except OSError:
+            paths = set()
+        for path in sorted(p for p in paths if "gomp" in p or "iomp5" in p):
+            try:
+                rt = ctypes.CDLL(path)  # already loaded by torch: the same handle
+                names = ("GOMP_parallel", "omp_get_thread_num", "omp_get_num_threads")
+                found = tuple(ctypes.cast(getattr(rt, n), ctypes.c_void_p).value for n in names)  # type: ignore[assignment]
+                break
+            except (OSError, AttributeError):
+                continue
+        _OMP["functions"] = found
+    return _OMP["functions"]  # type: ignore[return-value]
 
 
 def torch_symbol(symbol: str) -> int | None:

@@ -25,11 +25,13 @@ import numpy as np
 import torch
 
 from aeronet.city.los_index import Z_REF_M
-from aeronet.native import build
+from aeronet.native import build, parallel
 
 _KERNEL = "city_slab"
 _STATE: dict[str, object] = {}
 _f32p = ctypes.POINTER(ctypes.c_float)
+#: Fewest links a thread's share of :func:`blocked_pairs` gets (~1 us per 20 links here).
+PAIRS_PER_CHUNK = 4096
 
 
 def _ptr(a: np.ndarray) -> ctypes._Pointer:
@@ -46,7 +48,7 @@ def _declare(lib: ctypes.CDLL) -> None:
     ]  # fmt: skip
     lib.aeronet_slab_indexed.restype = ctypes.c_int
     lib.aeronet_slab_pairs.argtypes = [
-        i64, i64, i64, ctypes.c_void_p, ctypes.c_void_p, f32, f32, f32, i64, i64, i64, f32, f32,
+        i64, i64, i64, i64, ctypes.c_void_p, ctypes.c_void_p, f32, f32, f32, i64, i64, i64, f32, f32,
         i64, _f32p, i64, _f32p, ctypes.c_void_p,
     ]  # fmt: skip
     lib.aeronet_slab_pairs.restype = ctypes.c_int
@@ -182,9 +184,11 @@ def blocked_pairs(ps: Any, index: Any, w: torch.Tensor, q: torch.Tensor) -> torc
     w, q = w.contiguous(), q.contiguous()
     e, u, k = q.shape[0], q.shape[1], w.shape[1]
     out = torch.empty(e, u, k, dtype=torch.bool)
+    # chunks of environments side by side in torch's threads (aeronet.native.parallel)
+    parts = parallel.parts(e, max(1, PAIRS_PER_CHUNK // max(1, u * k)))
     rc = lib.aeronet_slab_pairs(
-        e, u, k, w.data_ptr(), q.data_ptr(), tab["ox"], tab["oy"], tab["inv_cell"], tab["nx"],
-        tab["ny"], tab["sectors"], tab["z_ref"], tab["scale"], tab["cols"], _ptr(tab["table"]),
-        ps.size, _ptr(tab["pieces"]), out.data_ptr(),
+        parts, e, u, k, w.data_ptr(), q.data_ptr(), tab["ox"], tab["oy"], tab["inv_cell"],
+        tab["nx"], tab["ny"], tab["sectors"], tab["z_ref"], tab["scale"], tab["cols"],
+        _ptr(tab["table"]), ps.size, _ptr(tab["pieces"]), out.data_ptr(),
     )  # fmt: skip
     return None if rc else out

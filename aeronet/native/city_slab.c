@@ -269,10 +269,10 @@ int aeronet_slab_indexed(int64_t n, int kind, const float *at, const float *dt, 
  * q (e, u, 3); link (i, j, l) at (i * u + j) * k + l from w[i, l] along q[i, j] - w[i, l],
  * the rows torch's links_blocked builds, made here block by block. 0, 1 for a non-finite
  * coordinate, 2 where a UAV is below a user (the caller's general path swaps ends). */
-int aeronet_slab_pairs(int64_t e, int64_t u, int64_t k, const float *w, const float *q,
-                       float ox, float oy, float inv_cell, int64_t nx, int64_t ny,
-                       int64_t sectors, float z_ref, float sector_scale, int64_t cols,
-                       const float *table, int64_t num_p, const float *pieces, uint8_t *out) {
+static int slab_pairs(int64_t e, int64_t u, int64_t k, const float *w, const float *q,
+                      float ox, float oy, float inv_cell, int64_t nx, int64_t ny,
+                      int64_t sectors, float z_ref, float sector_scale, int64_t cols,
+                      const float *table, int64_t num_p, const float *pieces, uint8_t *out) {
   const int64_t n = e * u * k;
   float a[3][BLOCK], d[3][BLOCK];
   const float *ap[3] = {a[0], a[1], a[2]}, *dp[3] = {d[0], d[1], d[2]};
@@ -293,4 +293,40 @@ int aeronet_slab_pairs(int64_t e, int64_t u, int64_t k, const float *w, const fl
       return 1;
   }
   return 0;
+}
+
+/* (omp_rows.c; no header: the build hashes only .c files) */
+typedef int (*aeronet_rows_fn)(const void *ctx, int64_t start, int64_t stop);
+int aeronet_run_rows(aeronet_rows_fn body, const void *ctx, int64_t n, int64_t parts);
+
+typedef struct {
+  int64_t u, k;
+  const float *w, *q;
+  float ox, oy, inv_cell;
+  int64_t nx, ny, sectors;
+  float z_ref, sector_scale;
+  int64_t cols;
+  const float *table;
+  int64_t num_p;
+  const float *pieces;
+  uint8_t *out;
+} pairs_ctx;
+
+static int pairs_rows(const void *c, int64_t e0, int64_t e1) {
+  const pairs_ctx *x = (const pairs_ctx *)c;
+  return slab_pairs(e1 - e0, x->u, x->k, x->w + e0 * x->k * 3, x->q + e0 * x->u * 3, x->ox,
+                    x->oy, x->inv_cell, x->nx, x->ny, x->sectors, x->z_ref, x->sector_scale,
+                    x->cols, x->table, x->num_p, x->pieces, x->out + e0 * x->u * x->k);
+}
+
+/* slab_pairs over environments in `parts` chunks side by side (a link's answer is its own:
+ * the blocks only batch the work). 0, or a chunk's nonzero code (see slab_pairs). */
+int aeronet_slab_pairs(int64_t parts, int64_t e, int64_t u, int64_t k, const float *w,
+                       const float *q, float ox, float oy, float inv_cell, int64_t nx,
+                       int64_t ny, int64_t sectors, float z_ref, float sector_scale,
+                       int64_t cols, const float *table, int64_t num_p, const float *pieces,
+                       uint8_t *out) {
+  const pairs_ctx x = {u, k, w, q, ox, oy, inv_cell, nx, ny, sectors, z_ref, sector_scale,
+                       cols, table, num_p, pieces, out};
+  return aeronet_run_rows(pairs_rows, &x, e, parts);
 }

@@ -612,17 +612,14 @@ static int solve_row(Row *r, double *b, double *p, double *slack, double *rt, do
 
 /* solve() for m rows of k users (normalised float64, original user order): b, p, slack, the
  * delivered rate and the QoS targets in the original order, and each row's level (0 QoS met,
- * 1 resource slack, 2 infeasible). Tables, one record per entry: gamma (ln g, diff; n_g records, step
+ * 1 resource slack, 2 infeasible); aeronet_exact_solve runs it over `parts` chunks of rows. Tables, one record per entry: gamma (ln g, diff; n_g records, step
  * g_step) and costs (bw, dbw, pa, dpa; n_c records, step c_step). Returns 0, or 1 if scratch
  * could not be had. */
-int aeronet_exact_solve(int64_t m, int64_t k, const double *a_in, const double *actf_in,
-                        const double *n_in, double t, double smax, double cap, double ln_h3,
-                        int newton_iters, int search_iters, const double *g_tab, int64_t n_g,
-                        double g_step, const double *c_tab, int64_t n_c, double c_step,
-                        double *b_out, double *p_out, double *s_out, double *r_out,
-                        double *t_out, int64_t *level_out) {
-  Ctx cx = {k, t, smax, cap, ln_h3, newton_iters, search_iters,
-            g_tab, g_step, (double)(n_g - 2), c_tab, c_step, (double)(n_c - 2)};
+static int solve_rows(const Ctx *cxp, int64_t m, const double *a_in, const double *actf_in,
+                      const double *n_in, double *b_out, double *p_out, double *s_out,
+                      double *r_out, double *t_out, int64_t *level_out) {
+  Ctx cx = *cxp;
+  const int64_t k = cx.K;
   const int64_t nbuf = 6 + 4 + 6 + 13;
   double *buf = (double *)malloc((size_t)(nbuf * k + 4) * sizeof(double));
   int64_t *order = (int64_t *)malloc((size_t)(k + 1) * sizeof(int64_t));
@@ -676,6 +673,37 @@ int aeronet_exact_solve(int64_t m, int64_t k, const double *a_in, const double *
   free(buf);
   free(order);
   return 0;
+}
+
+/* (omp_rows.c; no header: the build hashes only .c files) */
+typedef int (*aeronet_rows_fn)(const void *ctx, int64_t start, int64_t stop);
+int aeronet_run_rows(aeronet_rows_fn body, const void *ctx, int64_t n, int64_t parts);
+
+typedef struct {
+  Ctx cx;
+  const double *a, *actf, *n;
+  double *b, *p, *s, *r, *t;
+  int64_t *level;
+} SolveJob;
+
+static int solve_chunk(const void *job, int64_t i0, int64_t i1) {
+  const SolveJob *j = (const SolveJob *)job;
+  const int64_t o = i0 * j->cx.K;
+  return solve_rows(&j->cx, i1 - i0, j->a + o, j->actf + o, j->n + i0, j->b + o, j->p + o,
+                    j->s + o, j->r + o, j->t + o, j->level + i0);
+}
+
+int aeronet_exact_solve(int64_t parts, int64_t m, int64_t k, const double *a_in,
+                        const double *actf_in, const double *n_in, double t, double smax,
+                        double cap, double ln_h3, int newton_iters, int search_iters,
+                        const double *g_tab, int64_t n_g, double g_step, const double *c_tab,
+                        int64_t n_c, double c_step, double *b_out, double *p_out,
+                        double *s_out, double *r_out, double *t_out, int64_t *level_out) {
+  const SolveJob j = {{k, t, smax, cap, ln_h3, newton_iters, search_iters, g_tab, g_step,
+                       (double)(n_g - 2), c_tab, c_step, (double)(n_c - 2)},
+                      a_in, actf_in, n_in, b_out, p_out, s_out, r_out, t_out, level_out};
+  /* every cell is solved on its own (its scratch is the chunk's): chunks side by side */
+  return aeronet_run_rows(solve_chunk, &j, m, parts);
 }
 
 /* For the loader's check: the transcendentals as the kernel calls them. which: 0 exp, 1 ln,

@@ -27,7 +27,7 @@ import torch
 from aeronet.allocation import common
 from aeronet.allocation.common import Problem
 from aeronet.interfaces import Budget
-from aeronet.native import build
+from aeronet.native import build, parallel
 
 _KERNEL = "exact"
 _STATE: dict[str, object] = {}
@@ -38,6 +38,8 @@ _TORCH_FNS = (torch.exp, torch.log, torch.log2, torch.log1p, torch.expm1, torch.
 
 #: Tests set this to False to solve with torch.
 ENABLED = True
+#: Fewest cells a thread's share of :func:`solve` gets (a cell costs ~2-4 us here).
+CELLS_PER_CHUNK = 64
 
 
 def _declare(lib: ctypes.CDLL) -> None:
@@ -47,7 +49,7 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.aeronet_exact_probe.argtypes = [i32, i64, _vp, _vp]
     lib.aeronet_exact_probe.restype = None
     lib.aeronet_exact_solve.argtypes = [
-        i64, i64, _vp, _vp, _vp, f64, f64, f64, f64, i32, i32,
+        i64, i64, i64, _vp, _vp, _vp, f64, f64, f64, f64, i32, i32,
         _vp, i64, f64, _vp, i64, f64, _vp, _vp, _vp, _vp, _vp, _vp,
     ]  # fmt: skip
     lib.aeronet_exact_solve.restype = i32
@@ -190,11 +192,14 @@ def solve(
     g_tab, g_step, c_tab, c_step = _tables()
     outs = [np.empty((m, k), dtype=np.float64) for _ in range(5)]
     level = np.empty(m, dtype=np.int64)
+    # Every cell is solved on its own (the reference's batch-wide branches only skip work):
+    # chunks of cells run side by side in torch's threads (aeronet.native.parallel).
     rc = lib.aeronet_exact_solve(
-        m, k, a.ctypes.data, actf.ctypes.data, n.ctypes.data, float(prob.rate_min),
-        float(prob.slack_max), float(prob.cap), float(ln_h3), int(newton_iters), int(search_iters),
-        g_tab.ctypes.data, g_tab.shape[0], g_step, c_tab.ctypes.data, c_tab.shape[0], c_step,
-        *(o.ctypes.data for o in outs), level.ctypes.data,
+        parallel.parts(m, CELLS_PER_CHUNK), m, k, a.ctypes.data, actf.ctypes.data,
+        n.ctypes.data, float(prob.rate_min), float(prob.slack_max), float(prob.cap),
+        float(ln_h3), int(newton_iters), int(search_iters), g_tab.ctypes.data, g_tab.shape[0],
+        g_step, c_tab.ctypes.data, c_tab.shape[0], c_step, *(o.ctypes.data for o in outs),
+        level.ctypes.data,
     )  # fmt: skip
     if rc != 0:
         raise MemoryError(f"the C exact solve could not allocate scratch for {k} users")

@@ -29,8 +29,8 @@ static inline uint64_t base_of(uint64_t key, uint64_t counter, uint64_t sid) {
 }
 
 /* out (e, n): the raw hashes. */
-void aeronet_rng_bits(int64_t e, int64_t n, const uint64_t *key, const uint64_t *counter,
-                      uint64_t sid, uint64_t *out) {
+static void rng_bits(int64_t e, int64_t n, const uint64_t *key, const uint64_t *counter,
+                    uint64_t sid, uint64_t *out) {
   for (int64_t i = 0; i < e; ++i) {
     const uint64_t b = base_of(key[i], counter[i], sid);
     uint64_t *o = out + i * n;
@@ -39,7 +39,7 @@ void aeronet_rng_bits(int64_t e, int64_t n, const uint64_t *key, const uint64_t 
 }
 
 /* out (e, n) float32 uniforms in (0, 1) from the top 24 bits. */
-void aeronet_rng_uniform_f32(int64_t e, int64_t n, const uint64_t *key, const uint64_t *counter,
+static void rng_uniform_f32(int64_t e, int64_t n, const uint64_t *key, const uint64_t *counter,
                              uint64_t sid, float *out) {
   const float scale = 1.0f / 16777216.0f; /* 2^-24 */
   for (int64_t i = 0; i < e; ++i) {
@@ -53,7 +53,7 @@ void aeronet_rng_uniform_f32(int64_t e, int64_t n, const uint64_t *key, const ui
 }
 
 /* out (e, n) float64 uniforms in (0, 1) from the top 53 bits. */
-void aeronet_rng_uniform_f64(int64_t e, int64_t n, const uint64_t *key, const uint64_t *counter,
+static void rng_uniform_f64(int64_t e, int64_t n, const uint64_t *key, const uint64_t *counter,
                              uint64_t sid, double *out) {
   const double scale = 1.0 / 9007199254740992.0; /* 2^-53 */
   for (int64_t i = 0; i < e; ++i) {
@@ -68,7 +68,7 @@ void aeronet_rng_uniform_f64(int64_t e, int64_t n, const uint64_t *key, const ui
 
 /* out1, out2 (e, n) float32 uniforms from one hash's two disjoint 24-bit fields (bits 40-63
  * and 16-39), as the fading draw takes them. */
-void aeronet_rng_fields24(int64_t e, int64_t n, const uint64_t *key, const uint64_t *counter,
+static void rng_fields24(int64_t e, int64_t n, const uint64_t *key, const uint64_t *counter,
                           uint64_t sid, float *out1, float *out2) {
   const float scale = 1.0f / 16777216.0f;
   for (int64_t i = 0; i < e; ++i) {
@@ -80,4 +80,38 @@ void aeronet_rng_fields24(int64_t e, int64_t n, const uint64_t *key, const uint6
       o2[j] = ((float)((h >> 16) & 0xFFFFFFu) + 0.5f) * scale;
     }
   }
+}
+
+/* (omp_rows.c; no header: the build hashes only .c files) */
+typedef int (*aeronet_rows_fn)(const void *ctx, int64_t start, int64_t stop);
+int aeronet_run_rows(aeronet_rows_fn body, const void *ctx, int64_t n, int64_t parts);
+
+typedef struct {
+  int kind; /* 0 bits, 1 uniform_f32, 2 uniform_f64, 3 fields24 */
+  int64_t n;
+  const uint64_t *key, *counter;
+  uint64_t sid;
+  void *out1, *out2;
+} draw_ctx;
+
+static int draw_rows(const void *c, int64_t e0, int64_t e1) {
+  const draw_ctx *x = (const draw_ctx *)c;
+  const int64_t e = e1 - e0, n = x->n, at = e0 * n;
+  const uint64_t *key = x->key + e0, *counter = x->counter + e0;
+  switch (x->kind) {
+    case 0: rng_bits(e, n, key, counter, x->sid, (uint64_t *)x->out1 + at); break;
+    case 1: rng_uniform_f32(e, n, key, counter, x->sid, (float *)x->out1 + at); break;
+    case 2: rng_uniform_f64(e, n, key, counter, x->sid, (double *)x->out1 + at); break;
+    default: rng_fields24(e, n, key, counter, x->sid, (float *)x->out1 + at, (float *)x->out2 + at);
+  }
+  return 0;
+}
+
+/* Draw `kind` (e, n) for environments in `parts` chunks side by side: a draw is a hash of its
+ * environment's key and counter and its index, so any split gives the same bits. out2: the
+ * second field of fields24 (else unused). */
+void aeronet_rng_draw(int64_t parts, int kind, int64_t e, int64_t n, const uint64_t *key,
+                      const uint64_t *counter, uint64_t sid, void *out1, void *out2) {
+  const draw_ctx x = {kind, n, key, counter, sid, out1, out2};
+  aeronet_run_rows(draw_rows, &x, e, parts);
 }

@@ -16,7 +16,7 @@ import ctypes
 import numpy as np
 import torch
 
-from aeronet.native import build
+from aeronet.native import build, parallel
 
 _KERNEL = "rng"
 _STATE: dict[str, object] = {}
@@ -24,16 +24,31 @@ _vp = ctypes.c_void_p
 
 #: Tests set this to False to draw with numpy.
 ENABLED = True
+#: Fewest draws a thread's share of a call gets (~1 ns a draw).
+DRAWS_PER_CHUNK = 1 << 15
 
 
 def _declare(lib: ctypes.CDLL) -> None:
     i64, u64 = ctypes.c_int64, ctypes.c_uint64
-    for name in ("aeronet_rng_bits", "aeronet_rng_uniform_f32", "aeronet_rng_uniform_f64"):
-        fn = getattr(lib, name)
-        fn.argtypes = [i64, i64, _vp, _vp, u64, _vp]
-        fn.restype = None
-    lib.aeronet_rng_fields24.argtypes = [i64, i64, _vp, _vp, u64, _vp, _vp]
-    lib.aeronet_rng_fields24.restype = None
+    lib.aeronet_rng_draw.argtypes = [i64, ctypes.c_int, i64, i64, _vp, _vp, u64, _vp, _vp]
+    lib.aeronet_rng_draw.restype = None
+
+
+#: ``aeronet_rng_draw``'s kinds.
+_BITS, _F32, _F64, _FIELDS24 = 0, 1, 2, 3
+
+
+def _draw(
+    lib: ctypes.CDLL, kind: int, e: int, n: int, key: int, counter: int, sid: int,
+    out1: int, out2: int | None = None, parts: int | None = None,
+) -> None:  # fmt: skip
+    """Draw ``kind`` ``(e, n)`` into ``out1`` (and ``out2``) from the key and counter vectors
+    at those addresses; environments in chunks side by side in torch's threads
+    (:mod:`aeronet.native.parallel`; a draw is a hash of its environment's key and counter
+    and its index, so any split gives the same bits)."""
+    if parts is None:
+        parts = parallel.parts(e, max(1, DRAWS_PER_CHUNK // max(1, n)))
+    lib.aeronet_rng_draw(parts, kind, e, n, key, counter, sid, out1, out2)
 
 
 _MASK = (1 << 64) - 1
@@ -71,30 +86,28 @@ def _probe_mismatch(lib: ctypes.CDLL) -> str | None:
             [[_reference(int(k), int(c), sid, j) for j in range(n)] for k, c in zip(key, counter)],
             dtype=np.uint64,
         )
-        got = np.empty_like(want)
-        lib.aeronet_rng_bits(e, n, key.ctypes.data, counter.ctypes.data, sid, got.ctypes.data)
-        if not np.array_equal(got, want):
-            return "the C hashes differ from the reference"
-        for bits, ftype, fn in ((24, np.float32, lib.aeronet_rng_uniform_f32),
-                                (53, np.float64, lib.aeronet_rng_uniform_f64)):  # fmt: skip
-            ref = (want >> np.uint64(64 - bits)).astype(ftype)
-            ref += 0.5
-            ref *= 2.0**-bits
-            out = np.empty(want.shape, dtype=ftype)
-            fn(e, n, key.ctypes.data, counter.ctypes.data, sid, out.ctypes.data)
-            if not np.array_equal(out, ref):
-                return f"the C {ftype.__name__} uniforms differ from numpy's rounding"
-        fields = [np.empty(want.shape, dtype=np.float32) for _ in range(2)]
-        lib.aeronet_rng_fields24(
-            e, n, key.ctypes.data, counter.ctypes.data, sid, fields[0].ctypes.data,
-            fields[1].ctypes.data,
-        )  # fmt: skip
-        for shift, got_f in ((40, fields[0]), (16, fields[1])):
-            ref = ((want >> np.uint64(shift)) & np.uint64(0xFFFFFF)).astype(np.float32)
-            ref += 0.5
-            ref *= 2.0**-24
-            if not np.array_equal(got_f, ref):
-                return "the C 24-bit field uniforms differ from numpy's rounding"
+        kc = (key.ctypes.data, counter.ctypes.data, sid)
+        for parts in (1, 3):  # whole, and in uneven chunks side by side
+            got = np.empty_like(want)
+            _draw(lib, _BITS, e, n, *kc, got.ctypes.data, parts=parts)
+            if not np.array_equal(got, want):
+                return "the C hashes differ from the reference"
+            for bits, ftype, kind in ((24, np.float32, _F32), (53, np.float64, _F64)):
+                ref = (want >> np.uint64(64 - bits)).astype(ftype)
+                ref += 0.5
+                ref *= 2.0**-bits
+                out = np.empty(want.shape, dtype=ftype)
+                _draw(lib, kind, e, n, *kc, out.ctypes.data, parts=parts)
+                if not np.array_equal(out, ref):
+                    return f"the C {ftype.__name__} uniforms differ from numpy's rounding"
+            fields = [np.empty(want.shape, dtype=np.float32) for _ in range(2)]
+            _draw(lib, _FIELDS24, e, n, *kc, fields[0].ctypes.data, fields[1].ctypes.data, parts)
+            for shift, got_f in ((40, fields[0]), (16, fields[1])):
+                ref = ((want >> np.uint64(shift)) & np.uint64(0xFFFFFF)).astype(np.float32)
+                ref += 0.5
+                ref *= 2.0**-24
+                if not np.array_equal(got_f, ref):
+                    return "the C 24-bit field uniforms differ from numpy's rounding"
     return None
 
 
@@ -131,7 +144,7 @@ def bits(key: torch.Tensor, counter: torch.Tensor, sid: int, n: int) -> torch.Te
         return None
     e = key.shape[0]
     out = torch.empty(e, n, dtype=torch.int64)
-    lib.aeronet_rng_bits(e, n, key.data_ptr(), counter.data_ptr(), sid, out.data_ptr())
+    _draw(lib, _BITS, e, n, key.data_ptr(), counter.data_ptr(), sid, out.data_ptr())
     return out
 
 
@@ -143,11 +156,10 @@ def uniform(
     lib = kernel() if ENABLED and _plain(key, counter) else None
     if lib is None:
         return None
-    e = key.shape[0]
-    wide = dtype == torch.float64
+    e, wide = key.shape[0], dtype == torch.float64
     out = torch.empty(e, n, dtype=torch.float64 if wide else torch.float32)
-    fn = lib.aeronet_rng_uniform_f64 if wide else lib.aeronet_rng_uniform_f32
-    fn(e, n, key.data_ptr(), counter.data_ptr(), sid, out.data_ptr())
+    kind = _F64 if wide else _F32
+    _draw(lib, kind, e, n, key.data_ptr(), counter.data_ptr(), sid, out.data_ptr())
     return out
 
 
@@ -161,7 +173,8 @@ def fields24(
         return None
     e = key.shape[0]
     u1, u2 = torch.empty(e, n, dtype=torch.float32), torch.empty(e, n, dtype=torch.float32)
-    lib.aeronet_rng_fields24(
-        e, n, key.data_ptr(), counter.data_ptr(), sid, u1.data_ptr(), u2.data_ptr()
-    )
+    _draw(
+        lib, _FIELDS24, e, n, key.data_ptr(), counter.data_ptr(), sid, u1.data_ptr(),
+        u2.data_ptr(),
+    )  # fmt: skip
     return u1, u2
