@@ -9,7 +9,10 @@
 2. **The world step** (``bench_world.py``'s: mobility, LoS, channel; E = 1024 on
    ``--world-threads`` threads) with the world's C loops (the city query, the motion rule, the
    RPGM passes, the RNG's draws) off and on, interleaved in blocks of slots; the world states
-   checked equal after each pair of blocks.
+   checked equal after each pair of blocks. Then, on the same threads, the row-parallel C
+   kernels (``aeronet.native.parallel``) whole and split across torch's threads: the world
+   step and the look-ahead env step of ``paper.yaml`` at E = 128 (``qos_heuristic`` and
+   ``exact``), interleaved, the states and observations checked equal.
 3. **Training**: the scenario's policy for ``--iterations``, alternating for ``--rounds``
    rounds in this process (the machine's speed drifts: compare within a round) with no C loop,
    with Algorithm 1's and with all of them; collection and update seconds from the training
@@ -38,7 +41,7 @@ from aeronet.allocation import common
 from aeronet.allocation import exact as ex
 from aeronet.config import load_scenario
 from aeronet.core.simulator import Simulator
-from aeronet.native import alg1
+from aeronet.native import alg1, parallel
 from aeronet.native import city as native_city
 from aeronet.native import exact as native_exact
 from aeronet.native import motion as native_motion
@@ -232,6 +235,58 @@ def world_step_rates(threads: int, e: int = 1024, rounds: int = 6, slots: int = 
     torch.set_num_threads(1)
 
 
+def split_rates(threads: int, rounds: int = 6) -> None:
+    """The row-parallel kernels (:mod:`aeronet.native.parallel`) whole and split across
+    torch's threads, interleaved, the states compared: the world step at E = 1024 and the
+    look-ahead env step (``paper.yaml``: step + observations) at the main job's E = 128."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_world import displacements, world_step
+
+    torch.set_num_threads(threads)
+    paper = ROOT / "scenarios" / "paper.yaml"
+    print(f"\nthe C kernels whole / split into {threads} chunks ({threads} torch threads), "
+          f"median of {rounds} interleaved blocks:")  # fmt: skip
+    cases = [("world step, E = 1024", ["allocation.allocator.name=equal"], 1024, 60, False)]
+    for name in ("qos_heuristic", "exact"):
+        over = [f"allocation.allocator.name={name}"]
+        cases.append((f"look-ahead env step, {name}, E = 128", over, 128, 30, True))
+    for label, over, e, slots, env in cases:
+        sc = load_scenario(paper, over)
+        sims = {split: Simulator(sc, num_envs=e) for split in (False, True)}
+        g = torch.Generator().manual_seed(0)
+        disp = displacements(e, sims[True].num_uavs, sims[True].step_max_m)
+        moves = [(torch.rand(e, sims[True].num_uavs, 2, generator=g) * 2 - 1) for _ in range(8)]
+        rates: dict[bool, list[float]] = {False: [], True: []}
+        obs: dict[bool, torch.Tensor] = {}
+        for r in range(rounds + 1):
+            for split, sim in sims.items():
+                parallel.THREADS = None if split else 1
+                t0 = time.perf_counter()
+                for i in range(slots):
+                    if env:
+                        sim.step((moves[i % 8] * 0.5 * sim.step_max_m).to(sim.dtype))
+                        obs[split] = sim.observations()
+                    else:
+                        world_step(sim, disp[(r * slots + i) % len(disp)])
+                if r:  # the first round warms up
+                    rates[split].append(slots * e / (time.perf_counter() - t0))
+            a, b = sims[False], sims[True]
+            same = torch.equal(a.mob.user_xy_m, b.mob.user_xy_m)
+            same = same and torch.equal(a.uav_xy_m, b.uav_xy_m)
+            if env:
+                same = same and torch.equal(obs[False], obs[True])
+            if not same:
+                raise SystemExit(f"{label}: the split kernels changed the states")
+        parallel.THREADS = None
+        whole, split = (float(np.median(rates[x])) for x in (False, True))
+        unit = "env-steps/s" if env else "world-steps/s"
+        print(f"  {label:<40} {whole:>9,.0f} / {split:>9,.0f} {unit}, {split / whole:.2f}x "
+              "(the same states)")  # fmt: skip
+    torch.set_num_threads(1)
+
+
 VARIANTS = (("none", False, False), ("C Alg. 1", True, False), ("C all", True, True))
 
 
@@ -299,6 +354,8 @@ def main() -> None:
         print(f"exact's C solve: {ex.native_status()}")
     per_call()
     world_step_rates(args.world_threads)
+    if args.world_threads > 1:
+        split_rates(args.world_threads)
     torch.set_num_threads(args.threads)
     if not args.skip_training:
         scenario = load_scenario(ROOT / "scenarios" / "paper.yaml", args.set)

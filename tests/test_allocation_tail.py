@@ -133,41 +133,6 @@ def test_numpy_tail_is_the_torch_loop_bit_for_bit(
             assert torch.equal(getattr(out, field), getattr(outs[0], field)), field
 
 
-@pytest.fixture(scope="module")
-def lookahead_tails() -> list[tuple]:
-    """Transfer tails as the look-ahead of ``paper.yaml`` hands them over (E = 16, a UAV that
-    wanders from the users: tails of a few rows to a few dozen that end at different
-    iterations, by fitting or in a cycle)."""
-    from pathlib import Path
-
-    from aeronet.config import load_scenario
-    from aeronet.core.simulator import Simulator
-
-    root = Path(__file__).resolve().parents[1]
-    sim = Simulator(load_scenario(root / "scenarios" / "paper.yaml"), num_envs=16)
-    sim.reset()
-    tails: list[tuple] = []
-    tail = qh._transfer_tail
-
-    def spy(*args: object) -> torch.Tensor:
-        tails.append(tuple(x.clone() if isinstance(x, torch.Tensor) else x for x in args))
-        return tail(*args)
-
-    gen = torch.Generator().manual_seed(3)
-    qh._transfer_tail, native = spy, qh._NATIVE
-    qh._NATIVE = False  # the numpy tail, spied on
-    try:
-        for _ in range(30):
-            step = (torch.rand(16, 1, 2, generator=gen) * 2 - 1) * sim.step_max_m
-            sim.step(step.to(sim.dtype))
-            sim.observer.lookahead.scores()
-    finally:
-        qh._transfer_tail, qh._NATIVE = tail, native
-    big = [t for t in tails if t[0].shape[0] >= 4]
-    assert len(big) >= 5
-    return big[-6:]
-
-
 @pytest.mark.parametrize("odd", [False, True])  # I_max - 4 transfers to come, or one fewer
 def test_rows_handed_over_alone_are_the_vector_tail(
     lookahead_tails: list[tuple], odd: bool, monkeypatch: pytest.MonkeyPatch

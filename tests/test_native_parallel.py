@@ -11,14 +11,17 @@ import numpy as np
 import pytest
 import torch
 
+import aeronet.allocation.qos_heuristic as qh
 from aeronet.allocation import common
 from aeronet.allocation import exact as ex
 from aeronet.config import load_scenario
 from aeronet.core.simulator import Simulator
 from aeronet.interfaces import Budget
+from aeronet.native import alg1 as native_alg1
 from aeronet.native import build, parallel
 from aeronet.native import city as native_city
 from aeronet.native import exact as native_exact
+from aeronet.native import motion as native_motion
 from aeronet.native import rng as native_rng
 from tests.test_allocation_tail import problems, require_native
 from tests.test_native_exact import reference, same_bits
@@ -145,3 +148,58 @@ def test_a_forked_child_runs_the_kernels_whole(monkeypatch: pytest.MonkeyPatch) 
     os.kill(pid, 9)
     os.waitpid(pid, 0)
     pytest.fail("the forked child hung")
+
+
+def test_simulator_slots_are_the_same_split(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Whole slots (the motion rule's first tries and retries, the RPGM step, the LoS, the
+    draws, the exact solve) with every split kernel in one piece and in 3 chunks."""
+    lib = native_motion.kernel()
+    require_native(lib is not None, native_motion.status(), "the C motion rule")
+    monkeypatch.setattr(native_motion, "MOVERS_PER_CHUNK", 1)
+    monkeypatch.setattr(native_motion, "RETRIES_PER_CHUNK", 1)
+    retried = {"rows": 0}
+    real_retry = lib.aeronet_move_retry  # type: ignore[union-attr]
+
+    def retry(parts, world, m, *rest):  # type: ignore[no-untyped-def]
+        retried["rows"] = max(retried["rows"], m)
+        return real_retry(parts, world, m, *rest)
+
+    monkeypatch.setattr(lib, "aeronet_move_retry", retry)
+    sc = load_scenario("scenarios/paper.yaml", ["allocation.allocator.name=exact"])
+
+    def run() -> list[torch.Tensor]:
+        sim = Simulator(sc, num_envs=24)
+        sim.reset()
+        g = torch.Generator().manual_seed(8)
+        out = []
+        for _ in range(6):
+            step = (torch.rand(24, sim.num_uavs, 2, generator=g) * 2 - 1) * sim.step_max_m
+            sim.step(step.to(sim.dtype))
+            out += [sim.mob.user_xy_m.clone(), sim.uav_xy_m.clone(), sim.observations().clone()]
+        return out
+
+    whole, split = whole_and_split(run, monkeypatch)
+    assert retried["rows"] >= 2  # the retries were cut into chunks too
+    for w, s in zip(whole, split):
+        assert torch.equal(w, s)
+
+
+@pytest.mark.parametrize("less", [0, 7])  # I_max - 4 transfers to come, or fewer
+def test_the_transfer_tail_of_split_calls_is_numpys(
+    lookahead_tails: list[tuple], less: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Algorithm 1's C tail cut into chunks: numpy's bandwidths, and its stats (the most
+    iterations of any chunk's rows, the frozen rows summed over the chunks)."""
+    require_native(native_alg1.tail_kernel() is not None, native_alg1.status(), "the C tail")
+    monkeypatch.setattr(native_alg1, "TAIL_ROWS_PER_CHUNK", 1)
+    monkeypatch.setattr(parallel, "THREADS", 3)
+    frozen = 0
+    for args in lookahead_tails:
+        args = (*args[:-1], args[-1] - less)
+        want_stats: dict[str, int] = {}
+        got_stats: dict[str, int] = {}
+        want = qh._transfer_tail(*args, stats=want_stats)
+        got = native_alg1.transfer_tail(*args, stats=got_stats)
+        assert torch.equal(got, want) and got_stats == want_stats
+        frozen += want_stats["frozen"]
+    assert frozen > 0

@@ -34,10 +34,12 @@ import numpy as np
 import torch
 
 from aeronet.allocation.common import LN2, TINY, Problem
-from aeronet.native import build
+from aeronet.native import build, parallel
 
 _KERNEL = "alg1_tail"
 _STATE: dict[str, object] = {}
+#: Fewest rows a thread's share of a transfer tail gets (a row runs ~5-7 us here).
+TAIL_ROWS_PER_CHUNK = 16
 
 _f64p = ctypes.POINTER(ctypes.c_double)
 _i64p = ctypes.POINTER(ctypes.c_int64)
@@ -88,7 +90,7 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.aeronet_row_sums.restype = None
     lib.aeronet_exp2.argtypes = [i64, _f64p, _f64p]
     lib.aeronet_exp2.restype = None
-    lib.aeronet_transfer_tail.argtypes = [i64, i64, *([_f64p] * 5), f64, i64, _i64p]
+    lib.aeronet_transfer_tail.argtypes = [i64, i64, i64, *([_f64p] * 5), f64, i64, _i64p]
     lib.aeronet_transfer_tail.restype = ctypes.c_int
     lib.aeronet_slack_passes.argtypes = [
         i64, i64, *([_f64p] * 7), f64, f64, f64, f64, ctypes.c_int, i64, f64, f64,
@@ -188,9 +190,11 @@ def transfer_tail(
     out = np.array(br.numpy(), dtype=np.float64, order="C", copy=True)
     args = [np.ascontiguousarray(t.numpy(), dtype=np.float64) for t in (rl, inv_a, inact, pen)]
     st = np.zeros(2, dtype=np.int64)
+    # rows in chunks side by side in torch's threads (aeronet.native.parallel)
     rc = lib.aeronet_transfer_tail(
-        m, k, _ptr(out), *(_ptr(a) for a in args), float(db), int(iters), st.ctypes.data_as(_i64p)
-    )
+        parallel.parts(m, TAIL_ROWS_PER_CHUNK), m, k, _ptr(out), *(_ptr(a) for a in args),
+        float(db), int(iters), st.ctypes.data_as(_i64p),
+    )  # fmt: skip
     if rc != 0:
         raise MemoryError(f"the C transfer tail could not allocate {5 * k} doubles")
     if stats is not None:

@@ -64,9 +64,9 @@ static void weights(const double *b, const double *rl, const double *inact, cons
 
 /* _one_row_tail from iteration 0 on every row of b (m, k), in place. stats[0]: the most
  * iterations a row ran, stats[1]: rows frozen in a 2-cycle. Returns 0, or -1 (no memory). */
-int aeronet_transfer_tail(int64_t m, int64_t k, double *b_all, const double *rl_all,
-                          const double *inv_all, const double *inact_all, const double *pen_all,
-                          double db, int64_t iters, int64_t *stats) {
+static int transfer_tail(int64_t m, int64_t k, double *b_all, const double *rl_all,
+                         const double *inv_all, const double *inact_all, const double *pen_all,
+                         double db, int64_t iters, int64_t *stats) {
   double *buf = (double *)malloc(sizeof(double) * 5 * (size_t)k);
   if (!buf) return -1;
   double *w = buf, *wp = buf + k, *p = buf + 2 * k, *prev2 = buf + 3 * k, *tmp = buf + 4 * k;
@@ -129,6 +129,50 @@ int aeronet_transfer_tail(int64_t m, int64_t k, double *b_all, const double *rl_
   stats[0] = ran;
   stats[1] = frozen;
   return 0;
+}
+
+/* (omp_rows.c; no header: the build hashes only .c files) */
+typedef int (*aeronet_rows_fn)(const void *ctx, int64_t start, int64_t stop);
+int aeronet_run_rows(aeronet_rows_fn body, const void *ctx, int64_t n, int64_t parts);
+int64_t aeronet_row_parts(int64_t n, int64_t parts);
+void aeronet_chunk(int64_t n, int64_t parts, int64_t t, int64_t *start, int64_t *stop);
+
+typedef struct {
+  int64_t k, iters;
+  double *b;
+  const double *rl, *inv_a, *inact, *pen;
+  double db;
+  int64_t *stats; /* (m, 2): a chunk's stats at its first row */
+} tail_job;
+
+static int tail_chunk(const void *job, int64_t r0, int64_t r1) {
+  const tail_job *j = (const tail_job *)job;
+  const int64_t o = r0 * j->k;
+  return transfer_tail(r1 - r0, j->k, j->b + o, j->rl + o, j->inv_a + o, j->inact + o,
+                       j->pen + o, j->db, j->iters, j->stats + 2 * r0);
+}
+
+/* transfer_tail over m rows in `parts` chunks side by side (a row's tail is its own); the
+ * stats are the chunks' most iterations and summed frozen rows. */
+int aeronet_transfer_tail(int64_t parts, int64_t m, int64_t k, double *b_all,
+                          const double *rl_all, const double *inv_all, const double *inact_all,
+                          const double *pen_all, double db, int64_t iters, int64_t *stats) {
+  parts = aeronet_row_parts(m, parts);
+  if (parts == 1)
+    return transfer_tail(m, k, b_all, rl_all, inv_all, inact_all, pen_all, db, iters, stats);
+  int64_t *by_row = (int64_t *)malloc(sizeof(int64_t) * 2 * (size_t)m);
+  if (!by_row) return -1;
+  const tail_job j = {k, iters, b_all, rl_all, inv_all, inact_all, pen_all, db, by_row};
+  const int rc = aeronet_run_rows(tail_chunk, &j, m, parts);
+  stats[0] = stats[1] = 0;
+  for (int64_t t = 0; t < parts; ++t) {
+    int64_t start, stop;
+    aeronet_chunk(m, parts, t, &start, &stop);
+    if (by_row[2 * start] > stats[0]) stats[0] = by_row[2 * start];
+    stats[1] += by_row[2 * start + 1];
+  }
+  free(by_row);
+  return rc;
 }
 
 /* numpy's maximum / minimum: NaN if either is NaN. */

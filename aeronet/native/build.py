@@ -39,7 +39,7 @@ _OMP: dict[str, object] = {}
 _LINKS: dict[str, tuple[str, ...]] = {
     "city_slab": ("omp_rows",),
     "motion": ("city_slab", "omp_rows"),
-    "alg1_tail": ("torch_replay",),
+    "alg1_tail": ("torch_replay", "omp_rows"),
     "exact": ("torch_replay", "omp_rows"),
     "rng": ("omp_rows",),
 }

@@ -118,18 +118,19 @@ static int test_segments(const world_t *w, int64_t nseg, float *seg, int64_t cap
   return rc;
 }
 
-/* Phase 1. a, s: (n, 2) positions and (masked) displacements; active: (n,) or NULL.
- * Writes new (n, 2) (pend movers: their position), blocked (n,) = 0, and pend (n_pend,)
- * flat indices of the movers whose first try is blocked. Returns 0, else nonzero (the caller
- * runs torch's move). */
-int aeronet_move_first(const world_t *w, int64_t n, const float *a, const float *s,
-                       const uint8_t *active, float *new_xy, uint8_t *blocked, int64_t *pend,
-                       int64_t *n_pend) {
+/* Phase 1 for movers i0..i1-1 of a, s: (n, 2) positions and (masked) displacements; active:
+ * (n,) or NULL. Writes their new (pend movers: their position) and blocked (= 0), and pend
+ * (n_pend,) the flat indices of those whose first try is blocked, in order. Returns 0, else
+ * nonzero (the caller runs torch's move). */
+static int move_first(const world_t *w, int64_t i0, int64_t i1, const float *a, const float *s,
+                      const uint8_t *active, float *new_xy, uint8_t *blocked, int64_t *pend,
+                      int64_t *n_pend) {
   const float lx = w->lx, ly = w->ly, two_lx = 2.0f * lx, two_ly = 2.0f * ly;
+  const int64_t n = i1 - i0;
   int64_t *near = malloc(sizeof(int64_t) * (size_t)(n > 0 ? n : 1));
   if (!near) return 2;
   int64_t nn = 0;
-  for (int64_t i = 0; i < n; ++i) {
+  for (int64_t i = i0; i < i1; ++i) {
     const float ax = a[2 * i], ay = a[2 * i + 1];
     if (!(isfinite(ax) && isfinite(ay) && isfinite(s[2 * i]) && isfinite(s[2 * i + 1]))) {
       free(near);
@@ -181,6 +182,51 @@ int aeronet_move_first(const world_t *w, int64_t n, const float *a, const float 
  * (factor: torch's shrink ** (r + 1)). draw: the movers' uniforms at u[e * su0 + j * su1]
  * for flat mover i = e * movers + j (a strided view of the caller's draw). torch then takes
  * cos and sin of theta. */
+/* (omp_rows.c; no header: the build hashes only .c files) */
+typedef int (*aeronet_rows_fn)(const void *ctx, int64_t start, int64_t stop);
+int aeronet_run_rows(aeronet_rows_fn body, const void *ctx, int64_t n, int64_t parts);
+int64_t aeronet_row_parts(int64_t n, int64_t parts);
+void aeronet_chunk(int64_t n, int64_t parts, int64_t t, int64_t *start, int64_t *stop);
+
+typedef struct {
+  const world_t *w;
+  const float *a, *s;
+  const uint8_t *active;
+  float *new_xy;
+  uint8_t *blocked;
+  int64_t *pend, *counts; /* counts[start]: the pend movers of the chunk from start */
+} first_job;
+
+static int first_chunk(const void *job, int64_t i0, int64_t i1) {
+  const first_job *j = (const first_job *)job;
+  return move_first(j->w, i0, i1, j->a, j->s, j->active, j->new_xy, j->blocked, j->pend + i0,
+                    j->counts + i0);
+}
+
+/* Phase 1 over all n movers, in `parts` chunks side by side (a mover's answer is its own: the
+ * batched segment test answers each segment alone); pend is then the chunks' lists in order,
+ * the same as one call's. */
+int aeronet_move_first(int64_t parts, const world_t *w, int64_t n, const float *a,
+                       const float *s, const uint8_t *active, float *new_xy, uint8_t *blocked,
+                       int64_t *pend, int64_t *n_pend) {
+  parts = aeronet_row_parts(n, parts);
+  if (parts == 1) return move_first(w, 0, n, a, s, active, new_xy, blocked, pend, n_pend);
+  int64_t *counts = malloc(sizeof(int64_t) * (size_t)n);
+  if (!counts) return 2;
+  const first_job j = {w, a, s, active, new_xy, blocked, pend, counts};
+  const int rc = aeronet_run_rows(first_chunk, &j, n, parts);
+  int64_t total = 0;
+  for (int64_t t = 0; !rc && t < parts; ++t) { /* forward moves: each list lies at or after its place */
+    int64_t start, stop;
+    aeronet_chunk(n, parts, t, &start, &stop);
+    for (int64_t q = 0; q < counts[start]; ++q) pend[total + q] = pend[start + q];
+    total += counts[start];
+  }
+  *n_pend = total;
+  free(counts);
+  return rc;
+}
+
 void aeronet_move_headings(int64_t m, int64_t tries, const int64_t *pend, const float *s,
                            const float *u, int64_t movers, int64_t su0, int64_t su1,
                            float phi, float two_pi, const float *factor, float *theta,
@@ -200,9 +246,9 @@ void aeronet_move_headings(int64_t m, int64_t tries, const int64_t *pend, const 
 /* Phase 2. pend (m,) movers with their retry steps: length * cos, length * sin (m, tries)
  * (steps = NULL), or steps (m, tries, 2) given. Updates new and blocked of those movers: the
  * first free try's end, else they stay (blocked = 1). */
-int aeronet_move_retry(const world_t *w, int64_t m, int64_t tries, const int64_t *pend,
-                       const float *steps, const float *length, const float *cs,
-                       const float *sn, const float *a, float *new_xy, uint8_t *blocked) {
+static int move_retry(const world_t *w, int64_t m, int64_t tries, const int64_t *pend,
+                      const float *steps, const float *length, const float *cs,
+                      const float *sn, const float *a, float *new_xy, uint8_t *blocked) {
   if (m == 0 || tries == 0) return 0;
   const float lx = w->lx, ly = w->ly, two_lx = 2.0f * lx, two_ly = 2.0f * ly;
   const int64_t total = m * tries, cap = 3 * total;
@@ -244,4 +290,31 @@ int aeronet_move_retry(const world_t *w, int64_t m, int64_t tries, const int64_t
   }
   free(ends), free(fail), free(seg), free(owner);
   return rc;
+}
+
+typedef struct {
+  const world_t *w;
+  int64_t tries;
+  const int64_t *pend;
+  const float *steps, *length, *cs, *sn, *a;
+  float *new_xy;
+  uint8_t *blocked;
+} retry_job;
+
+static int retry_chunk(const void *job, int64_t j0, int64_t j1) {
+  const retry_job *j = (const retry_job *)job;
+  const int64_t o = j0 * j->tries;
+  return move_retry(j->w, j1 - j0, j->tries, j->pend + j0, j->steps ? j->steps + 2 * o : 0,
+                    j->length ? j->length + o : 0, j->cs ? j->cs + o : 0, j->sn ? j->sn + o : 0,
+                    j->a, j->new_xy, j->blocked);
+}
+
+/* Phase 2 over the m pend movers in `parts` chunks side by side (each writes its own movers'
+ * new and blocked). */
+int aeronet_move_retry(int64_t parts, const world_t *w, int64_t m, int64_t tries,
+                       const int64_t *pend, const float *steps, const float *length,
+                       const float *cs, const float *sn, const float *a, float *new_xy,
+                       uint8_t *blocked) {
+  const retry_job j = {w, tries, pend, steps, length, cs, sn, a, new_xy, blocked};
+  return aeronet_run_rows(retry_chunk, &j, m, parts);
 }

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from aeronet.native import build
+from aeronet.native import build, parallel
 from aeronet.native import city as native_city
 
 _KERNEL = "motion"
@@ -38,6 +38,10 @@ _vp = ctypes.c_void_p
 
 #: Tests set this to False to run torch's rule.
 ENABLED = True
+#: Fewest movers a thread's share of the first tries gets (~30 ns a mover here), and fewest
+#: tries of its share of the retries.
+MOVERS_PER_CHUNK = 2048
+RETRIES_PER_CHUNK = 1024
 #: The rule's retry constants as torch casts them (``aeronet.core.motion``'s ``_PHI``, 2 pi).
 _PHI32 = float(np.float32(0.6180339887498949))
 _TWO_PI32 = float(np.float32(2.0 * math.pi))
@@ -70,9 +74,9 @@ def _declare(lib: ctypes.CDLL) -> None:
     i64, wp = ctypes.c_int64, ctypes.POINTER(_World)
     lib.aeronet_hypot.argtypes = [i64, _f32p, _f32p]
     lib.aeronet_hypot.restype = None
-    lib.aeronet_move_first.argtypes = [wp, i64, _vp, _vp, _vp, _vp, _vp, _vp, _vp]
+    lib.aeronet_move_first.argtypes = [i64, wp, i64, _vp, _vp, _vp, _vp, _vp, _vp, _vp]
     lib.aeronet_move_first.restype = ctypes.c_int
-    lib.aeronet_move_retry.argtypes = [wp, i64, i64] + [_vp] * 8
+    lib.aeronet_move_retry.argtypes = [i64, wp, i64, i64] + [_vp] * 8
     lib.aeronet_move_retry.restype = ctypes.c_int
     f32 = ctypes.c_float
     lib.aeronet_move_headings.argtypes = [i64, i64, _vp, _vp, _vp, i64, i64, i64, f32, f32]
@@ -187,9 +191,10 @@ def move(
     pend = torch.empty(max(n, 1), dtype=torch.int64)
     ap, sp, np_, bp = a.data_ptr(), s.data_ptr(), new.data_ptr(), blocked.data_ptr()
     count = ctypes.c_int64(0)
+    # movers in chunks side by side in torch's threads (aeronet.native.parallel)
     rc = lib.aeronet_move_first(
-        world, n, ap, sp, None if act is None else act.data_ptr(), np_, bp, pend.data_ptr(),
-        ctypes.byref(count),
+        parallel.parts(n, MOVERS_PER_CHUNK), world, n, ap, sp,
+        None if act is None else act.data_ptr(), np_, bp, pend.data_ptr(), ctypes.byref(count),
     )  # fmt: skip
     if rc:
         return None
@@ -214,7 +219,7 @@ def move(
         if steps.dtype != torch.float32 or not bool(torch.isfinite(steps).all()):
             return None
     rc = lib.aeronet_move_retry(
-        world, m, retries, idx.data_ptr(), _p(steps), _p(length), _p(cos), _p(sin), ap,
+        parallel.parts(m, max(1, RETRIES_PER_CHUNK // retries)), world, m, retries, idx.data_ptr(), _p(steps), _p(length), _p(cos), _p(sin), ap,
         np_, bp,
     )  # fmt: skip
     return None if rc else (new, blocked)

@@ -35,7 +35,7 @@ typedef struct {
 } job_t;
 
 /* chunk t of n rows in `parts`: the first n % parts chunks one row longer */
-static void chunk(int64_t n, int64_t parts, int64_t t, int64_t *start, int64_t *stop) {
+void aeronet_chunk(int64_t n, int64_t parts, int64_t t, int64_t *start, int64_t *stop) {
   const int64_t base = n / parts, extra = n % parts;
   *start = t * base + (t < extra ? t : extra);
   *stop = *start + base + (t < extra ? 1 : 0);
@@ -47,17 +47,25 @@ static void run_part(void *p) {
   /* a team smaller than asked for (a nested region runs in one thread) takes every chunk */
   for (int64_t t = omp_thread_num(); t < j->parts; t += team) {
     int64_t start, stop;
-    chunk(j->n, j->parts, t, &start, &stop);
+    aeronet_chunk(j->n, j->parts, t, &start, &stop);
     const int rc = j->body(j->ctx, start, stop);
     if (rc) __atomic_store_n(&j->rc, rc, __ATOMIC_RELAXED);
   }
 }
 
-/* body(ctx, start, stop) over n rows in `parts` chunks side by side; 0, or one chunk's
- * nonzero return. */
-int aeronet_run_rows(aeronet_rows_fn body, const void *ctx, int64_t n, int64_t parts) {
+/* Into how many chunks aeronet_run_rows cuts n rows when asked for `parts` (chunk t is
+ * aeronet_chunk's): fewer where there are fewer rows, 1 without the runtime. */
+int64_t aeronet_row_parts(int64_t n, int64_t parts) {
   if (parts > n) parts = n;
-  if (parts <= 1 || !gomp_parallel || !omp_thread_num || !omp_num_threads) return body(ctx, 0, n);
+  if (parts <= 1 || !gomp_parallel || !omp_thread_num || !omp_num_threads) return 1;
+  return parts;
+}
+
+/* body(ctx, start, stop) over n rows in aeronet_row_parts(n, parts) chunks side by side;
+ * 0, or one chunk's nonzero return. */
+int aeronet_run_rows(aeronet_rows_fn body, const void *ctx, int64_t n, int64_t parts) {
+  parts = aeronet_row_parts(n, parts);
+  if (parts == 1) return body(ctx, 0, n);
   job_t j = {body, ctx, n, parts, 0};
   gomp_parallel(run_part, &j, (unsigned)parts, 0);
   return j.rc;
