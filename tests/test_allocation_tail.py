@@ -177,11 +177,21 @@ def test_rows_handed_over_alone_are_the_vector_tail(
 
 
 @pytest.mark.parametrize("less", [0, 1, 7, 150])  # I_max - 4 transfers to come, or fewer
-def test_c_tail_is_the_numpy_tail(lookahead_tails: list[tuple], less: int) -> None:
+@pytest.mark.parametrize("split", [False, True])  # one call, or 3 chunks side by side
+def test_c_tail_is_the_numpy_tail(
+    lookahead_tails: list[tuple], less: int, split: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The C transfer tail (:mod:`aeronet.native.alg1`) gives the numpy tail's bandwidths and
     stats bit for bit, on the look-ahead's own tails (rows that fit, rows frozen in a cycle,
-    with an even or odd count of transfers to come, and rows cut short by ``I_max``)."""
+    with an even or odd count of transfers to come, and rows cut short by ``I_max``), also
+    cut into chunks (:mod:`aeronet.native.parallel`: the stats are then the chunks' most
+    iterations and their frozen rows summed)."""
     require_native_tail()
+    from aeronet.native import parallel
+
+    monkeypatch.setattr(native_alg1, "TAIL_ROWS_PER_CHUNK", 1)
+    monkeypatch.setattr(parallel, "THREADS", 3 if split else 1)
+    frozen = 0
     for args in lookahead_tails:
         args = (*args[:-1], args[-1] - less)
         want_stats: dict[str, int] = {}
@@ -190,6 +200,8 @@ def test_c_tail_is_the_numpy_tail(lookahead_tails: list[tuple], less: int) -> No
         got = native_alg1.transfer_tail(*args, stats=got_stats)
         assert got.dtype == want.dtype and torch.equal(got, want)
         assert got_stats == want_stats
+        frozen += want_stats["frozen"]
+    assert frozen > 0 or less == 150  # rows cut short by I_max may never freeze
 
 
 def test_tail_weights_do_not_depend_on_where_an_entry_sits() -> None:

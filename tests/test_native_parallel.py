@@ -11,13 +11,11 @@ import numpy as np
 import pytest
 import torch
 
-import aeronet.allocation.qos_heuristic as qh
 from aeronet.allocation import common
 from aeronet.allocation import exact as ex
 from aeronet.config import load_scenario
 from aeronet.core.simulator import Simulator
 from aeronet.interfaces import Budget
-from aeronet.native import alg1 as native_alg1
 from aeronet.native import build, parallel
 from aeronet.native import city as native_city
 from aeronet.native import exact as native_exact
@@ -182,24 +180,3 @@ def test_simulator_slots_are_the_same_split(monkeypatch: pytest.MonkeyPatch) -> 
     assert retried["rows"] >= 2  # the retries were cut into chunks too
     for w, s in zip(whole, split):
         assert torch.equal(w, s)
-
-
-@pytest.mark.parametrize("less", [0, 7])  # I_max - 4 transfers to come, or fewer
-def test_the_transfer_tail_of_split_calls_is_numpys(
-    lookahead_tails: list[tuple], less: int, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """Algorithm 1's C tail cut into chunks: numpy's bandwidths, and its stats (the most
-    iterations of any chunk's rows, the frozen rows summed over the chunks)."""
-    require_native(native_alg1.tail_kernel() is not None, native_alg1.status(), "the C tail")
-    monkeypatch.setattr(native_alg1, "TAIL_ROWS_PER_CHUNK", 1)
-    monkeypatch.setattr(parallel, "THREADS", 3)
-    frozen = 0
-    for args in lookahead_tails:
-        args = (*args[:-1], args[-1] - less)
-        want_stats: dict[str, int] = {}
-        got_stats: dict[str, int] = {}
-        want = qh._transfer_tail(*args, stats=want_stats)
-        got = native_alg1.transfer_tail(*args, stats=got_stats)
-        assert torch.equal(got, want) and got_stats == want_stats
-        frozen += want_stats["frozen"]
-    assert frozen > 0
