@@ -344,7 +344,7 @@ def main() -> None:
         f"torch {torch.__version__}, {args.threads} thread(s); Algorithm 1's C loops: "
         f"{alg1.status()}; the city's C query: {native_city.status()}; the motion rule: "
         f"{native_motion.status()}; RPGM: {native_rpgm.status()}; RNG: {native_rng.status()}; "
-        f"exact's solve: {ex.native_status()}"
+        f"exact's solve: {ex.native_status()}; the row-parallel kernels: {parallel.status()}"
     )
     if alg1.tail_kernel() is None or native_city.kernel() is None:
         raise SystemExit("nothing to compare: the C loops are off here")

@@ -50,6 +50,7 @@ def test_the_chunks_run_in_torchs_openmp_team() -> None:
     if None in build.omp_functions():
         assert "OpenMP" not in torch.__config__.parallel_info(), "the runtime was not found"
         pytest.skip("torch does not run on an OpenMP runtime here")
+    assert parallel.parts(10**6, 1, threads=3) == 3
     lib.aeronet_rows_who.argtypes = [ctypes.c_int64, ctypes.c_void_p]
     who = np.full(3, -1, dtype=np.int64)
     lib.aeronet_rows_who(3, who.ctypes.data)
@@ -57,6 +58,16 @@ def test_the_chunks_run_in_torchs_openmp_team() -> None:
     one = np.full(1, -1, dtype=np.int64)
     lib.aeronet_rows_who(1, one.ctypes.data)
     assert one.tolist() == [0]
+
+
+def test_the_status_says_how_the_kernels_run(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(parallel, "THREADS", 1)
+    assert parallel.status().startswith("whole")
+    monkeypatch.setattr(parallel, "THREADS", 3)
+    if None not in build.omp_functions():  # torch's runtime here (see the test above)
+        assert parallel.status() == "split: up to 3 chunks in torch's OpenMP team"
+    monkeypatch.setattr(build, "_OMP", {"functions": (None, None, None)})
+    assert "not found" in parallel.status()
 
 
 def whole_and_split(call, monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]

@@ -45,3 +45,15 @@ def parts(n_rows: int, min_rows: int, threads: int | None = None) -> int:
     if threads is None:
         threads = torch.get_num_threads() if THREADS is None else THREADS
     return max(1, min(threads, n_rows // max(1, min_rows)))
+
+
+def status() -> str:
+    """How the row-parallel kernels run here: on how many chunks at most, in which team."""
+    from aeronet.native import build
+
+    if None in build.omp_functions():
+        return "whole: torch's OpenMP runtime was not found (every call runs in one piece)"
+    threads = torch.get_num_threads() if THREADS is None else THREADS
+    if threads <= 1:
+        return "whole: 1 thread (torch.get_num_threads(); more threads split the rows)"
+    return f"split: up to {threads} chunks in torch's OpenMP team"
