@@ -21,6 +21,7 @@ from aeronet.native import city as native_city
 from aeronet.native import exact as native_exact
 from aeronet.native import motion as native_motion
 from aeronet.native import rng as native_rng
+from aeronet.native import rpgm as native_rpgm
 from tests.test_allocation_tail import problems, require_native
 from tests.test_native_exact import reference, same_bits
 
@@ -73,7 +74,7 @@ def test_the_status_says_how_the_kernels_run(monkeypatch: pytest.MonkeyPatch) ->
 def whole_and_split(call, monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
     """``call()`` with every kernel call in one piece, and cut into 3 (uneven) chunks."""
     for module, name in ((native_city, "PAIRS_PER_CHUNK"), (native_exact, "CELLS_PER_CHUNK"),
-                         (native_rng, "DRAWS_PER_CHUNK")):  # fmt: skip
+                         (native_rng, "DRAWS_PER_CHUNK"), (native_rpgm, "ENVS_PER_CHUNK")):  # fmt: skip
         monkeypatch.setattr(module, name, 1)
     monkeypatch.setattr(parallel, "THREADS", 1)
     whole = call()
@@ -160,7 +161,7 @@ def test_a_forked_child_runs_the_kernels_whole(monkeypatch: pytest.MonkeyPatch) 
 
 
 def test_simulator_slots_are_the_same_split(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Whole slots (the motion rule's first tries and retries, the RPGM step, the LoS, the
+    """Whole slots (the motion rule's first tries and retries, the RPGM passes, the LoS, the
     draws, the exact solve) with every split kernel in one piece and in 3 chunks."""
     lib = native_motion.kernel()
     require_native(lib is not None, native_motion.status(), "the C motion rule")

@@ -298,18 +298,19 @@ class HybridRpgm:
         d2c, target = torch.empty(e, k, dtype=f32), torch.empty(e, k, 2, dtype=f32)
         len2, len2c = torch.empty(e, k, dtype=f32), torch.empty(e, k, dtype=f32)
         pp = ctypes.byref(par)  # (every tensor passed by pointer is held by a name: no temporary)
+        chunks = native_rpgm.parts(e)  # environments side by side on torch's threads
         lib.aeronet_rpgm_a1(
-            pp, ptr(xy), ptr(group), ptr(rp), ptr(u), ptr(cos), ptr(sin), ptr(off_rs),
+            chunks, pp, ptr(xy), ptr(group), ptr(rp), ptr(u), ptr(cos), ptr(sin), ptr(off_rs),
             ptr(leave), ptr(steps), ptr(aim), ptr(off), ptr(grp), ptr(left), ptr(pull), ptr(d2c),
         )  # fmt: skip
         sq = torch.sqrt(d2c)
         lib.aeronet_rpgm_a2(
-            pp, ptr(xy), ptr(aim), ptr(grp), ptr(pull), ptr(sq), ptr(off),
+            chunks, pp, ptr(xy), ptr(aim), ptr(grp), ptr(pull), ptr(sq), ptr(off),
             ptr(target), ptr(len2), ptr(len2c),
         )  # fmt: skip
         sq = torch.sqrt(len2c)
         lib.aeronet_rpgm_a3(
-            pp, ptr(xy), ptr(rp), ptr(grp), ptr(target), ptr(len2), ptr(sq),
+            chunks, pp, ptr(xy), ptr(rp), ptr(grp), ptr(target), ptr(len2), ptr(sq),
             ptr(steps), ptr(pos),
         )  # fmt: skip
         p = self.params
@@ -322,7 +323,7 @@ class HybridRpgm:
         new_xy, rp_new = torch.empty(e, k, 2, dtype=f32), torch.empty(e, g, 2, dtype=f32)
         joined, deviation = torch.empty(e, k, dtype=torch.bool), torch.empty(e, k, 2, dtype=f32)
         lib.aeronet_rpgm_b(
-            pp, ptr(moved), ptr(group), ptr(join), ptr(grp), ptr(new_xy), ptr(rp_new),
+            chunks, pp, ptr(moved), ptr(group), ptr(join), ptr(grp), ptr(new_xy), ptr(rp_new),
             ptr(joined), ptr(deviation),
         )  # fmt: skip
         extra = {"deviation_m": deviation, "joined": joined, "left": left}

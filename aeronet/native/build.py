@@ -42,6 +42,7 @@ _LINKS: dict[str, tuple[str, ...]] = {
     "alg1_tail": ("torch_replay", "omp_rows"),
     "exact": ("torch_replay", "omp_rows"),
     "rng": ("omp_rows",),
+    "rpgm": ("omp_rows",),
 }
 #: Why the last :func:`load` returned None, per kernel (for :func:`status`).
 REASONS: dict[str, str] = {}

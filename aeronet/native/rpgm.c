@@ -41,13 +41,14 @@ static inline int64_t grp0(int64_t g) { return g < 0 ? 0 : g; }
  * off_rs (e, k, 2) the resampled deviations or NULL (random walk); coin (e, k) or NULL.
  * Writes steps (e, m, 2), aim (e, g, 2), off (e, k, 2), grp (e, k), left, pull (e, k),
  * d2 (e, k) and d2c (e, k) = max(d2, 1e-30). */
-void aeronet_rpgm_a1(const rpgm_t *p, const float *xy, const int64_t *group, const float *rp,
-                     const float *u, const float *cs, const float *sn, const float *off_rs,
-                     const float *coin, float *steps, float *aim, float *off, int64_t *grp,
-                     uint8_t *left, uint8_t *pull, float *d2c) {
+static void pass_a1(int64_t e0, int64_t e1, const rpgm_t *p, const float *xy,
+                    const int64_t *group, const float *rp, const float *u, const float *cs,
+                    const float *sn, const float *off_rs, const float *coin, float *steps,
+                    float *aim, float *off, int64_t *grp, uint8_t *left, uint8_t *pull,
+                    float *d2c) {
   const int64_t k = p->k, g = p->g, m = g + k;
   const float tiny = (float)1e-30;
-  for (int64_t e = 0; e < p->e; ++e) {
+  for (int64_t e = e0; e < e1; ++e) {
     const float *ue = u + e * p->nu * 3;
     float *st = steps + e * m * 2;
     for (int64_t j = 0; j < m; ++j) {
@@ -87,12 +88,12 @@ void aeronet_rpgm_a1(const rpgm_t *p, const float *xy, const int64_t *group, con
 
 /* a2. sq (e, k) = torch.sqrt(d2c). Pulls the offsets back, then the members' target steps
  * ((aim[group] + off) - xy) and their squared lengths: len2, len2c = max(len2, 1e-30). */
-void aeronet_rpgm_a2(const rpgm_t *p, const float *xy, const float *aim, const int64_t *grp,
-                     const uint8_t *pull, const float *sq, float *off, float *target,
-                     float *len2, float *len2c) {
+static void pass_a2(int64_t e0, int64_t e1, const rpgm_t *p, const float *xy, const float *aim,
+                    const int64_t *grp, const uint8_t *pull, const float *sq, float *off,
+                    float *target, float *len2, float *len2c) {
   const int64_t k = p->k, g = p->g;
   const float tiny = (float)1e-30;
-  for (int64_t e = 0; e < p->e; ++e) {
+  for (int64_t e = e0; e < e1; ++e) {
     for (int64_t i = 0; i < k; ++i) {
       const int64_t t = e * k + i;
       if (pull[t]) {
@@ -113,11 +114,11 @@ void aeronet_rpgm_a2(const rpgm_t *p, const float *xy, const float *aim, const i
 
 /* a3. sq (e, k) = torch.sqrt(len2c). Members that stay take their (capped) target step,
  * the others keep their walk; writes the movers' positions pos (e, m, 2) = (rp, xy). */
-void aeronet_rpgm_a3(const rpgm_t *p, const float *xy, const float *rp, const int64_t *grp,
-                     const float *target, const float *len2, const float *sq, float *steps,
-                     float *pos) {
+static void pass_a3(int64_t e0, int64_t e1, const rpgm_t *p, const float *xy, const float *rp,
+                    const int64_t *grp, const float *target, const float *len2, const float *sq,
+                    float *steps, float *pos) {
   const int64_t k = p->k, g = p->g, m = g + k;
-  for (int64_t e = 0; e < p->e; ++e) {
+  for (int64_t e = e0; e < e1; ++e) {
     float *st = steps + e * m * 2, *po = pos + e * m * 2;
     for (int64_t j = 0; j < 2 * g; ++j) po[j] = rp[e * g * 2 + j];
     for (int64_t i = 0; i < k; ++i) {
@@ -135,11 +136,11 @@ void aeronet_rpgm_a3(const rpgm_t *p, const float *xy, const float *rp, const in
  * start (not eligible to join); coin (e, k) or NULL (no join rule). Writes the users'
  * positions xy_out (e, k, 2), RPs rp_out (e, g, 2), groups grp (in place), joined (e, k)
  * and deviations dev (e, k, 2) (0 for individuals). */
-void aeronet_rpgm_b(const rpgm_t *p, const float *moved, const int64_t *group0,
-                    const float *coin, int64_t *grp, float *xy_out, float *rp_out,
-                    uint8_t *joined, float *dev) {
+static void pass_b(int64_t e0, int64_t e1, const rpgm_t *p, const float *moved,
+                   const int64_t *group0, const float *coin, int64_t *grp, float *xy_out,
+                   float *rp_out, uint8_t *joined, float *dev) {
   const int64_t k = p->k, g = p->g, m = g + k;
-  for (int64_t e = 0; e < p->e; ++e) {
+  for (int64_t e = e0; e < e1; ++e) {
     const float *mv = moved + e * m * 2, *rpn = mv;
     for (int64_t j = 0; j < 2 * g; ++j) rp_out[e * g * 2 + j] = mv[j];
     for (int64_t i = 0; i < k; ++i) {
@@ -167,4 +168,123 @@ void aeronet_rpgm_b(const rpgm_t *p, const float *moved, const int64_t *group0,
       }
     }
   }
+}
+
+/* (omp_rows.c; no header: the build hashes only .c files) */
+typedef int (*aeronet_rows_fn)(const void *ctx, int64_t start, int64_t stop);
+int aeronet_run_rows(aeronet_rows_fn body, const void *ctx, int64_t n, int64_t parts);
+
+/* Each pass over environments in `parts` chunks side by side (an environment's users and RPs
+ * are its own). */
+typedef struct {
+  const rpgm_t *p;
+  const float *xy;
+  const int64_t *group;
+  const float *rp;
+  const float *u;
+  const float *cs;
+  const float *sn;
+  const float *off_rs;
+  const float *coin;
+  float *steps;
+  float *aim;
+  float *off;
+  int64_t *grp;
+  uint8_t *left;
+  uint8_t *pull;
+  float *d2c;
+} a1_job;
+
+static int a1_rows(const void *job, int64_t e0, int64_t e1) {
+  const a1_job *j = (const a1_job *)job;
+  pass_a1(e0, e1, j->p, j->xy, j->group, j->rp, j->u, j->cs, j->sn, j->off_rs, j->coin, j->steps,
+          j->aim, j->off, j->grp, j->left, j->pull, j->d2c);
+  return 0;
+}
+
+void aeronet_rpgm_a1(int64_t parts, const rpgm_t *p, const float *xy, const int64_t *group,
+                     const float *rp, const float *u, const float *cs, const float *sn,
+                     const float *off_rs, const float *coin, float *steps, float *aim, float *off,
+                     int64_t *grp, uint8_t *left, uint8_t *pull, float *d2c) {
+  const a1_job j = {p,     xy,  group, rp,  u,   cs,   sn,  off_rs,
+                    coin,  steps, aim, off, grp, left, pull, d2c};
+  aeronet_run_rows(a1_rows, &j, p->e, parts);
+}
+
+typedef struct {
+  const rpgm_t *p;
+  const float *xy;
+  const float *aim;
+  const int64_t *grp;
+  const uint8_t *pull;
+  const float *sq;
+  float *off;
+  float *target;
+  float *len2;
+  float *len2c;
+} a2_job;
+
+static int a2_rows(const void *job, int64_t e0, int64_t e1) {
+  const a2_job *j = (const a2_job *)job;
+  pass_a2(e0, e1, j->p, j->xy, j->aim, j->grp, j->pull, j->sq, j->off, j->target, j->len2,
+          j->len2c);
+  return 0;
+}
+
+void aeronet_rpgm_a2(int64_t parts, const rpgm_t *p, const float *xy, const float *aim,
+                     const int64_t *grp, const uint8_t *pull, const float *sq, float *off,
+                     float *target, float *len2, float *len2c) {
+  const a2_job j = {p, xy, aim, grp, pull, sq, off, target, len2, len2c};
+  aeronet_run_rows(a2_rows, &j, p->e, parts);
+}
+
+typedef struct {
+  const rpgm_t *p;
+  const float *xy;
+  const float *rp;
+  const int64_t *grp;
+  const float *target;
+  const float *len2;
+  const float *sq;
+  float *steps;
+  float *pos;
+} a3_job;
+
+static int a3_rows(const void *job, int64_t e0, int64_t e1) {
+  const a3_job *j = (const a3_job *)job;
+  pass_a3(e0, e1, j->p, j->xy, j->rp, j->grp, j->target, j->len2, j->sq, j->steps, j->pos);
+  return 0;
+}
+
+void aeronet_rpgm_a3(int64_t parts, const rpgm_t *p, const float *xy, const float *rp,
+                     const int64_t *grp, const float *target, const float *len2, const float *sq,
+                     float *steps, float *pos) {
+  const a3_job j = {p, xy, rp, grp, target, len2, sq, steps, pos};
+  aeronet_run_rows(a3_rows, &j, p->e, parts);
+}
+
+typedef struct {
+  const rpgm_t *p;
+  const float *moved;
+  const int64_t *group0;
+  const float *coin;
+  int64_t *grp;
+  float *xy_out;
+  float *rp_out;
+  uint8_t *joined;
+  float *dev;
+} b_job;
+
+static int b_rows(const void *job, int64_t e0, int64_t e1) {
+  const b_job *j = (const b_job *)job;
+  pass_b(e0, e1, j->p, j->moved, j->group0, j->coin, j->grp, j->xy_out, j->rp_out, j->joined,
+         j->dev);
+  return 0;
+}
+
+void aeronet_rpgm_b(int64_t parts, const rpgm_t *p, const float *moved, const int64_t *group0,
+                    const float *coin, int64_t *grp, float *xy_out, float *rp_out,
+                    uint8_t *joined, float *dev) {
+  const b_job j = {p, moved, group0, coin, grp, xy_out, rp_out, joined, dev};
+  aeronet_run_rows(b_rows, &j, p->e, parts);
 }

@@ -18,7 +18,7 @@ import ctypes
 
 import torch
 
-from aeronet.native import build
+from aeronet.native import build, parallel
 
 _KERNEL = "rpgm"
 _STATE: dict[str, object] = {}
@@ -26,6 +26,8 @@ _vp = ctypes.c_void_p
 
 #: Tests set this to False to run torch's step.
 ENABLED = True
+#: Fewest environments a thread's share of a pass gets (~0.1 us an environment a pass here).
+ENVS_PER_CHUNK = 256
 
 #: Rule codes of ``rpgm.c``.
 DISTANCE, FIXED, FIXED_UNBOUNDED = 0, 1, 2
@@ -59,7 +61,7 @@ def _load() -> ctypes.CDLL | None:
     pp = ctypes.POINTER(Params)
     for name, n_ptr in (("a1", 15), ("a2", 9), ("a3", 8), ("b", 8)):
         fn = getattr(lib, f"aeronet_rpgm_{name}")
-        fn.argtypes = [pp] + [_vp] * n_ptr
+        fn.argtypes = [ctypes.c_int64, pp] + [_vp] * n_ptr
         fn.restype = None
     return lib
 
@@ -72,6 +74,12 @@ def kernel() -> ctypes.CDLL | None:
 def status() -> str:
     """``"on"``, or why torch's step runs instead."""
     return "on" if kernel() is not None else f"off: {_STATE.get('reason', 'turned off')}"
+
+
+def parts(num_envs: int) -> int:
+    """Into how many chunks of environments a pass is cut (:mod:`aeronet.native.parallel`:
+    an environment's users and RPs are its own, so any split gives the same bits)."""
+    return parallel.parts(num_envs, ENVS_PER_CHUNK)
 
 
 def ptr(t: torch.Tensor | None) -> int | None:
