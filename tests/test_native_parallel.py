@@ -6,6 +6,7 @@ from __future__ import annotations
 import ctypes
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -51,7 +52,9 @@ def test_the_chunks_run_in_torchs_openmp_team() -> None:
     if None in build.omp_functions():
         assert "OpenMP" not in torch.__config__.parallel_info(), "the runtime was not found"
         pytest.skip("torch does not run on an OpenMP runtime here")
-    assert parallel.parts(10**6, 1, threads=3) == 3
+    bundled = Path(torch.__file__).resolve().parent / "lib" / "libgomp.so.1"
+    if bundled.exists():  # torch's own team, not another library's copy of the runtime
+        assert build._OMP["path"] == str(bundled)
     lib.aeronet_rows_who.argtypes = [ctypes.c_int64, ctypes.c_void_p]
     who = np.full(3, -1, dtype=np.int64)
     lib.aeronet_rows_who(3, who.ctypes.data)

@@ -181,11 +181,16 @@ def omp_functions() -> tuple[int | None, int | None, int | None]:
                 paths = {line.split()[-1] for line in maps if "omp" in line.rsplit("/", 1)[-1]}
         except OSError:
             paths = set()
-        for path in sorted(p for p in paths if "gomp" in p or "iomp5" in p):
+        # torch's own copy first: another library's libgomp in the process is another team
+        torch_lib = str(Path(torch.__file__).resolve().parent)
+        runtimes = [p for p in paths if "gomp" in p or "iomp5" in p]
+        _OMP["path"] = None
+        for path in sorted(runtimes, key=lambda p: (not p.startswith(torch_lib), p)):
             try:
                 rt = ctypes.CDLL(path)  # already loaded by torch: the same handle
                 names = ("GOMP_parallel", "omp_get_thread_num", "omp_get_num_threads")
                 found = tuple(ctypes.cast(getattr(rt, n), ctypes.c_void_p).value for n in names)  # type: ignore[assignment]
+                _OMP["path"] = path
                 break
             except (OSError, AttributeError):
                 continue
