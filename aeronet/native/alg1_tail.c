@@ -15,15 +15,14 @@
 #include <math.h>
 #include <string.h>
 
-typedef __m256d (*vec4_fn)(__m256d);
+#include "omp_rows.h"
+#include "torch_replay.h"
+
+typedef aeronet_vec4_fn vec4_fn;
 static vec4_fn exp2_v4 = 0;
 
 void aeronet_set_exp2(void *fn) { exp2_v4 = (vec4_fn)fn; }
 
-/* torch_replay.c: torch's row sum, its check entry (aeronet_row_sums), and a 4-lane kernel
- * applied to every entry, the last block padded. */
-double aeronet_torch_row_sum(const double *x, int64_t n);
-void aeronet_vec4_apply(vec4_fn f, const double *x, double *out, int64_t n);
 #define torch_row_sum aeronet_torch_row_sum
 
 /* out[i] = 2^x[i], through the vector kernel for every entry (the last block padded). */
@@ -130,12 +129,6 @@ static int transfer_tail(int64_t m, int64_t k, double *b_all, const double *rl_a
   stats[1] = frozen;
   return 0;
 }
-
-/* (omp_rows.c; no header: the build hashes only .c files) */
-typedef int (*aeronet_rows_fn)(const void *ctx, int64_t start, int64_t stop);
-int aeronet_run_rows(aeronet_rows_fn body, const void *ctx, int64_t n, int64_t parts);
-int64_t aeronet_row_parts(int64_t n, int64_t parts);
-void aeronet_chunk(int64_t n, int64_t parts, int64_t t, int64_t *start, int64_t *stop);
 
 typedef struct {
   int64_t k, iters;

@@ -1,6 +1,7 @@
 """Build and load the small C kernels of :mod:`aeronet.native` (CPU only, optional).
 
-A kernel is one C file next to this module (with the files it links, :data:`_LINKS`), compiled on first use with the system C compiler
+A kernel is one C file next to this module (with the files it links, :data:`_LINKS`, and the
+headers beside them), compiled on first use with the system C compiler
 (``$CC``, else ``cc``) into a shared library in the native cache (``$AERONET_NATIVE_DIR``, else
 ``$XDG_CACHE_HOME/aeronet/native``, else ``~/.cache/aeronet/native``), named by a hash of the
 source, the flags, the compiler and torch's version, and loaded with :mod:`ctypes`. Concurrent
@@ -134,7 +135,8 @@ def load(name: str) -> ctypes.CDLL | None:
 
 def _build_and_load(name: str, cc: str) -> ctypes.CDLL | None:
     files = [_HERE / f"{part}.c" for part in (name, *_LINKS.get(name, ()))]
-    sources = [f.read_bytes() for f in files]
+    # the headers count too: a kernel compiled against an older one must not be reused
+    sources = [f.read_bytes() for f in (*files, *sorted(_HERE.glob("*.h")))]
     flags = (*_FLAGS, *_EXTRA_FLAGS.get(name, ()))
     tag = hashlib.sha256(
         b"\0".join([*sources, " ".join(flags).encode(), cc.encode(), torch.__version__.encode()])

@@ -18,6 +18,8 @@
 #include <math.h>
 #include <stdint.h>
 
+#include "omp_rows.h"
+
 /* min / max without a NaN case: with finite ends and steps no margin is NaN (the reciprocal
  * is clamped finite, a padded roof gives -inf, never inf - inf), so these are torch.minimum /
  * maximum there; links with a non-finite coordinate take the full query's slow path below. The
@@ -294,10 +296,6 @@ static int slab_pairs(int64_t e, int64_t u, int64_t k, const float *w, const flo
   }
   return 0;
 }
-
-/* (omp_rows.c; no header: the build hashes only .c files) */
-typedef int (*aeronet_rows_fn)(const void *ctx, int64_t start, int64_t stop);
-int aeronet_run_rows(aeronet_rows_fn body, const void *ctx, int64_t n, int64_t parts);
 
 typedef struct {
   int64_t u, k;

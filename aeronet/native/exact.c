@@ -21,12 +21,12 @@
 #include <stdlib.h>
 #include <string.h>
 
-typedef void (*vml_fn)(const int *, const double *, double *);
-typedef __m256d (*vec4_fn)(__m256d);
+#include "omp_rows.h"
+#include "torch_replay.h"
 
-/* torch_replay.c: torch's row sum and a 4-lane kernel applied to every entry (padded). */
-double aeronet_torch_row_sum(const double *x, int64_t n);
-void aeronet_vec4_apply(vec4_fn f, const double *x, double *out, int64_t n);
+typedef void (*vml_fn)(const int *, const double *, double *);
+typedef aeronet_vec4_fn vec4_fn;
+
 #define rsum aeronet_torch_row_sum
 #define vec4_n aeronet_vec4_apply
 static vml_fn v_exp = 0, v_ln = 0, v_log2 = 0;
@@ -674,10 +674,6 @@ static int solve_rows(const Ctx *cxp, int64_t m, const double *a_in, const doubl
   free(order);
   return 0;
 }
-
-/* (omp_rows.c; no header: the build hashes only .c files) */
-typedef int (*aeronet_rows_fn)(const void *ctx, int64_t start, int64_t stop);
-int aeronet_run_rows(aeronet_rows_fn body, const void *ctx, int64_t n, int64_t parts);
 
 typedef struct {
   Ctx cx;

@@ -18,6 +18,8 @@
 #include <stdint.h>
 #include <stdlib.h>
 
+#include "omp_rows.h"
+
 int aeronet_slab_indexed(int64_t n, int kind, const float *at, const float *dt, float ox,
                           float oy, float inv_cell, int64_t nx, int64_t ny, int64_t sectors,
                           float z_ref, float sector_scale, int64_t cols, const float *table,
@@ -182,12 +184,6 @@ static int move_first(const world_t *w, int64_t i0, int64_t i1, const float *a, 
  * (factor: torch's shrink ** (r + 1)). draw: the movers' uniforms at u[e * su0 + j * su1]
  * for flat mover i = e * movers + j (a strided view of the caller's draw). torch then takes
  * cos and sin of theta. */
-/* (omp_rows.c; no header: the build hashes only .c files) */
-typedef int (*aeronet_rows_fn)(const void *ctx, int64_t start, int64_t stop);
-int aeronet_run_rows(aeronet_rows_fn body, const void *ctx, int64_t n, int64_t parts);
-int64_t aeronet_row_parts(int64_t n, int64_t parts);
-void aeronet_chunk(int64_t n, int64_t parts, int64_t t, int64_t *start, int64_t *stop);
-
 typedef struct {
   const world_t *w;
   const float *a, *s;

@@ -9,11 +9,10 @@
  * compete with them for the cores (measured: a Python thread pool made the LoS kernel slower
  * in the world step on 2 cores). Without the runtime's functions the rows run in one call.
  */
-#include <stdint.h>
+#include "omp_rows.h"
 
 typedef void (*gomp_parallel_fn)(void (*)(void *), void *, unsigned, unsigned);
 typedef int (*omp_int_fn)(void);
-typedef int (*aeronet_rows_fn)(const void *ctx, int64_t start, int64_t stop);
 
 static gomp_parallel_fn gomp_parallel = 0;
 static omp_int_fn omp_thread_num = 0, omp_num_threads = 0;

@@ -7,6 +7,8 @@
  */
 #include <stdint.h>
 
+#include "omp_rows.h"
+
 #define GOLDEN 0x9E3779B97F4A7C15ULL
 #define M1 0xBF58476D1CE4E5B9ULL
 #define M2 0x94D049BB133111EBULL
@@ -81,10 +83,6 @@ static void rng_fields24(int64_t e, int64_t n, const uint64_t *key, const uint64
     }
   }
 }
-
-/* (omp_rows.c; no header: the build hashes only .c files) */
-typedef int (*aeronet_rows_fn)(const void *ctx, int64_t start, int64_t stop);
-int aeronet_run_rows(aeronet_rows_fn body, const void *ctx, int64_t n, int64_t parts);
 
 typedef struct {
   int kind; /* 0 bits, 1 uniform_f32, 2 uniform_f64, 3 fields24 */

@@ -14,6 +14,8 @@
  */
 #include <stdint.h>
 
+#include "omp_rows.h"
+
 typedef struct {
   int64_t e, k, g;     /* environments, users, groups (>= 1) */
   int64_t nu;          /* rows of the slot's uniforms per environment (movers [+ users]) */
@@ -169,10 +171,6 @@ static void pass_b(int64_t e0, int64_t e1, const rpgm_t *p, const float *moved,
     }
   }
 }
-
-/* (omp_rows.c; no header: the build hashes only .c files) */
-typedef int (*aeronet_rows_fn)(const void *ctx, int64_t start, int64_t stop);
-int aeronet_run_rows(aeronet_rows_fn body, const void *ctx, int64_t n, int64_t parts);
 
 /* Each pass over environments in `parts` chunks side by side (an environment's users and RPs
  * are its own). */

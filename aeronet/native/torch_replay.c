@@ -11,8 +11,7 @@
 #include <stdint.h>
 #include <string.h>
 
-/* (no header: the build hashes only .c files, so each user declares these two itself) */
-typedef __m256d (*aeronet_vec4_fn)(__m256d);
+#include "torch_replay.h"
 
 static int64_t ceil_log2(int64_t x) {
   int64_t r = 0;
